@@ -1,0 +1,109 @@
+"""The ``r2bc`` command.
+
+    r2bc                                   the default: a small R2BC vs JBC comparison on navigation
+    r2bc train --task T --method M ...     one experiment into a run folder (resumes if the folder exists)
+    r2bc expert train --task T             train a MAPPO expert with BenchMARL
+    r2bc expert eval --task T              the expert's return and success beside random and VMAS's heuristic
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _expert_train(args) -> None:
+    from r2bc.experts.mappo import MappoSettings, train_expert
+    from r2bc.tasks import get_task
+
+    task = get_task(args.task)
+    settings = MappoSettings(frames=args.frames, lr=args.lr, seed=args.seed, entropy_coef=args.entropy_coef,
+                             n_envs=args.n_envs, frames_per_iter=args.frames_per_iter)
+    card = train_expert(task, settings, out=args.out, work_dir=args.work_dir, resume=args.resume)
+    print(json.dumps(card, indent=2))
+
+
+def _expert_eval(args) -> None:
+    from r2bc.experts import load_expert
+    from r2bc.report import expert_table
+    from r2bc.tasks import TASKS, get_task
+
+    names = list(TASKS) if args.task == "all" else [args.task]
+    rows = []
+    for name in names:
+        task = get_task(name)
+        expert = load_expert(task, args.checkpoint if args.checkpoint else None)
+        rows.append(expert_table(task, expert))
+    from r2bc.report import format_expert_rows
+
+    print(format_expert_rows(rows))
+
+
+def _train(args) -> None:
+    from r2bc.run import RunConfig, run_experiment
+
+    config = RunConfig(task=args.task, methods=args.method, budget=args.budget, seeds=args.seeds,
+                       eval_every=args.eval_every, k=args.k, hidden=tuple(args.hidden))
+    out = Path(args.out) if args.out else Path("runs") / config.default_name()
+    run_experiment(config, out, progress=not args.quiet)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="r2bc", description="Round-Robin Behavior Cloning on VMAS tasks.")
+    sub = parser.add_subparsers(dest="command")
+
+    train = sub.add_parser("train", help="run methods on a task and write a run folder")
+    train.add_argument("--task", default="navigation", help="navigation, balance, buzz_wire or transport")
+    train.add_argument("--method", nargs="+", default=["r2bc", "jbc", "dec_jbc"],
+                       help="one or more of: r2bc, jbc, dec_jbc")
+    train.add_argument("--budget", type=int, default=96, help="demonstration episodes per training seed")
+    train.add_argument("--seeds", type=int, default=3, help="training seeds, run as one batch")
+    train.add_argument("--eval-every", type=int, default=24, help="demonstrations between two evaluations")
+    train.add_argument("--k", type=int, default=1, help="R2BC update frequency: refit every k rounds")
+    train.add_argument("--hidden", type=int, nargs="+", default=[128, 128], help="MLP hidden sizes")
+    train.add_argument("--out", default=None, help="run folder (default runs/<task>-<methods>-b<budget>-s<seeds>)")
+    train.add_argument("--quiet", action="store_true", help="no progress bars")
+    train.set_defaults(func=_train)
+
+    expert = sub.add_parser("expert", help="synthetic experts (MAPPO)")
+    expert_sub = expert.add_subparsers(dest="expert_command", required=True)
+    et = expert_sub.add_parser("train", help="train a MAPPO expert with BenchMARL")
+    et.add_argument("--task", required=True)
+    et.add_argument("--frames", type=int, default=1_200_000)
+    et.add_argument("--lr", type=float, default=3e-4)
+    et.add_argument("--entropy-coef", type=float, default=0.0)
+    et.add_argument("--n-envs", type=int, default=60)
+    et.add_argument("--frames-per-iter", type=int, default=6000)
+    et.add_argument("--seed", type=int, default=0)
+    et.add_argument("--out", default=None, help="checkpoint path (default: the packaged one)")
+    et.add_argument("--work-dir", default=None, help="BenchMARL's folder (default expert_runs/<task>)")
+    et.add_argument("--resume", action="store_true", help="continue from the latest BenchMARL checkpoint")
+    et.set_defaults(func=_expert_train)
+    ee = expert_sub.add_parser("eval", help="expert vs random vs heuristic on the 50 evaluation episodes")
+    ee.add_argument("--task", default="all")
+    ee.add_argument("--checkpoint", default=None)
+    ee.set_defaults(func=_expert_eval)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:  # the default job: small, meaningful, needs nothing else
+        args = parser.parse_args(["train", "--task", "navigation", "--budget", "48", "--seeds", "2",
+                                  "--eval-every", "12"])
+    try:
+        args.func(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"r2bc: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\nr2bc: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

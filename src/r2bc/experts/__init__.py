@@ -1,0 +1,101 @@
+"""Synthetic experts: MAPPO actors trained with BenchMARL, exported to plain torch so they run without it.
+
+The shipped checkpoints live in ``r2bc/experts/checkpoints/<task>.pt`` with a ``<task>.json`` card beside each
+(how it was trained, for how long, and its measured returns). Loading one needs torch only.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import torch
+from torch import nn
+
+from r2bc.tasks import Task
+
+EXPERT_SCHEMA = "r2bc-expert/1"
+CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
+
+
+class Expert(nn.Module):
+    """A MAPPO actor with its mean action: obs [..., O] -> tanh(loc) [..., A].
+
+    One network shared by every agent (BenchMARL's share_policy_params), each agent acting on its own local
+    observation — the paper's decentralized oracle. Deterministic: it returns the mean of its TanhNormal.
+    As a demonstrator it can label any state (``can_relabel``), which DAgger and DART need.
+    """
+
+    can_relabel = True
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden: list[int], info: Optional[dict] = None):
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = obs_dim
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.Tanh()]
+            width = h
+        layers.append(nn.Linear(width, 2 * action_dim))  # loc and scale of the Gaussian, as BenchMARL emits them
+        self.net = nn.Sequential(*layers)
+        self.obs_dim, self.action_dim, self.hidden = obs_dim, action_dim, list(hidden)
+        self.info = dict(info or {})
+
+    @torch.no_grad()
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(obs)[..., : self.action_dim])
+
+    def save(self, path: Path, task: Task) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {
+            "schema": EXPERT_SCHEMA,
+            "task": task.name,
+            "obs_dim": self.obs_dim,
+            "action_dim": self.action_dim,
+            "hidden": self.hidden,
+            "state_dict": self.net.state_dict(),
+            "info": self.info,
+        }
+        tmp = path.with_suffix(".tmp")
+        torch.save(payload, tmp)
+        tmp.replace(path)
+
+
+def expert_path(task: Task) -> Path:
+    return CHECKPOINT_DIR / f"{task.name}.pt"
+
+
+def load_expert(task: Task, path: Optional[Path] = None, obs_dim: Optional[int] = None) -> Expert:
+    """Load the expert for ``task`` (the shipped one unless ``path`` is given).
+
+    Refuses, with a one-line message, a file that is not an r2bc expert, one trained for another task, or one
+    whose observation or action size does not match the task (``obs_dim``, when given, is the task's).
+    """
+    path = Path(path) if path is not None else expert_path(task)
+    if not path.exists():
+        raise FileNotFoundError(f"no expert checkpoint at {path}; train one with `r2bc expert train --task {task.name}`")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # a truncated or foreign file
+        raise ValueError(f"{path} is not a readable r2bc expert checkpoint ({exc.__class__.__name__})") from None
+    if not isinstance(payload, dict) or payload.get("schema") != EXPERT_SCHEMA:
+        raise ValueError(f"{path} is not an r2bc expert checkpoint (expected schema {EXPERT_SCHEMA!r})")
+    if obs_dim is not None and payload["obs_dim"] != obs_dim:
+        raise ValueError(
+            f"expert {path} takes observations of size {payload['obs_dim']}, but task {task.name!r} has {obs_dim}"
+        )
+    if payload["action_dim"] != task.action_dim:
+        raise ValueError(
+            f"expert {path} outputs actions of size {payload['action_dim']}, but task {task.name!r} takes {task.action_dim}"
+        )
+    expert = Expert(payload["obs_dim"], payload["action_dim"], payload["hidden"], payload.get("info"))
+    expert.net.load_state_dict(payload["state_dict"])
+    expert.eval()
+    return expert
+
+
+def expert_card(task: Task) -> dict:
+    """The JSON card shipped beside a task's expert (training settings and measured returns)."""
+    card = CHECKPOINT_DIR / f"{task.name}.json"
+    return json.loads(card.read_text()) if card.exists() else {}

@@ -1,0 +1,196 @@
+"""Train a synthetic expert with BenchMARL's MAPPO on the true reward, as the paper does (section V-C).
+
+BenchMARL is imported only here, so using the shipped experts needs torch alone. Training checkpoints through
+BenchMARL (``--resume`` continues from the latest one); every ``eval_every`` iterations the actor is exported
+to plain torch and scored on validation episodes (kept apart from the 50 evaluation episodes), and the best
+actor so far is written to the output checkpoint with a JSON card beside it.
+
+What MAPPO leaves open is tuned for a 2-core CPU (../shared/notes/vmas-facts.md, section 4): 6000 frames per
+iteration from 60 envs, 10 epochs of 6 minibatches of 1000 (60 gradient steps instead of BenchMARL's 675),
+lr 3e-4, an MLP of 256x256 Tanh for actor and critic.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Optional
+
+import torch
+from torch import nn
+
+from benchmarl.algorithms import MappoConfig
+from benchmarl.environments import VmasTask
+from benchmarl.experiment import Callback, Experiment, ExperimentConfig
+from benchmarl.models.mlp import MlpConfig
+
+from r2bc.evaluate import VALIDATION_NAMESPACE, evaluate, reference
+from r2bc.experts import Expert, expert_path
+from r2bc.tasks import Task, get_task
+
+
+@dataclass
+class MappoSettings:
+    frames: int = 1_200_000
+    """Total environment frames to train for."""
+    frames_per_iter: int = 6000
+    n_envs: int = 60
+    epochs: int = 10
+    minibatch_size: int = 1000
+    lr: float = 3e-4
+    hidden: tuple = (256, 256)
+    entropy_coef: float = 0.0
+    gamma: float = 0.99
+    lmbda: float = 0.9
+    eval_every: int = 5
+    """Iterations between two validation scores of the exported actor."""
+    seed: int = 0
+
+
+class Validate(Callback):
+    """Every ``eval_every`` iterations: export the actor, score it on the validation episodes, keep the best.
+
+    Module-level and holding plain values only, because BenchMARL pickles its callbacks.
+    """
+
+    def __init__(self, task_name: str, settings: MappoSettings, out: Path, work_dir: Path, resume: bool):
+        super().__init__()
+        self.task_name, self.settings, self.out = task_name, settings, Path(out)
+        self.state_file = Path(work_dir) / "best.json"
+        self.history_file = Path(work_dir) / "validation.csv"
+        self.best = {"validation_return": None, "train_seconds_total": 0.0}
+        if resume and self.state_file.exists():
+            self.best = json.loads(self.state_file.read_text())
+        if not resume or not self.history_file.exists():
+            self.history_file.write_text("frames,seconds,validation_return,validation_success\n")
+        self.elapsed_before = self.best.get("train_seconds_total", 0.0)
+        self.started = time.time()
+
+    def on_train_end(self, training_td, group):
+        experiment, settings, task = self.experiment, self.settings, get_task(self.task_name)
+        iteration = experiment.n_iters_performed + 1
+        frames = experiment.total_frames
+        if iteration % settings.eval_every and frames < settings.frames:
+            return
+        expert = export_actor(experiment, task, settings.hidden)
+        episodes = evaluate(task, expert, namespace=VALIDATION_NAMESPACE)
+        ret, succ = episodes.returns.mean().item(), episodes.success.float().mean().item()
+        seconds = self.elapsed_before + time.time() - self.started
+        with self.history_file.open("a") as f:
+            f.write(f"{frames},{seconds:.1f},{ret:.4f},{succ:.3f}\n")
+        print(f"\n[{task.name}] frames {frames} ({seconds:.0f} s): validation return {ret:.3f}, success {succ:.0%}",
+              flush=True)
+        if self.best["validation_return"] is None or ret > self.best["validation_return"]:
+            self.best.update(validation_return=ret, validation_success=succ, frames=frames, train_seconds=seconds)
+            expert.info = {"frames": frames, "validation_return": ret}
+            expert.save(self.out, task)
+        self.best.update(total_frames=frames, train_seconds_total=seconds)
+        self.state_file.write_text(json.dumps(self.best))
+
+
+def _task_config(task: Task):
+    bm_task = VmasTask[task.scenario.upper()].get_from_yaml()
+    bm_task.config.update(task.scenario_kwargs())
+    bm_task.config["max_steps"] = task.horizon
+    return bm_task
+
+
+def export_actor(experiment, task: Task, hidden) -> Expert:
+    """Copy BenchMARL's shared MAPPO actor into a plain torch ``Expert``."""
+    policy = experiment.group_policies["agents"]
+    mlp = policy.module[0][0].mlp  # ProbabilisticActor > TensorDictSequential(actor, extractor) > Mlp > MultiAgentMLP
+    params = mlp.params.flatten_keys(".")  # keys "<layer index>.weight" / "<layer index>.bias"
+    layer_ids = sorted({int(k.split(".")[0]) for k in params.keys()})
+    obs_dim = params[f"{layer_ids[0]}.weight"].shape[-1]
+    expert = Expert(obs_dim, task.action_dim, list(hidden))
+    linears = [m for m in expert.net if isinstance(m, nn.Linear)]
+    if len(linears) != len(layer_ids):
+        raise ValueError(f"actor has {len(layer_ids)} linear layers, expected {len(linears)} for hidden={hidden}")
+    with torch.no_grad():
+        for linear, i in zip(linears, layer_ids):
+            linear.weight.copy_(params[f"{i}.weight"].reshape(linear.weight.shape))
+            linear.bias.copy_(params[f"{i}.bias"].reshape(linear.bias.shape))
+    return expert
+
+
+def train_expert(
+    task: Task,
+    settings: MappoSettings,
+    out: Optional[Path] = None,
+    work_dir: Optional[Path] = None,
+    resume: bool = False,
+) -> dict:
+    """Train MAPPO on ``task`` and write the best exported actor to ``out``; returns its card."""
+    out = Path(out) if out is not None else expert_path(task)
+    work_dir = Path(work_dir) if work_dir is not None else Path("expert_runs") / task.name
+    work_dir.mkdir(parents=True, exist_ok=True)
+
+    config = ExperimentConfig.get_from_yaml()
+    config.sampling_device = config.train_device = config.buffer_device = "cpu"
+    config.lr = settings.lr
+    config.gamma = settings.gamma
+    config.max_n_frames = settings.frames
+    config.on_policy_collected_frames_per_batch = settings.frames_per_iter
+    config.on_policy_n_envs_per_worker = settings.n_envs
+    config.on_policy_n_minibatch_iters = settings.epochs
+    config.on_policy_minibatch_size = settings.minibatch_size
+    config.evaluation = False  # we score on our own validation episodes in the callback
+    config.render = False  # the PyPI torchvision wheel cannot import on this CPU, and videos need it
+    config.loggers = ["csv"]
+    config.create_json = False
+    config.save_folder = str(work_dir)
+    config.checkpoint_interval = settings.frames_per_iter * settings.eval_every
+    config.keep_checkpoints_num = 1
+    config.checkpoint_at_end = True
+    if resume:
+        checkpoints = sorted(work_dir.glob("*/checkpoints/checkpoint_*.pt"), key=lambda p: int(p.stem.split("_")[-1]))
+        if checkpoints:
+            config.restore_file = str(checkpoints[-1])
+            print(f"resuming from {checkpoints[-1]}")
+
+    algorithm = MappoConfig.get_from_yaml()
+    algorithm.entropy_coef = settings.entropy_coef
+    algorithm.lmbda = settings.lmbda
+    model = MlpConfig(num_cells=list(settings.hidden), activation_class=nn.Tanh, layer_class=nn.Linear)
+
+    validate = Validate(task.name, settings, out, work_dir, resume)
+    experiment = Experiment(
+        task=_task_config(task),
+        algorithm_config=algorithm,
+        model_config=model,
+        critic_model_config=model,
+        seed=settings.seed,
+        config=config,
+        callbacks=[validate],
+    )
+    experiment.run()
+    return write_card(task, out, settings, validate.best)
+
+
+def write_card(task: Task, out: Path, settings: MappoSettings, best: dict) -> dict:
+    """Measure the saved expert on the 50 evaluation episodes and write its card beside it."""
+    from r2bc.experts import load_expert
+
+    expert = load_expert(task, out)
+    ref = reference(task, expert)
+    card = {
+        "task": task.name,
+        "trainer": "BenchMARL 1.5.2 MAPPO (shared actor over local observations, centralized critic)",
+        "settings": asdict(settings),
+        "scenario_kwargs": task.scenario_kwargs(),
+        "horizon": task.horizon,
+        "best_at_frames": best.get("frames"),
+        "trained_frames": best.get("total_frames"),
+        "train_seconds_to_best": round(best.get("train_seconds", 0.0), 1),
+        "train_seconds_total": round(best.get("train_seconds_total", 0.0), 1),
+        "validation_return": best.get("validation_return"),
+        "eval_return": ref.expert_return,
+        "eval_success": ref.expert_success,
+        "random_return": ref.random_return,
+        "random_success": ref.random_success,
+        "machine": "2-core CPU",
+    }
+    out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
+    return card

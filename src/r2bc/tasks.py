@@ -1,0 +1,175 @@
+"""The paper's four VMAS tasks, in one visible place, and the one function that builds a batched env.
+
+Every scenario setting, horizon and agent count that r2bc uses stands in ``TASKS`` below. The settings follow
+BenchMARL's VMAS task configs (``benchmarl/conf/task/vmas/*.yaml``) except the agent counts, which follow the
+paper (section V-A): 3 agents for balance and transport, where BenchMARL uses 4.
+
+The episode return (defined once, used everywhere — expert training reports, evaluation, normalization):
+    the sum over steps t = 0 .. T-1 of the team reward (the mean over agents of each agent's VMAS reward),
+    counting steps up to and including the first step whose ``done`` is true and nothing after it.
+VMAS keeps simulating and paying rewards after ``done`` (balance's random policy would score -203 instead of
+about -9.6 because the -10 fall penalty keeps arriving), so the mask matters.
+
+Adding another VMAS scenario as a task is one more ``Task(...)`` entry in ``TASKS`` (and, if "success" means
+something other than VMAS's ``done``, a ``success`` function).
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+import vmas
+from vmas.simulator.environment import Environment
+
+#: Horizon of every task: BenchMARL's VMAS configs use max_steps 100 for all four.
+HORIZON = 100
+
+
+def _success_on_done(scenario) -> torch.Tensor:
+    return scenario.done()
+
+
+def _balance_success(scenario) -> torch.Tensor:
+    # balance's done() also fires when the package or the line falls; success is the package on its goal.
+    return scenario.world.is_overlapping(scenario.package, scenario.package.goal) & ~scenario.on_the_ground
+
+
+def _buzz_wire_success(scenario) -> torch.Tensor:
+    # buzz_wire's done() also fires on any collision; success is the ball at its goal (VMAS's own 0.01).
+    return torch.linalg.vector_norm(scenario.ball.state.pos - scenario.goal.state.pos, dim=-1) <= 0.01
+
+
+@dataclass(frozen=True)
+class Task:
+    """A VMAS scenario with the settings r2bc uses for it."""
+
+    name: str
+    """The name r2bc uses (``--task``)."""
+    scenario: str
+    """VMAS scenario name."""
+    n_agents: int
+    kwargs: dict = field(default_factory=dict)
+    """Scenario kwargs passed to ``vmas.make_env`` (n_agents is added for scenarios that take it)."""
+    horizon: int = HORIZON
+    action_dim: int = 2
+    """Every task here takes VMAS's holonomic 2-D force in [-1, 1]."""
+    success: Callable = _success_on_done
+    """scenario -> bool [B]: whether each env is in a success state now. An episode succeeds when this is
+    true at some step up to its first ``done``."""
+    passes_n_agents: bool = True
+    """buzz_wire has exactly 2 agents and takes no n_agents kwarg."""
+    has_heuristic: bool = False
+    """Whether VMAS ships a ``HeuristicPolicy`` for the scenario."""
+
+    def scenario_kwargs(self) -> dict:
+        kwargs = dict(self.kwargs)
+        if self.passes_n_agents:
+            kwargs["n_agents"] = self.n_agents
+        return kwargs
+
+
+TASKS: dict[str, Task] = {
+    task.name: task
+    for task in [
+        Task(
+            "navigation",
+            "navigation",
+            n_agents=3,
+            kwargs=dict(
+                collisions=True,
+                agents_with_same_goal=1,
+                split_goals=False,
+                observe_all_goals=False,
+                shared_rew=False,
+                lidar_range=0.35,
+                agent_radius=0.1,
+            ),
+            has_heuristic=True,
+        ),
+        Task(
+            "balance",
+            "balance",
+            n_agents=3,
+            kwargs=dict(random_package_pos_on_line=True, package_mass=5),
+            success=_balance_success,
+            has_heuristic=True,
+        ),
+        Task(
+            "buzz_wire",
+            "buzz_wire",
+            n_agents=2,
+            kwargs=dict(random_start_angle=True, collision_reward=-10),
+            success=_buzz_wire_success,
+            passes_n_agents=False,
+        ),
+        Task(
+            "transport",
+            "transport",
+            n_agents=3,
+            kwargs=dict(n_packages=1, package_width=0.15, package_length=0.15, package_mass=50),
+            has_heuristic=True,
+        ),
+    ]
+}
+
+
+def get_task(name: str) -> Task:
+    """The task called ``name``, or a clear error listing the known ones."""
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; expected one of {', '.join(TASKS)}")
+    return TASKS[name]
+
+
+def make_env(task: Task, num_envs: int, device: str = "cpu") -> Environment:
+    """One batched VMAS env holding ``num_envs`` episodes of ``task``.
+
+    Actions are clamped to [-1, 1] (VMAS raises on out-of-range actions otherwise). ``max_steps`` is left to
+    the rollout loop, which cuts every episode at ``task.horizon`` and masks everything after ``done``.
+    The env's initial states are meaningless until ``reset_episodes`` sets them.
+    """
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+    return vmas.make_env(
+        task.scenario,
+        num_envs=num_envs,
+        device=device,
+        continuous_actions=True,
+        clamp_actions=True,
+        seed=0,
+        **task.scenario_kwargs(),
+    )
+
+
+def episode_seed(namespace: int, train_seed: int, episode: int) -> int:
+    """The seed of one episode's initial state: a function of (namespace, training seed, episode index) alone."""
+    return int(np.random.SeedSequence([namespace, train_seed, episode]).generate_state(1)[0])
+
+
+def reset_episodes(env: Environment, seeds: list[int] | np.ndarray) -> list[torch.Tensor]:
+    """Reset env i to the initial state drawn from ``seeds[i]`` and return the observations.
+
+    VMAS draws initial states from one random state shared by every env in the process (``Environment.
+    vmas_random_state``), so a plain ``reset(seed=...)`` makes episode i depend on the batch size and on what
+    ran before. Seeding VMAS's random state before each ``reset_at(i)`` makes episode i's initial state depend
+    on ``seeds[i]`` alone — in any batch, in any order — which is what lets R2BC run the episodes between two
+    policy updates, and several training seeds, as one batch (DESIGN.md, "Exact parallelism").
+
+    Returns the observations: a list over agents of [num_envs, obs_dim].
+    """
+    seeds = [int(s) for s in seeds]
+    if len(seeds) != env.num_envs:
+        raise ValueError(f"got {len(seeds)} seeds for an env of {env.num_envs} episodes")
+    state = Environment.vmas_random_state
+    saved = list(state)
+    for i, seed in enumerate(seeds):
+        state[0] = torch.Generator().manual_seed(seed).get_state()
+        state[1] = np.random.RandomState(seed % 2**32).get_state()
+        rng = random.Random(seed)
+        state[2] = rng.getstate()
+        env.reset_at(i, return_observations=False)
+    state[:] = saved  # leave VMAS's shared random state as we found it
+    return env.get_from_scenario(get_observations=True, get_rewards=False, get_infos=False, get_dones=False)[0]
