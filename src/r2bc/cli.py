@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seeds", type=int, default=3, help="training seeds, run as one batch")
     train.add_argument("--eval-every", type=int, default=24, help="demonstrations between two evaluations")
     train.add_argument("--k", type=int, default=1, help="R2BC update frequency: refit every k rounds")
-    train.add_argument("--hidden", type=int, nargs="+", default=[128, 128], help="MLP hidden sizes")
+    train.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="MLP hidden sizes")
     train.add_argument("--out", default=None, help="run folder (default runs/<task>-<methods>-b<budget>-s<seeds>)")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
     train.set_defaults(func=_train)

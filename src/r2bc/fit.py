@@ -1,0 +1,183 @@
+"""The only training loop: masked MSE behavior cloning of every model of a Team at once.
+
+Paper section V-A: MSE loss, learning rate 1e-3, minibatches of 256 state-action pairs, trained until the loss
+plateaus. The training loss on these small buffers keeps falling long after the policy has stopped improving,
+so "plateau" is measured on held-out demonstrations: a fixed ~10% of the demonstrated steps (chosen by a hash
+of (seed, episode, step), so a step stays on its side of the split across refits) is never trained on; the
+held-out loss is checked every ``check_every`` steps, and a model stops when it has not improved by more than
+``rel_tol`` (and at least ``abs_tol``) for ``patience`` checks in a row; it then keeps its best held-out weights. Fits are warm-started
+from the current weights (the previous fit), so a refit stops once it has learned what the new round added.
+
+Masked loss: each label element carries a weight (1 = kept, 0 = not). Centralized R2BC masks a joint network's
+outputs to the demonstrated agent; a masked output contributes exactly nothing to the loss or its gradient.
+
+Each model's minibatches come from a counter-based hash of (model seed, fit index, step), and each model is
+updated and stopped on its own, so a model's result does not depend on which other models share the batch:
+fitting 3 seeds together gives the weights of fitting them one at a time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from r2bc.buffer import Demos
+from r2bc.policies import DECENTRALIZED, Team
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    batch_size: int = 256
+    lr: float = 1e-3
+    max_steps: int = 2000
+    check_every: int = 20
+    patience: int = 3
+    rel_tol: float = 0.02
+    abs_tol: float = 1e-4
+    """An improvement counts only if it beats both rel_tol * best and abs_tol (MSE on actions in [-1, 1]:
+    1e-4 is an RMS error of 0.01; the held-out loss keeps creeping down far below what changes behaviour)."""
+    holdout: float = 0.1
+
+
+@dataclass(frozen=True)
+class FitReport:
+    steps: int
+    """Gradient steps taken by the longest-running model."""
+    train_loss: torch.Tensor
+    """[E] masked MSE of each model's final weights on its training rows."""
+    holdout_loss: torch.Tensor
+    """[E] the same on its held-out rows."""
+
+
+@dataclass(frozen=True)
+class ModelData:
+    """Per-model datasets, padded to a common length. E models; rows padded with weight 0.
+
+    x [E, K, in], y [E, K, out], w [E, K, out] label weights, count [E] real rows per model.
+    """
+
+    x: torch.Tensor
+    y: torch.Tensor
+    w: torch.Tensor
+    count: torch.Tensor
+
+
+def _mix32(x: torch.Tensor) -> torch.Tensor:
+    """A 32-bit integer hash (int64 tensors holding values below 2**32)."""
+    x = ((x ^ (x >> 16)) * 0x45D9F3B) & 0xFFFFFFFF
+    x = ((x ^ (x >> 16)) * 0x45D9F3B) & 0xFFFFFFFF
+    return x ^ (x >> 16)
+
+
+def hash_uniform(*keys: torch.Tensor) -> torch.Tensor:
+    """Deterministic uniform numbers in [0, 1) from integer keys (broadcast together)."""
+    h = torch.zeros((), dtype=torch.long)
+    for k in keys:
+        h = _mix32((h * 0x9E3779B1 + torch.as_tensor(k, dtype=torch.long)) & 0xFFFFFFFF)
+    return h.double() / 2**32
+
+
+def holdout_mask(S: int, E: int, T: int, fraction: float) -> torch.Tensor:
+    """[S, E, T] bool: which demonstrated steps are held out (a fixed function of seed, episode and step)."""
+    s = torch.arange(S)[:, None, None]
+    e = torch.arange(E)[None, :, None]
+    t = torch.arange(T)[None, None, :]
+    return hash_uniform(torch.tensor(0xB00C), s, e, t) < fraction
+
+
+def model_data(team: Team, demos: Demos, holdout: float) -> tuple[ModelData, ModelData]:
+    """Split the buffers into each model's (training, held-out) data."""
+    S, E, T, N, O = demos.obs.shape
+    held = holdout_mask(S, E, T, holdout)[..., None].expand(S, E, T, N)
+    train_keep, val_keep = demos.keep & ~held, demos.keep & held
+    # A model with too few demonstrations to hold any out watches its training loss instead.
+    per_model = (1, 2) if team.kind == DECENTRALIZED else (1, 2, 3)
+    empty = val_keep.sum(per_model, keepdim=True) == 0
+    val_keep = torch.where(empty, train_keep, val_keep)
+    return _gather(team, demos, train_keep), _gather(team, demos, val_keep)
+
+
+def _gather(team: Team, demos: Demos, keep: torch.Tensor) -> ModelData:
+    S, E, T, N, O = demos.obs.shape
+    A = demos.label.shape[-1]
+    xs, ys, ws = [], [], []
+    for s in range(S):
+        if team.kind == DECENTRALIZED:
+            for n in range(N):
+                rows = keep[s, :, :, n]
+                xs.append(demos.obs[s, :, :, n][rows])
+                ys.append(demos.label[s, :, :, n][rows])
+                ws.append(torch.ones(int(rows.sum()), A))
+        else:
+            rows = keep[s].any(-1)  # a step enters a joint model if any agent's label is kept
+            xs.append(demos.obs[s][rows].reshape(-1, N * O))
+            ys.append(demos.label[s][rows].reshape(-1, N * A))
+            ws.append(keep[s][rows].float().repeat_interleave(A, dim=-1))
+    count = torch.tensor([len(x) for x in xs])
+    K = max(1, int(count.max()))
+
+    def pad(ts):
+        return torch.stack([torch.cat([t, t.new_zeros(K - len(t), t.shape[-1])]) for t in ts])
+
+    return ModelData(pad(xs), pad(ys), pad(ws), count)
+
+
+def masked_mse(pred: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Per-model mean squared error over kept label elements: [E, K, D] -> [E]."""
+    return (w * (pred - y) ** 2).sum((1, 2)) / w.sum((1, 2)).clamp(min=1.0)
+
+
+def fit(team: Team, demos: Demos, settings: FitSettings = FitSettings(), fit_index: int = 0) -> FitReport:
+    """Train every model of ``team`` on its buffer until its held-out loss plateaus (warm start)."""
+    train, val = model_data(team, demos, settings.holdout)
+    net = team.net
+    params = list(net.parameters())
+    E = net.n_models
+    active = train.count > 0
+    model_seeds = torch.tensor(team.model_seeds, dtype=torch.long)[:, None]
+    j = torch.arange(settings.batch_size)[None, :]
+    rows = torch.arange(E)[:, None]
+    counts = train.count.clamp(min=1)[:, None]
+
+    # Adam, written out so that each model is updated (and frozen) on its own.
+    beta1, beta2, eps = 0.9, 0.999, 1e-8
+    m1 = [torch.zeros_like(p) for p in params]
+    m2 = [torch.zeros_like(p) for p in params]
+    best = _val_loss(net, val)
+    best_params = [p.detach().clone() for p in params]
+    bad_checks = torch.zeros(E, dtype=torch.long)
+    step = 0
+    while step < settings.max_steps and active.any():
+        u = hash_uniform(model_seeds, torch.tensor(fit_index), torch.tensor(step), j)
+        idx = (u * counts).long()
+        pred = net(train.x[rows, idx])
+        loss = masked_mse(pred, train.y[rows, idx], train.w[rows, idx])
+        grads = torch.autograd.grad(loss.sum(), params)
+        step += 1
+        with torch.no_grad():
+            c1, c2 = 1 - beta1**step, 1 - beta2**step
+            for p, g, a, b in zip(params, grads, m1, m2):
+                on = active.view(-1, *([1] * (p.dim() - 1)))
+                a.copy_(torch.where(on, beta1 * a + (1 - beta1) * g, a))
+                b.copy_(torch.where(on, beta2 * b + (1 - beta2) * g * g, b))
+                update = settings.lr * (a / c1) / ((b / c2).sqrt() + eps)
+                p.sub_(torch.where(on, update, 0.0))
+        if step % settings.check_every == 0:
+            current = _val_loss(net, val)
+            improved = active & (current < best - torch.clamp(best * settings.rel_tol, min=settings.abs_tol))
+            with torch.no_grad():
+                for p, bp in zip(params, best_params):
+                    bp.copy_(torch.where(improved.view(-1, *([1] * (p.dim() - 1))), p, bp))
+            best = torch.where(improved, current, best)
+            bad_checks = torch.where(improved, 0, bad_checks + active.long())
+            active &= bad_checks < settings.patience
+    with torch.no_grad():  # every model ends on its best held-out weights
+        for p, bp in zip(params, best_params):
+            p.copy_(bp)
+    return FitReport(step, _val_loss(net, train), best)
+
+
+@torch.no_grad()
+def _val_loss(net, data: ModelData) -> torch.Tensor:
+    return masked_mse(net(data.x), data.y, data.w)

@@ -1,0 +1,116 @@
+"""Learned policies: many small MLPs evaluated as one batched module.
+
+Every training seed has its own policies, and in the decentralized methods every agent has its own network
+(paper section IV: pi_i over agent i's local observation). All of them live in one ``EnsembleMLP`` whose leading
+dimension indexes the models, so acting and fitting for every seed and agent is one batched matmul
+(notes/vmas-facts.md §5: the bmm ensemble is the fastest way to train many small models on this CPU).
+
+A ``Team`` maps the batch layout of r2bc.collect (obs [S, M, N, O]) onto the models:
+    decentralized: model (s, n) = seed s, agent n, input o_n             -> a_n        (S*N models)
+    joint:         model s      = seed s, input (o_1, ..., o_N) joined   -> (a_1..a_N)  (S models)
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+DECENTRALIZED, JOINT = "decentralized", "joint"
+
+
+class EnsembleMLP(nn.Module):
+    """E independent MLPs: x [E, B, in] -> tanh(...) [E, B, out], ReLU hidden layers.
+
+    Model e is initialised from ``init_seeds[e]`` alone (as torch.nn.Linear would initialise it), so a model's
+    weights do not depend on how many others share the ensemble.
+    """
+
+    def __init__(self, init_seeds: list[int], in_dim: int, out_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        self.sizes = [in_dim, *hidden, out_dim]
+        E = len(init_seeds)
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:]):
+            self.weights.append(nn.Parameter(torch.empty(E, fan_in, fan_out)))
+            self.biases.append(nn.Parameter(torch.empty(E, fan_out)))
+        with torch.no_grad():
+            for e, seed in enumerate(init_seeds):
+                g = torch.Generator().manual_seed(int(seed))
+                for w, b in zip(self.weights, self.biases):
+                    bound = 1.0 / math.sqrt(w.shape[1])
+                    w[e].uniform_(-bound, bound, generator=g)
+                    b[e].uniform_(-bound, bound, generator=g)
+
+    @property
+    def n_models(self) -> int:
+        return self.weights[0].shape[0]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = torch.baddbmm(b[:, None, :], x, w)
+            x = torch.relu(x) if i < last else torch.tanh(x)  # tanh: actions stay in VMAS's [-1, 1]
+        return x
+
+
+class Team:
+    """The learned policies of S training seeds for a task of N agents (see the module docstring)."""
+
+    def __init__(self, kind: str, seeds: list[int], n_agents: int, obs_dim: int, action_dim: int,
+                 hidden: tuple[int, ...] = (64, 64)):
+        if kind not in (DECENTRALIZED, JOINT):
+            raise ValueError(f"unknown team kind {kind!r}; expected {DECENTRALIZED!r} or {JOINT!r}")
+        self.kind, self.seeds = kind, list(seeds)
+        self.S, self.N, self.O, self.A = len(seeds), n_agents, obs_dim, action_dim
+        if kind == DECENTRALIZED:
+            init = [_model_seed(s, agent) for s in seeds for agent in range(n_agents)]
+            self.net = EnsembleMLP(init, obs_dim, action_dim, hidden)
+        else:
+            init = [_model_seed(s, -1) for s in seeds]
+            self.net = EnsembleMLP(init, n_agents * obs_dim, n_agents * action_dim, hidden)
+
+    @property
+    def model_seeds(self) -> list[int]:
+        """One integer per model, fixing its minibatch stream in r2bc.fit."""
+        if self.kind == DECENTRALIZED:
+            return [_model_seed(s, agent) for s in self.seeds for agent in range(self.N)]
+        return [_model_seed(s, -1) for s in self.seeds]
+
+    def to_models(self, x: torch.Tensor) -> torch.Tensor:
+        """Per-agent tensors [S, M, N, D] -> model inputs [E, M, D'] (D' = N*D for a joint team)."""
+        S, M = x.shape[:2]
+        if self.kind == DECENTRALIZED:
+            return x.permute(0, 2, 1, 3).reshape(S * self.N, M, x.shape[-1])
+        return x.reshape(S, M, -1)
+
+    def from_models(self, y: torch.Tensor, S: int) -> torch.Tensor:
+        """Model outputs [E, M, D'] -> per-agent tensors [S, M, N, D]; the inverse of ``to_models``."""
+        M = y.shape[1]
+        if self.kind == DECENTRALIZED:
+            return y.reshape(S, self.N, M, -1).permute(0, 2, 1, 3)
+        return y.reshape(S, M, self.N, -1)
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        """obs [S, M, N, O] -> actions [S, M, N, A]."""
+        if obs.shape[0] != self.S:
+            raise ValueError(f"obs has {obs.shape[0]} seed groups, the team has {self.S}")
+        return self.from_models(self.net(self.to_models(obs)), self.S)
+
+    __call__ = act
+
+    def state_dict(self) -> dict:
+        return {"kind": self.kind, "seeds": self.seeds, "sizes": self.net.sizes,
+                "params": {k: v.detach().clone() for k, v in self.net.state_dict().items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["kind"] != self.kind or list(state["seeds"]) != self.seeds or list(state["sizes"]) != self.net.sizes:
+            raise ValueError("checkpoint is for a different team (kind, seeds or network sizes differ)")
+        self.net.load_state_dict(state["params"])
+
+
+def _model_seed(train_seed: int, agent: int) -> int:
+    return (int(train_seed) * 1_000_003 + (agent + 1) * 7_919) % (2**31 - 1)
