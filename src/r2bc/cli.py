@@ -20,7 +20,8 @@ def _expert_train(args) -> None:
 
     task = get_task(args.task)
     settings = MappoSettings(frames=args.frames, lr=args.lr, seed=args.seed, entropy_coef=args.entropy_coef,
-                             n_envs=args.n_envs, frames_per_iter=args.frames_per_iter)
+                             n_envs=args.n_envs, frames_per_iter=args.frames_per_iter,
+                             init_from_heuristic=args.init_from_heuristic)
     card = train_expert(task, settings, out=args.out, work_dir=args.work_dir, resume=args.resume)
     print(json.dumps(card, indent=2))
 
@@ -80,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     et.add_argument("--out", default=None, help="checkpoint path (default: the packaged one)")
     et.add_argument("--work-dir", default=None, help="BenchMARL's folder (default expert_runs/<task>)")
     et.add_argument("--resume", action="store_true", help="continue from the latest BenchMARL checkpoint")
+    et.add_argument("--init-from-heuristic", action="store_true",
+                    help="start the actor from a clone of VMAS's heuristic (transport)")
     et.set_defaults(func=_expert_train)
     ee = expert_sub.add_parser("eval", help="expert vs random vs heuristic on the 50 evaluation episodes")
     ee.add_argument("--task", default="all")

@@ -78,9 +78,9 @@ def hash_uniform(*keys: torch.Tensor) -> torch.Tensor:
     return h.double() / 2**32
 
 
-def holdout_mask(S: int, E: int, T: int, fraction: float) -> torch.Tensor:
-    """[S, E, T] bool: which demonstrated steps are held out (a fixed function of seed, episode and step)."""
-    s = torch.arange(S)[:, None, None]
+def holdout_mask(seeds: list[int], E: int, T: int, fraction: float) -> torch.Tensor:
+    """[S, E, T] bool: which demonstrated steps are held out (a fixed function of training seed, episode, step)."""
+    s = torch.tensor(seeds, dtype=torch.long)[:, None, None]
     e = torch.arange(E)[None, :, None]
     t = torch.arange(T)[None, None, :]
     return hash_uniform(torch.tensor(0xB00C), s, e, t) < fraction
@@ -89,7 +89,7 @@ def holdout_mask(S: int, E: int, T: int, fraction: float) -> torch.Tensor:
 def model_data(team: Team, demos: Demos, holdout: float) -> tuple[ModelData, ModelData]:
     """Split the buffers into each model's (training, held-out) data."""
     S, E, T, N, O = demos.obs.shape
-    held = holdout_mask(S, E, T, holdout)[..., None].expand(S, E, T, N)
+    held = holdout_mask(team.seeds, E, T, holdout)[..., None].expand(S, E, T, N)
     train_keep, val_keep = demos.keep & ~held, demos.keep & held
     # A model with too few demonstrations to hold any out watches its training loss instead.
     per_model = (1, 2) if team.kind == DECENTRALIZED else (1, 2, 3)

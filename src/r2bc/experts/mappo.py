@@ -13,6 +13,7 @@ lr 3e-4, an MLP of 256x256 Tanh for actor and critic.
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -47,6 +48,9 @@ class MappoSettings:
     eval_every: int = 5
     """Iterations between two validation scores of the exported actor."""
     seed: int = 0
+    init_from_heuristic: bool = False
+    """Start MAPPO's actor from a behavior-cloned copy of VMAS's heuristic (then train on the true reward).
+    For transport, where the 50-kg package never moves under random actions and plain MAPPO stays at ~0."""
 
 
 class Validate(Callback):
@@ -95,6 +99,53 @@ def _task_config(task: Task):
     bm_task.config.update(task.scenario_kwargs())
     bm_task.config["max_steps"] = task.horizon
     return bm_task
+
+
+def _pretrain_on_heuristic(task: Task, hidden, steps: int = 3000, episodes: int = 120) -> Expert:
+    """Clone VMAS's heuristic into an ``Expert`` network: noisy heuristic rollouts, clean heuristic labels."""
+    from r2bc.collect import collect
+    from r2bc.experts.heuristic import heuristic_actor
+    from r2bc.tasks import episode_seed
+
+    heuristic = heuristic_actor(task)
+    if heuristic is None:
+        raise ValueError(f"task {task.name!r} has no VMAS heuristic to start from")
+    noise = torch.Generator().manual_seed(0)
+    seeds = torch.tensor([[episode_seed(99, 0, e) for e in range(episodes)]])
+    batch = collect(task, seeds, lambda o: heuristic(o) + 0.3 * torch.randn(o.shape[:-1] + (2,), generator=noise),
+                    labeller=heuristic)
+    x, y = batch.obs[batch.keep], batch.label[batch.keep].clamp(-0.97, 0.97)
+    expert = Expert(x.shape[-1], task.action_dim, list(hidden))
+    opt = torch.optim.Adam(expert.net.parameters(), lr=1e-3)
+    g = torch.Generator().manual_seed(1)
+    for _ in range(steps):
+        idx = torch.randint(len(x), (512,), generator=g)
+        loss = ((torch.tanh(expert.net(x[idx])[..., : task.action_dim]) - y[idx]) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    print(f"[{task.name}] heuristic cloned: MSE {loss.item():.4f} on {len(x)} steps", flush=True)
+    return expert
+
+
+def _load_actor(experiment, expert: Expert, init_std: float = 0.4) -> None:
+    """Copy ``expert``'s weights into BenchMARL's shared actor (the inverse of ``export_actor``), with the
+    Gaussian's scale outputs set to a constant ``init_std`` so that exploration starts near the clone."""
+    mlp = experiment.group_policies["agents"].module[0][0].mlp
+    params = mlp.params.flatten_keys(".")
+    layer_ids = sorted({int(k.split(".")[0]) for k in params.keys()})
+    linears = [m for m in expert.net if isinstance(m, nn.Linear)]
+    A = expert.action_dim
+    # BenchMARL's biased_softplus_1.0: scale = softplus(x + softplus^-1(1)); solve for x giving init_std.
+    inv = lambda v: math.log(math.expm1(v))
+    with torch.no_grad():
+        for linear, i in zip(linears, layer_ids):
+            w, b = params[f"{i}.weight"], params[f"{i}.bias"]
+            w.copy_(linear.weight.reshape(w.shape))
+            b.copy_(linear.bias.reshape(b.shape))
+        w, b = params[f"{layer_ids[-1]}.weight"], params[f"{layer_ids[-1]}.bias"]
+        w.view(-1, w.shape[-1])[A:] = 0.0
+        b.view(-1)[A:] = inv(init_std) - inv(1.0)
 
 
 def export_actor(experiment, task: Task, hidden) -> Expert:
@@ -165,6 +216,9 @@ def train_expert(
         config=config,
         callbacks=[validate],
     )
+    if settings.init_from_heuristic and not config.restore_file:
+        _load_actor(experiment, _pretrain_on_heuristic(task, settings.hidden))
+        experiment.collector.update_policy_weights_()
     experiment.run()
     return write_card(task, out, settings, validate.best)
 

@@ -1,0 +1,19 @@
+import pytest
+import torch
+
+from r2bc.experts import load_expert
+from r2bc.tasks import get_task, make_env, reset_episodes
+
+
+@pytest.fixture(scope="session")
+def nav():
+    return get_task("navigation")
+
+
+@pytest.fixture(scope="session")
+def nav_expert(nav):
+    return load_expert(nav)
+
+
+def obs_dim(task):
+    return reset_episodes(make_env(task, 1), [0])[0].shape[-1]

@@ -1,0 +1,46 @@
+import pytest
+import torch
+
+from r2bc.collect import collect, random_actor
+from r2bc.evaluate import eval_seeds, evaluate
+from r2bc.tasks import TASKS, get_task, make_env, reset_episodes
+
+
+def test_paper_agent_counts_and_horizon():
+    assert {n: t.n_agents for n, t in TASKS.items()} == {"navigation": 3, "balance": 3, "buzz_wire": 2, "transport": 3}
+    assert all(t.horizon == 100 for t in TASKS.values())
+
+
+def test_unknown_task_is_refused():
+    with pytest.raises(ValueError, match="unknown task 'navigaton'.*navigation"):
+        get_task("navigaton")
+
+
+@pytest.mark.parametrize("name", list(TASKS))
+def test_initial_state_depends_only_on_its_seed(name):
+    task = get_task(name)
+    alone = reset_episodes(make_env(task, 1), [1234])
+    batched = reset_episodes(make_env(task, 4), [7, 8, 1234, 9])
+    for a, b in zip(alone, batched):
+        torch.testing.assert_close(a[0], b[2])
+
+
+def test_evaluation_episodes_do_not_depend_on_what_ran_before(nav):
+    first = evaluate(nav, lambda o: torch.zeros(*o.shape[:-1], 2))
+    # disturb every random state VMAS and torch hold, then build envs of other sizes
+    torch.manual_seed(999)
+    make_env(nav, 7).reset(seed=5)
+    collect(nav, torch.tensor([[3, 4, 5]]), random_actor(nav, torch.Generator().manual_seed(0)))
+    again = evaluate(nav, lambda o: torch.zeros(*o.shape[:-1], 2), groups=2)
+    torch.testing.assert_close(first.obs[0, :, 0], again.obs[1, :, 0])
+    assert len(eval_seeds()) == 50 and len(set(eval_seeds().tolist())) == 50
+
+
+def test_return_stops_at_first_done():
+    # balance's random policy keeps collecting the -10 fall penalty after done unless the return is masked
+    task = get_task("balance")
+    ep = collect(task, torch.arange(20).view(1, 20), random_actor(task, torch.Generator().manual_seed(0)))
+    assert (ep.reward[~ep.alive] == 0).all()
+    assert ep.returns.mean() > -40  # unmasked it is about -200
+    fell = ~ep.alive[..., -1]
+    assert fell.any()
