@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -91,7 +92,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def set_threads() -> None:
+    """One torch thread unless R2BC_THREADS says otherwise.
+
+    r2bc's tensors are small: a second thread buys little, and when the other core is busy (an expert training
+    beside an experiment, CI) OpenMP's waiting turns 10-microsecond ops into milliseconds — measured 8x slower
+    collection with 2 threads on a loaded 2-core machine (benchmarks/speed.py --quick: 617 vs 10,902 env-steps/s).
+    """
+    import torch
+
+    torch.set_num_threads(int(os.environ.get("R2BC_THREADS", "1")))
+
+
 def main(argv: list[str] | None = None) -> int:
+    set_threads()
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:  # the default job: small, meaningful, needs nothing else

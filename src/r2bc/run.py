@@ -32,6 +32,7 @@ from r2bc.stats import summarize
 from r2bc.tasks import get_task, make_env, reset_episodes
 
 RUN_SCHEMA = "r2bc-run/1"
+_REFERENCES: dict = {}
 RESULT_COLUMNS = ["task", "method", "seed", "demos", "labelled_steps", "return", "normalized_score", "success"]
 
 
@@ -147,7 +148,10 @@ def run_experiment(config: RunConfig, folder: Path, progress: bool = True) -> pd
     if ref_file.exists():
         ref = Reference(**json.loads(ref_file.read_text()))
     else:
-        ref = reference(task, expert)
+        key = (task.name, str(config.expert or expert_path(task)))
+        if key not in _REFERENCES:  # the same 50 episodes give the same numbers: measure once per process
+            _REFERENCES[key] = reference(task, expert)
+        ref = _REFERENCES[key]
         _save_json(ref_file, asdict(ref))
 
     seeds = list(range(config.seeds))

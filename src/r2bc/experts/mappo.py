@@ -166,18 +166,9 @@ def export_actor(experiment, task: Task, hidden) -> Expert:
     return expert
 
 
-def train_expert(
-    task: Task,
-    settings: MappoSettings,
-    out: Optional[Path] = None,
-    work_dir: Optional[Path] = None,
-    resume: bool = False,
-) -> dict:
-    """Train MAPPO on ``task`` and write the best exported actor to ``out``; returns its card."""
-    out = Path(out) if out is not None else expert_path(task)
-    work_dir = Path(work_dir) if work_dir is not None else Path("expert_runs") / task.name
-    work_dir.mkdir(parents=True, exist_ok=True)
-
+def build_experiment(task: Task, settings: MappoSettings, work_dir: Path, callbacks: list,
+                     restore_file: Optional[str] = None):
+    """A BenchMARL MAPPO experiment on ``task`` with r2bc's settings (see the module docstring)."""
     config = ExperimentConfig.get_from_yaml()
     config.sampling_device = config.train_device = config.buffer_device = "cpu"
     config.lr = settings.lr
@@ -195,32 +186,46 @@ def train_expert(
     config.checkpoint_interval = settings.frames_per_iter * settings.eval_every
     config.keep_checkpoints_num = 1
     config.checkpoint_at_end = True
-    if resume:
-        checkpoints = sorted(work_dir.glob("*/checkpoints/checkpoint_*.pt"), key=lambda p: int(p.stem.split("_")[-1]))
-        if checkpoints:
-            config.restore_file = str(checkpoints[-1])
-            print(f"resuming from {checkpoints[-1]}")
+    config.restore_file = restore_file
 
     algorithm = MappoConfig.get_from_yaml()
     algorithm.entropy_coef = settings.entropy_coef
     algorithm.lmbda = settings.lmbda
     model = MlpConfig(num_cells=list(settings.hidden), activation_class=nn.Tanh, layer_class=nn.Linear)
+    return Experiment(task=_task_config(task), algorithm_config=algorithm, model_config=model,
+                      critic_model_config=model, seed=settings.seed, config=config, callbacks=callbacks)
 
+
+def train_expert(
+    task: Task,
+    settings: MappoSettings,
+    out: Optional[Path] = None,
+    work_dir: Optional[Path] = None,
+    resume: bool = False,
+) -> dict:
+    """Train MAPPO on ``task`` and write the best exported actor to ``out``; returns its card."""
+    out = Path(out) if out is not None else expert_path(task)
+    work_dir = Path(work_dir) if work_dir is not None else Path("expert_runs") / task.name
+    work_dir.mkdir(parents=True, exist_ok=True)
+    restore_file = None
+    if resume:
+        checkpoints = sorted(work_dir.glob("*/checkpoints/checkpoint_*.pt"), key=lambda p: int(p.stem.split("_")[-1]))
+        if checkpoints:
+            restore_file = str(checkpoints[-1])
+            print(f"resuming from {restore_file}")
     validate = Validate(task.name, settings, out, work_dir, resume)
-    experiment = Experiment(
-        task=_task_config(task),
-        algorithm_config=algorithm,
-        model_config=model,
-        critic_model_config=model,
-        seed=settings.seed,
-        config=config,
-        callbacks=[validate],
-    )
-    if settings.init_from_heuristic and not config.restore_file:
+    experiment = build_experiment(task, settings, work_dir, [validate], restore_file)
+    if settings.init_from_heuristic and restore_file is None:
         _load_actor(experiment, _pretrain_on_heuristic(task, settings.hidden))
         experiment.collector.update_policy_weights_()
     experiment.run()
     return write_card(task, out, settings, validate.best)
+
+
+def card_from_work_dir(task: Task, settings: MappoSettings, work_dir: Path, out: Optional[Path] = None) -> dict:
+    """Write the card of a training that was stopped early, from the best.json its callback keeps."""
+    best = json.loads((Path(work_dir) / "best.json").read_text())
+    return write_card(task, Path(out) if out else expert_path(task), settings, best)
 
 
 def write_card(task: Task, out: Path, settings: MappoSettings, best: dict) -> dict:

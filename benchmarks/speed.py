@@ -1,0 +1,108 @@
+"""Speed of r2bc against raw VMAS and against a literal Algorithm 1 (issue 2, item 9). Not run by CI.
+
+    python benchmarks/speed.py            # the measurement in the README (takes several minutes)
+    python benchmarks/speed.py --quick    # a smoke run with small settings
+
+(a) collection throughput: r2bc.collect running an R2BC round batch (expert for the demonstrated agent,
+    learned policies for the others, labels and masks recorded) against raw VMAS stepping with uniform random
+    actions, both at the same batch size, in env-steps per second; the collection includes r2bc's seeded
+    per-episode resets, the raw loop one plain batched reset.
+(b) one R2BC experiment (navigation, 3 agents, 96 demonstrations, 3 training seeds, evaluated on the 50
+    evaluation episodes at every 24 demonstrations): the batched schedule of r2bc.methods against
+    r2bc.literal (one seed at a time, one episode at a time) with the same settings.
+Prints ``collection_vs_raw: X`` and ``speedup_vs_literal: Y`` on lines of their own at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from r2bc.cli import set_threads
+from r2bc.collect import collect, mix
+from r2bc.evaluate import evaluate, reference
+from r2bc.experts import load_expert
+from r2bc.literal import literal_r2bc
+from r2bc.methods import Context, get_method, start
+from r2bc.policies import DECENTRALIZED, Team
+from r2bc.tasks import get_task, make_env
+
+
+def raw_steps_per_second(task, batch: int, steps: int) -> float:
+    env = make_env(task, batch)
+    env.reset()
+    g = torch.Generator().manual_seed(0)
+    start_time = time.perf_counter()
+    env.reset()
+    for _ in range(steps):
+        env.step([torch.rand(batch, 2, generator=g) * 2 - 1 for _ in range(task.n_agents)])
+    return batch * steps / (time.perf_counter() - start_time)
+
+
+def collect_steps_per_second(task, expert, groups: int, per_group: int, obs_dim: int) -> float:
+    team = Team(DECENTRALIZED, list(range(groups)), task.n_agents, obs_dim, task.action_dim)
+    N = task.n_agents
+    demonstrated = (torch.arange(per_group)[:, None] % N == torch.arange(N)[None, :]).expand(groups, per_group, N)
+    seeds = torch.arange(groups * per_group).view(groups, per_group)
+    env = make_env(task, groups * per_group)
+    start_time = time.perf_counter()
+    # every episode runs the full horizon: time only steps that both loops take (no early stop of the batch)
+    episodes = collect(task, seeds, mix(demonstrated, expert, team.act), labeller=expert, keep=demonstrated, env=env)
+    seconds = time.perf_counter() - start_time
+    return groups * per_group * task.horizon / seconds, episodes
+
+
+def batched_r2bc(task, expert, obs_dim, seeds, budget, eval_every):
+    ctx = Context(task, expert, list(range(seeds)), obs_dim, budget=budget)
+    method = get_method("r2bc")
+    team, state = ctx.new_team(method.team_kind), start(ctx)
+    returns = {}
+    for target in range(eval_every, budget + 1, eval_every):
+        while state["demos"] < target:
+            state = method.advance(ctx, state, team, target)
+        returns[target] = evaluate(task, team.act, groups=seeds).returns.mean(1)
+    return returns
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    set_threads()
+    task = get_task("navigation")
+    expert = load_expert(task)
+    obs_dim = 18
+    budget, seeds, eval_every = (12, 2, 6) if args.quick else (96, 3, 24)
+
+    # (a) one R2BC update's batch for 3 seeds with k = 6 rounds: 3 x 18 = 54 episodes
+    groups, per_group = 3, 6 * task.n_agents
+    batch = groups * per_group
+    raw = raw_steps_per_second(task, batch, task.horizon)
+    coll, _ = collect_steps_per_second(task, expert, groups, per_group, obs_dim)
+    raw2 = raw_steps_per_second(task, batch, task.horizon)
+    raw = (raw + raw2) / 2  # measured before and after, on a noisy machine
+    print(f"(a) batch {batch}: raw VMAS {raw:,.0f} env-steps/s, r2bc.collect {coll:,.0f} env-steps/s")
+
+    # (b) the experiment, batched then literal
+    t0 = time.perf_counter()
+    batched = batched_r2bc(task, expert, obs_dim, seeds, budget, eval_every)
+    batched_s = time.perf_counter() - t0
+    print(f"(b) batched R2BC: {batched_s:.1f} s")
+    t0 = time.perf_counter()
+    literal = [literal_r2bc(task, expert, s, obs_dim, budget, eval_points=range(eval_every, budget + 1, eval_every))
+               for s in range(seeds)]
+    literal_s = time.perf_counter() - t0
+    print(f"(b) literal R2BC: {literal_s:.1f} s")
+    ref = reference(task, expert)
+    for d in batched:
+        lit = torch.tensor([sum(r["returns"][d]) / len(r["returns"][d]) for r in literal])
+        print(f"    demos {d}: normalized score batched {ref.normalize(batched[d]).mean():.3f}, "
+              f"literal {ref.normalize(lit).mean():.3f}")
+    print(f"collection_vs_raw: {coll / raw:.2f}")
+    print(f"speedup_vs_literal: {literal_s / batched_s:.1f}")
+
+
+if __name__ == "__main__":
+    main()

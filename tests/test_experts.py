@@ -1,0 +1,54 @@
+import pytest
+import torch
+
+from r2bc.evaluate import evaluate, random_return
+from r2bc.experts import Expert, expert_card, load_expert
+from r2bc.run import RunConfig, run_experiment
+from r2bc.tasks import TASKS, get_task
+
+from conftest import obs_dim
+
+
+@pytest.mark.parametrize("name", list(TASKS))
+def test_shipped_expert_beats_random_by_a_clear_margin(name):
+    task = get_task(name)
+    expert = load_expert(task, obs_dim=obs_dim(task))
+    expert_ret = evaluate(task, expert).returns.mean().item()
+    rand_ret, _ = random_return(task)
+    card = expert_card(task)
+    assert expert_ret == pytest.approx(card["eval_return"], abs=1e-3)  # the card tells the truth
+    margin = 0.5 * max(abs(rand_ret), 1.0) if name != "transport" else 3.0
+    assert expert_ret > rand_ret + margin, (expert_ret, rand_ret)
+
+
+def test_expert_of_the_wrong_size_is_refused(tmp_path, nav):
+    path = tmp_path / "other.pt"
+    Expert(16, 2, [8]).save(path, get_task("balance"))
+    with pytest.raises(ValueError, match="observations of size 16, but task 'navigation' has 18"):
+        load_expert(nav, path, obs_dim=18)
+    with pytest.raises(ValueError, match="observations of size 16"):
+        run_experiment(RunConfig(budget=3, seeds=1, expert=str(path)), tmp_path / "run", progress=False)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable r2bc expert"):
+        load_expert(nav, tmp_path / "junk.pt")
+
+
+def test_exported_actor_acts_like_benchmarl_policy(nav, tmp_path):
+    """The plain-torch expert gives BenchMARL's deterministic MAPPO action exactly."""
+    pytest.importorskip("benchmarl")
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from r2bc.experts.mappo import MappoSettings, build_experiment, export_actor
+
+    settings = MappoSettings(frames=6000, hidden=(32, 32))
+    experiment = build_experiment(nav, settings, tmp_path, callbacks=[])
+    policy = experiment.group_policies["agents"]
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.mul_(3.0)  # push the Gaussian's mean into tanh's curved part
+    obs = torch.randn(7, 3, 18)
+    td = TensorDict({"agents": TensorDict({"observation": obs}, batch_size=[7, 3])}, batch_size=[7])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        expected = policy(td)["agents", "action"]
+    torch.testing.assert_close(export_actor(experiment, nav, settings.hidden)(obs), expected)
