@@ -1,6 +1,8 @@
+import pytest
 import torch
 
 from r2bc.buffer import Demos
+from r2bc.collect import collect
 from r2bc.evaluate import evaluate, reference
 from r2bc.literal import literal_r2bc
 from r2bc.methods import Context, get_method, start
@@ -73,3 +75,64 @@ def test_r2bc_learns_navigation(nav, nav_expert):
     ref = reference(nav, nav_expert)
     scores = ref.normalize(evaluate(nav, team.act, groups=2).returns.mean(1))
     assert scores.mean() > 0.6, scores
+
+
+def test_dart_executes_noisy_actions_and_stores_clean_labels(nav, nav_expert):
+    ctx = Context(nav, nav_expert, [0], 18, budget=9, **FAST)
+    method = get_method("dart")
+    team, state = ctx.new_team(method.team_kind), start(ctx)
+    state = method.advance(ctx, state, team, 9)
+    assert state["dart_sigma2"].min() > 0  # re-estimated from the learner's error
+    # the round that the noise drives: labels must be the expert's clean action in each visited state
+    state = method.advance(ctx, state, team, 9)
+    demos = Demos.from_state_dict(state["buffer"])
+    new = Demos(demos.obs[:, 3:], demos.label[:, 3:], demos.keep[:, 3:])
+    kept = new.keep
+    torch.testing.assert_close(new.label[kept], nav_expert(new.obs)[kept], rtol=0, atol=1e-5)
+    # the executed actions were not the labels: the next observation's velocity shows the noise
+    rerun = collect(nav, ctx.train_seeds(range(3, 6)), nav_expert)
+    assert not torch.allclose(rerun.obs[:, :, 5], new.obs[:, :, 5])
+
+
+def test_dagger_relabels_every_visited_state(nav, nav_expert):
+    ctx = Context(nav, nav_expert, [0], 18, budget=9, **FAST)
+    method = get_method("dagger")
+    team, state = ctx.new_team(method.team_kind), start(ctx)
+    for _ in range(3):
+        state = method.advance(ctx, state, team, 9)
+    demos = Demos.from_state_dict(state["buffer"])
+    assert state["fits"] == 3 and demos.n_episodes == 9
+    alive = demos.keep.any(-1)
+    assert torch.equal(demos.keep, alive[..., None].expand_as(demos.keep))  # every agent, every visited step
+    torch.testing.assert_close(demos.label[demos.keep], nav_expert(demos.obs)[demos.keep], rtol=0, atol=1e-5)
+
+
+def test_offline_noop_fits_once_and_others_stand_still(nav, nav_expert):
+    ctx = Context(nav, nav_expert, [0], 18, budget=9, **FAST)
+    method = get_method("offline_noop")
+    team, state = ctx.new_team(method.team_kind), start(ctx)
+    state = method.advance(ctx, state, team, 9)
+    assert state["fits"] == 1 and state["demos"] == 9  # all three rounds, one fit
+    demos = Demos.from_state_dict(state["buffer"])
+    # a no-op agent never moves: its velocity (obs 2:4) stays zero unless pushed by a collision
+    not_demo = ~demos.keep.any(2, keepdim=True).expand_as(demos.keep) & demos.keep.any(-1, keepdim=True)
+    assert demos.obs[..., 2:4][not_demo].abs().median() < 1e-6
+
+
+def test_centralized_r2bc_uses_one_joint_network_and_masks_labels(nav, nav_expert):
+    ctx = Context(nav, nav_expert, [0], 18, budget=6, **FAST)
+    team, state = _run(ctx, "central_r2bc", 6)
+    assert team.kind == "joint" and team.net.n_models == 1
+    demos = Demos.from_state_dict(state["buffer"])
+    assert (demos.keep.sum(-1) <= 1).all()  # one labelled agent per step
+
+
+@pytest.mark.parametrize("name,budget", [("dagger", 24), ("dart", 24), ("offline_random", 24), ("central_r2bc", 48)])
+def test_other_methods_learn_navigation(nav, nav_expert, name, budget):
+    """Centralized R2BC gets 48: its joint network sees only one agent's labels per step and learns slower
+    (paper section VI; 0.25 at 24 demonstrations on seed 0, where standing still scores about 0.2)."""
+    ctx = Context(nav, nav_expert, [0], 18, budget=budget)
+    team, _ = _run(ctx, name, budget)
+    ref = reference(nav, nav_expert)
+    score = ref.normalize(evaluate(nav, team.act).returns.mean()).item()
+    assert score > 0.5, score

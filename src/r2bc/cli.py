@@ -59,7 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="run methods on a task and write a run folder")
     train.add_argument("--task", default="navigation", help="navigation, balance, buzz_wire or transport")
     train.add_argument("--method", nargs="+", default=["r2bc", "jbc", "dec_jbc"],
-                       help="one or more of: r2bc, jbc, dec_jbc")
+                       help="one or more of: r2bc, jbc, dec_jbc, dagger, dart, offline_noop, offline_random, "
+                            "central_r2bc")
     train.add_argument("--budget", type=int, default=96, help="demonstration episodes per training seed")
     train.add_argument("--seeds", type=int, default=3, help="training seeds, run as one batch")
     train.add_argument("--eval-every", type=int, default=24, help="demonstrations between two evaluations")

@@ -20,7 +20,7 @@ from typing import Callable
 import torch
 
 from r2bc.buffer import Demos
-from r2bc.collect import Actor, collect, mix
+from r2bc.collect import Actor, collect, mix, random_actor, zero_actor
 from r2bc.evaluate import TRAIN_NAMESPACE
 from r2bc.fit import FitSettings, fit
 from r2bc.policies import DECENTRALIZED, JOINT, Team
@@ -114,6 +114,81 @@ def _advance_joint_bc(ctx: Context, state: dict, team: Team, target: int) -> dic
     return _refit(ctx, state, team, buffer)
 
 
+def _round_episodes(ctx: Context, state: dict, target: int) -> tuple[range, int]:
+    """The episodes of the rounds from ``state['round']`` up to ``target`` demonstrations, and the new round."""
+    N = ctx.task.n_agents
+    rounds = max(1, (target - state["demos"]) // N)
+    return range(state["round"] * N, (state["round"] + rounds) * N), state["round"] + rounds
+
+
+def _round_robin(ctx: Context, M: int) -> torch.Tensor:
+    """[S, M, N]: episode m of a batch of whole rounds demonstrates agent m mod N."""
+    N = ctx.task.n_agents
+    return (torch.arange(M)[:, None] % N == torch.arange(N)[None, :]).expand(len(ctx.seeds), M, N)
+
+
+def _noise(state: dict, salt: int) -> torch.Generator:
+    """The random stream of one step of a method: fixed by the round, so a resumed run draws the same."""
+    return torch.Generator().manual_seed(salt * 1_000_003 + state["round"])
+
+
+def _offline(others: str):
+    def advance(ctx: Context, state: dict, team: Team, target: int) -> dict:
+        """Offline R2BC: round-robin demonstrations while the other agents stand still (no-op) or act uniformly
+        at random; no policy is updated while collecting, so every round up to ``target`` is one batch and the
+        policies are fit once on all of it (warm-started from the previous evaluation point's fit)."""
+        episodes, c = _round_episodes(ctx, state, target)
+        demonstrated = _round_robin(ctx, len(episodes))
+        gen = _noise(state, 11)
+        other = zero_actor(ctx.task) if others == "noop" else random_actor(ctx.task, gen)
+        batch = collect(ctx.task, ctx.train_seeds(episodes), mix(demonstrated, ctx.expert, other),
+                        labeller=ctx.expert, keep=demonstrated)
+        buffer = Demos.from_state_dict(state["buffer"]).add(batch)
+        return _refit(ctx, {**state, "round": c, "demos": c * ctx.task.n_agents}, team, buffer)
+
+    return advance
+
+
+def _advance_dagger(ctx: Context, state: dict, team: Team, target: int) -> dict:
+    """DAgger with the joint oracle (Ross et al., 2011). A round is N joint episodes (the episodes of an R2BC
+    round). In round r each step is driven by the expert with probability beta_r = DAGGER_BETA**r and by the
+    learned joint policy otherwise; the expert relabels every visited state for every agent; the data are
+    aggregated across rounds and the policy refit after every round."""
+    N = ctx.task.n_agents
+    episodes, c = _round_episodes(ctx, state, min(target, state["demos"] + N))
+    beta = DAGGER_BETA ** state["round"]
+    gen = _noise(state, 13)
+
+    def actor(obs):
+        expert_drives = torch.rand(obs.shape[:2], generator=gen) < beta  # [S, M]: the whole team at once
+        return torch.where(expert_drives[..., None, None], ctx.expert(obs), team.act(obs))
+
+    batch = collect(ctx.task, ctx.train_seeds(episodes), actor, labeller=ctx.expert)
+    buffer = Demos.from_state_dict(state["buffer"]).add(batch)
+    return _refit(ctx, {**state, "round": c, "demos": c * N}, team, buffer)
+
+
+def _advance_dart(ctx: Context, state: dict, team: Team, target: int) -> dict:
+    """DART with the joint oracle (Laskey et al., 2017). A round is N joint episodes. The expert drives every
+    agent with Gaussian noise N(0, diag(sigma2)) added to its actions; the stored labels are its clean
+    actions. After each refit, sigma2 is re-estimated as the refitted learner's squared error against the
+    expert on the states of the round just collected (per action dimension); round 0 is noise-free."""
+    N = ctx.task.n_agents
+    episodes, c = _round_episodes(ctx, state, min(target, state["demos"] + N))
+    sigma = state.get("dart_sigma2", torch.zeros(ctx.task.action_dim)).sqrt()
+    gen = _noise(state, 17)
+    actor = lambda obs: ctx.expert(obs) + sigma * torch.randn(*obs.shape[:-1], ctx.task.action_dim, generator=gen)
+    batch = collect(ctx.task, ctx.train_seeds(episodes), actor, labeller=ctx.expert)
+    buffer = Demos.from_state_dict(state["buffer"]).add(batch)
+    state = _refit(ctx, {**state, "round": c, "demos": c * N}, team, buffer)
+    visited = batch.keep  # [S, M, T, N]
+    error = (team.act(batch.obs.flatten(1, 2)).view_as(batch.label) - batch.label)[visited]
+    return {**state, "dart_sigma2": (error**2).mean(0)}
+
+
+DAGGER_BETA = 0.5
+"""DAgger's mixing decays as beta_r = 0.5 ** r: round 0 is pure expert, as in Ross et al.'s experiments."""
+
 METHODS: dict[str, Method] = {
     m.name: m
     for m in [
@@ -123,6 +198,16 @@ METHODS: dict[str, Method] = {
                "Joint BC: one centralized network on joint expert demonstrations"),
         Method("dec_jbc", DECENTRALIZED, _advance_joint_bc,
                "Decentralized JBC: the same joint demonstrations, one network per agent"),
+        Method("dagger", JOINT, _advance_dagger,
+               "DAgger, joint oracle: beta-mixed learner drives, expert relabels every visited state"),
+        Method("dart", JOINT, _advance_dart,
+               "DART, joint oracle: expert drives with noise fit to the learner's error, clean labels"),
+        Method("offline_noop", DECENTRALIZED, _offline("noop"),
+               "Offline R2BC: round-robin demonstrations, the other agents stand still, one fit"),
+        Method("offline_random", DECENTRALIZED, _offline("random"),
+               "Offline R2BC: round-robin demonstrations, the other agents act at random, one fit"),
+        Method("central_r2bc", JOINT, _advance_r2bc,
+               "Centralized R2BC: one joint network acts for the others, loss masked to the demonstrated agent"),
     ]
 }
 
