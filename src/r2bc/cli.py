@@ -52,6 +52,21 @@ def _train(args) -> None:
     run_experiment(config, out, progress=not args.quiet)
 
 
+def _sweep(args) -> None:
+    from r2bc.report import write_report
+    from r2bc.sweep import run_sweep
+
+    out = Path(args.out or f"results/{args.profile}")
+    run_sweep(args.profile, out, tasks=args.task, progress=not args.quiet)
+    print(f"report: {write_report(out, command=' '.join(['r2bc', 'sweep', '--profile', args.profile]))}")
+
+
+def _report(args) -> None:
+    from r2bc.report import write_report
+
+    print(f"report: {write_report(Path(args.results))}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="r2bc", description="Round-Robin Behavior Cloning on VMAS tasks.")
     sub = parser.add_subparsers(dest="command")
@@ -69,6 +84,16 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", default=None, help="run folder (default runs/<task>-<methods>-b<budget>-s<seeds>)")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
     train.set_defaults(func=_train)
+
+    sweep = sub.add_parser("sweep", help="tasks x methods x seeds x budgets (the paper's study), then the report")
+    sweep.add_argument("--profile", default="quick", help="quick (a few minutes) or full (the paper's protocol)")
+    sweep.add_argument("--task", nargs="+", default=None, help="only these tasks")
+    sweep.add_argument("--out", default=None, help="folder (default results/<profile>)")
+    sweep.add_argument("--quiet", action="store_true")
+    sweep.set_defaults(func=_sweep)
+    report = sub.add_parser("report", help="figures and the reproduction report of a sweep folder")
+    report.add_argument("--results", required=True, help="a sweep folder with results.csv")
+    report.set_defaults(func=_report)
 
     expert = sub.add_parser("expert", help="synthetic experts (MAPPO)")
     expert_sub = expert.add_subparsers(dest="expert_command", required=True)

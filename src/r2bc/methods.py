@@ -25,6 +25,7 @@ from r2bc.evaluate import TRAIN_NAMESPACE
 from r2bc.fit import FitSettings, fit
 from r2bc.policies import DECENTRALIZED, JOINT, Team
 from r2bc.tasks import Task, episode_seed
+from r2bc.timing import timed
 
 
 @dataclass
@@ -66,7 +67,8 @@ def _start(ctx: Context) -> dict:
 
 
 def _refit(ctx: Context, state: dict, team: Team, buffer: Demos) -> dict:
-    fit(team, buffer, ctx.fit_settings, fit_index=state["fits"])
+    with timed("fitting"):
+        fit(team, buffer, ctx.fit_settings, fit_index=state["fits"])
     return {**state, "fits": state["fits"] + 1, "buffer": buffer.state_dict()}
 
 

@@ -24,16 +24,19 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
+from r2bc.buffer import Demos
 from r2bc.evaluate import Reference, evaluate, reference
 from r2bc.experts import expert_path, load_expert
 from r2bc.fit import FitSettings
 from r2bc.methods import Context, get_method, start
 from r2bc.stats import summarize
 from r2bc.tasks import get_task, make_env, reset_episodes
+from r2bc.timing import timed
 
 RUN_SCHEMA = "r2bc-run/1"
 _REFERENCES: dict = {}
-RESULT_COLUMNS = ["task", "method", "seed", "demos", "labelled_steps", "return", "normalized_score", "success"]
+RESULT_COLUMNS = ["task", "method", "seed", "demos", "labelled_steps", "return", "normalized_score", "success",
+                  "train_loss", "test_loss", "loss_gap"]
 
 
 @dataclass(frozen=True)
@@ -185,9 +188,11 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
     while state["demos"] < config.budget:
         target = next(p for p in points if p > state["demos"])
         before = state["demos"]
-        state = method.advance(ctx, state, team, target)
+        with timed("collection and fitting"):
+            state = method.advance(ctx, state, team, target)
         if state["demos"] in points:
-            new_rows = _evaluate_rows(ctx, name, team, state, ref)
+            with timed("evaluation"):
+                new_rows = _evaluate_rows(ctx, name, team, state, ref)
             state["rows"] = state["rows"] + new_rows
             bar.set_postfix(score=f"{sum(r['normalized_score'] for r in new_rows) / len(new_rows):.2f}")
         state["team"] = team.state_dict()
@@ -200,23 +205,36 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
 
 
 def _evaluate_rows(ctx: Context, name: str, team, state: dict, ref: Reference) -> list[dict]:
-    episodes = evaluate(ctx.task, team.act, groups=len(ctx.seeds))
-    from r2bc.buffer import Demos
+    """Score the policies on the 50 evaluation episodes, with the paper's loss gap (Fig. 3).
 
-    labelled = Demos.from_state_dict(state["buffer"]).labelled_steps()
+    train_loss: the policies' MSE on their own demonstrations (kept labels); test_loss: their MSE against the
+    expert's labels on the states they visit in the evaluation episodes; loss_gap = test_loss - train_loss
+    (lower is better: how much worse the policies imitate where they go than where they were taught).
+    """
+    episodes = evaluate(ctx.task, team.act, groups=len(ctx.seeds), labeller=ctx.expert)
+    demos = Demos.from_state_dict(state["buffer"])
+    labelled = demos.labelled_steps()
+    train_loss = _mse(team.act(demos.obs.flatten(1, 2)), demos.label.flatten(1, 2), demos.keep.flatten(1, 2))
+    test_loss = _mse(episodes.action.flatten(1, 2), episodes.label.flatten(1, 2), episodes.keep.flatten(1, 2))
     rows = []
     for i, seed in enumerate(ctx.seeds):
         ret = episodes.returns[i].mean().item()
         rows.append({"task": ctx.task.name, "method": name, "seed": seed, "demos": state["demos"],
                      "labelled_steps": int(labelled[i]), "return": ret,
                      "normalized_score": float(ref.normalize(ret)),
-                     "success": episodes.success[i].float().mean().item()})
+                     "success": episodes.success[i].float().mean().item(),
+                     "train_loss": train_loss[i].item(), "test_loss": test_loss[i].item(),
+                     "loss_gap": (test_loss[i] - train_loss[i]).item()})
     return rows
 
 
-def _agent_buffers(ctx: Context, state: dict) -> dict:
-    from r2bc.buffer import Demos
+def _mse(pred: torch.Tensor, label: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """Per-seed mean squared error over kept agent-steps: [S, K, N, A], keep [S, K, N] -> [S]."""
+    err = ((pred - label) ** 2).mean(-1) * keep
+    return err.sum((1, 2)) / keep.sum((1, 2)).clamp(min=1)
 
+
+def _agent_buffers(ctx: Context, state: dict) -> dict:
     demos = Demos.from_state_dict(state["buffer"])
     out = {}
     for i, seed in enumerate(ctx.seeds):

@@ -33,3 +33,59 @@ def summarize(results: pd.DataFrame, value: str = "normalized_score", confidence
         rows.append({"task": task, "method": method, "demos": demos, "labelled_steps": group["labelled_steps"].mean(),
                      "mean": mean, "ci": half, "n_seeds": len(group)})
     return pd.DataFrame(rows)
+
+
+def iqm(values) -> float:
+    """Interquartile mean: the mean of the middle 50% (Agarwal et al., 2021), with fractional end weights."""
+    x = np.sort(np.asarray(values, dtype=float))
+    n = len(x)
+    if n == 0:
+        raise ValueError("iqm of no values")
+    lo, hi = 0.25 * n, 0.75 * n
+    weights = np.clip(np.minimum(np.arange(1, n + 1), hi) - np.maximum(np.arange(n), lo), 0, None)
+    return float((weights * x).sum() / weights.sum())
+
+
+def bootstrap_ci(values_by_task: dict, statistic=iqm, reps: int = 2000, confidence: float = 0.95,
+                 seed: int = 0) -> tuple[float, float, float]:
+    """Stratified bootstrap (resample seeds within each task) of ``statistic`` over all tasks' scores.
+
+    values_by_task: {task: 1-D scores over training seeds}. Returns (point, low, high)."""
+    rng = np.random.default_rng(seed)
+    arrays = [np.asarray(v, dtype=float) for v in values_by_task.values()]
+    point = statistic(np.concatenate(arrays))
+    stats = np.empty(reps)
+    for r in range(reps):
+        stats[r] = statistic(np.concatenate([a[rng.integers(0, len(a), len(a))] for a in arrays]))
+    alpha = (1 - confidence) / 2
+    return point, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha))
+
+
+def probability_of_improvement(x, y) -> float:
+    """P(X > Y) for one score of X and one of Y drawn at random (ties count half): the Mann-Whitney U / nm."""
+    x, y = np.asarray(x, dtype=float)[:, None], np.asarray(y, dtype=float)[None, :]
+    return float(((x > y) + 0.5 * (x == y)).mean())
+
+
+def welch_greater(x, y) -> tuple[float, float]:
+    """One-tailed Welch t-test of mean(x) > mean(y): (t, p). NaN where either side has under 2 values."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if len(x) < 2 or len(y) < 2:
+        return math.nan, math.nan
+    res = _st.ttest_ind(x, y, equal_var=False, alternative="greater")
+    return float(res.statistic), float(res.pvalue)
+
+
+def compare_to_baselines(results: pd.DataFrame, method: str = "r2bc", value: str = "normalized_score") -> pd.DataFrame:
+    """Per task and budget: ``method`` against every other method, Welch one-tailed p and P(improvement)."""
+    rows = []
+    for (task, demos), group in results.groupby(["task", "demos"]):
+        ours = group[group.method == method][value]
+        if ours.empty:
+            continue
+        for other, theirs in group[group.method != method].groupby("method")[value]:
+            t, p = welch_greater(ours, theirs)
+            rows.append({"task": task, "demos": demos, "baseline": other, "mean": ours.mean(),
+                         "baseline_mean": theirs.mean(), "t": t, "p_greater": p,
+                         "p_improvement": probability_of_improvement(ours, theirs)})
+    return pd.DataFrame(rows)

@@ -1,0 +1,106 @@
+"""Figures like the paper's, as PNG, from a results table (pure functions: table in, file out).
+
+    scores_figure    normalized score vs demonstrations per task, shaded 99% CI (Fig. 2 bottom)
+    loss_gap_figure  loss gap vs demonstrations per task (Fig. 3)
+    ablation_figure  bars at each task's final budget with 99% CI error bars (Fig. 5)
+Every method has one colour and label in every figure; methods with privileged joint demonstrations are
+dashed, as in the paper.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display needed
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from r2bc.stats import summarize  # noqa: E402
+
+STYLE = {
+    "r2bc": ("R2BC (ours)", "#1f77b4", "-"),
+    "jbc": ("JBC (oracle)", "#d62728", "--"),
+    "dec_jbc": ("Decentralized JBC (oracle)", "#ff7f0e", "--"),
+    "dagger": ("DAgger (oracle)", "#2ca02c", "--"),
+    "dart": ("DART (oracle)", "#9467bd", "--"),
+    "offline_noop": ("Offline R2BC, no-op others", "#8c564b", ":"),
+    "offline_random": ("Offline R2BC, random others", "#e377c2", ":"),
+    "central_r2bc": ("Centralized R2BC", "#17becf", "-."),
+}
+
+
+def _style(method: str):
+    return STYLE.get(method, (method, "#7f7f7f", "-"))
+
+
+def _curves(results: pd.DataFrame, value: str, ylabel: str, title: str, out: Path, methods=None) -> Path:
+    tasks = list(dict.fromkeys(results["task"]))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.6), squeeze=False)
+    summary = summarize(results, value)
+    for ax, task in zip(axes[0], tasks):
+        for method in methods or dict.fromkeys(results["method"]):
+            s = summary[(summary.task == task) & (summary.method == method)].sort_values("demos")
+            if s.empty:
+                continue
+            label, color, ls = _style(method)
+            ax.plot(s["demos"], s["mean"], ls, color=color, label=label, marker="o", ms=3)
+            ci = s["ci"].fillna(0)
+            ax.fill_between(s["demos"], s["mean"] - ci, s["mean"] + ci, color=color, alpha=0.15, lw=0)
+        ax.set_title(task.replace("_", " "))
+        ax.set_xlabel("demonstrations")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(ylabel)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(4, len(labels)), frameon=False)
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.12, 1, 0.95))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def scores_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
+    seeds = results.groupby(["task", "method", "demos"]).size().max()
+    return _curves(results, "normalized_score", "normalized score (0 = random, 1 = expert)",
+                   f"Normalized score vs demonstrations (mean, shaded 99% CI over {seeds} seeds)", out, methods)
+
+
+def loss_gap_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
+    return _curves(results, "loss_gap", "loss gap (test − train MSE, lower is better)",
+                   "Train–test loss gap vs demonstrations (mean, shaded 99% CI)", out, methods)
+
+
+def ablation_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
+    """Bars at each task's final budget: normalized score with 99% CI error bars."""
+    final = results[results.demos == results.groupby("task").demos.transform("max")]
+    summary = summarize(final)
+    tasks = list(dict.fromkeys(results["task"]))
+    methods = list(methods or dict.fromkeys(results["method"]))
+    width = 0.8 / len(methods)
+    fig, ax = plt.subplots(figsize=(2.2 * len(tasks) + 2, 3.8))
+    for j, method in enumerate(methods):
+        label, color, _ = _style(method)
+        xs, ys, es = [], [], []
+        for i, task in enumerate(tasks):
+            s = summary[(summary.task == task) & (summary.method == method)]
+            if not s.empty:
+                xs.append(i + (j - (len(methods) - 1) / 2) * width)
+                ys.append(s["mean"].iloc[0])
+                es.append(0 if s["ci"].isna().iloc[0] else s["ci"].iloc[0])
+        ax.bar(xs, ys, width, yerr=es, color=color, label=label, capsize=2)
+    ax.set_xticks(range(len(tasks)), [t.replace("_", " ") for t in tasks])
+    ax.set_ylabel("normalized score at the final budget")
+    ax.axhline(0, color="black", lw=0.8)
+    ax.grid(axis="y", alpha=0.3)
+    ax.set_title("Ablations at the final budget (error bars: 99% CI over seeds)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False, fontsize=8)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

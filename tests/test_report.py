@@ -1,0 +1,36 @@
+import numpy as np
+import pandas as pd
+
+from r2bc.report import check_claims, write_report
+
+
+def _table(r2bc_shift=0.0):
+    rng = np.random.default_rng(0)
+    rows = []
+    for task in ("navigation", "balance", "buzz_wire", "transport"):
+        for method, level in [("r2bc", 0.9 + r2bc_shift), ("jbc", 0.8), ("dec_jbc", 0.85), ("dagger", 0.9),
+                              ("dart", 0.88), ("offline_noop", 0.5), ("offline_random", 0.6), ("central_r2bc", 0.4)]:
+            for seed in range(5):
+                for demos in (6, 12):
+                    score = level * demos / 12 + rng.normal(0, 0.02)
+                    rows.append({"task": task, "method": method, "seed": seed, "demos": demos, "labelled_steps": 100,
+                                 "return": score, "normalized_score": score, "success": 0.5, "train_loss": 0.01,
+                                 "test_loss": 0.05 if method == "jbc" else 0.02,
+                                 "loss_gap": 0.04 if method == "jbc" else 0.01})
+    return pd.DataFrame(rows)
+
+
+def test_claims_follow_the_numbers():
+    verdicts = {c["claim"]: c["holds"] for c in check_claims(_table())}
+    assert verdicts == {"C1": True, "C2": True, "C3": True, "C4": True, "C5": True, "C6": True}
+    worse = {c["claim"]: c["holds"] for c in check_claims(_table(r2bc_shift=-0.6))}
+    assert worse["C1"] is False and worse["C2"] is False and worse["C5"] is False
+
+
+def test_report_writes_figures_and_verdicts(tmp_path):
+    _table().to_csv(tmp_path / "results.csv", index=False)
+    report = write_report(tmp_path).read_text()
+    for claim in ("C1", "C2", "C3", "C4", "C5", "C6"):
+        assert f"| {claim}:" in report
+    for fig in ("scores.png", "loss_gap.png", "ablations.png"):
+        assert (tmp_path / "figures" / fig).stat().st_size > 10_000
