@@ -103,8 +103,13 @@ def collect(
     with torch.no_grad():
         for _ in range(T):
             obs = torch.stack(obs_list, dim=1).reshape(S, M, N, -1)
-            action = actor(obs).clamp(-1.0, 1.0)
-            label = action if labeller is None else labeller(obs)
+            if isinstance(actor, Mixed) and actor.demonstrator is labeller:
+                # R2BC's demonstrator is also the labeller: ask it once per step, not twice
+                label = labeller(obs)
+                action = torch.where(actor.demonstrated[..., None], label, actor.others(obs)).clamp(-1.0, 1.0)
+            else:
+                action = actor(obs).clamp(-1.0, 1.0)
+                label = action if labeller is None else labeller(obs)
             flat_action = action.reshape(S * M, N, -1)
             obs_list, rews, dones, _ = env.step([flat_action[:, i] for i in range(N)])
             team_reward = torch.stack(rews, dim=1).mean(1)
@@ -137,14 +142,21 @@ def collect(
     )
 
 
-def mix(demonstrated: torch.Tensor, demonstrator: Actor, others: Actor) -> Actor:
+@dataclass(frozen=True)
+class Mixed:
     """An actor in which ``demonstrator`` drives the agents where ``demonstrated`` [S, M, N] is true and
     ``others`` drives the rest."""
 
-    def act(obs: torch.Tensor) -> torch.Tensor:
-        return torch.where(demonstrated[..., None], demonstrator(obs), others(obs))
+    demonstrated: torch.Tensor
+    demonstrator: Actor
+    others: Actor
 
-    return act
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.where(self.demonstrated[..., None], self.demonstrator(obs), self.others(obs))
+
+
+def mix(demonstrated: torch.Tensor, demonstrator: Actor, others: Actor) -> Mixed:
+    return Mixed(demonstrated, demonstrator, others)
 
 
 def zero_actor(task: Task) -> Actor:

@@ -32,9 +32,9 @@ class FitSettings:
     lr: float = 1e-3
     max_steps: int = 2000
     check_every: int = 20
-    patience: int = 3
+    patience: int = 2
     rel_tol: float = 0.02
-    abs_tol: float = 1e-4
+    abs_tol: float = 3e-4
     """An improvement counts only if it beats both rel_tol * best and abs_tol (MSE on actions in [-1, 1]:
     1e-4 is an RMS error of 0.01; the held-out loss keeps creeping down far below what changes behaviour)."""
     holdout: float = 0.1
@@ -132,15 +132,16 @@ def fit(team: Team, demos: Demos, settings: FitSettings = FitSettings(), fit_ind
     """Train every model of ``team`` on its buffer until its held-out loss plateaus (warm start)."""
     train, val = model_data(team, demos, settings.holdout)
     net = team.net
-    params = list(net.parameters())
+    params = list(net.parameters())  # weights then biases, each [E, ...]
+    n_layers = len(net.weights)
     E = net.n_models
     active = train.count > 0
     model_seeds = torch.tensor(team.model_seeds, dtype=torch.long)[:, None]
     j = torch.arange(settings.batch_size)[None, :]
-    rows = torch.arange(E)[:, None]
     counts = train.count.clamp(min=1)[:, None]
 
-    # Adam, written out so that each model is updated (and frozen) on its own.
+    # Adam, written out so that each model is updated, and stopped, on its own; a stopped model costs nothing
+    # more, since every step computes only the models still active.
     beta1, beta2, eps = 0.9, 0.999, 1e-8
     m1 = [torch.zeros_like(p) for p in params]
     m2 = [torch.zeros_like(p) for p in params]
@@ -149,20 +150,27 @@ def fit(team: Team, demos: Demos, settings: FitSettings = FitSettings(), fit_ind
     bad_checks = torch.zeros(E, dtype=torch.long)
     step = 0
     while step < settings.max_steps and active.any():
-        u = hash_uniform(model_seeds, torch.tensor(fit_index), torch.tensor(step), j)
-        idx = (u * counts).long()
-        pred = net(train.x[rows, idx])
+        ids = active.nonzero().squeeze(1)
+        u = hash_uniform(model_seeds[ids], torch.tensor(fit_index), torch.tensor(step), j)
+        idx = (u * counts[ids]).long()
+        rows = ids[:, None]
+        everyone = len(ids) == E  # the common case early in a fit: skip the gathers and scatters
+        sub = params if everyone else [p.detach()[ids].requires_grad_() for p in params]
+        pred = net.forward_with(sub[:n_layers], sub[n_layers:], train.x[rows, idx])
         loss = masked_mse(pred, train.y[rows, idx], train.w[rows, idx])
-        grads = torch.autograd.grad(loss.sum(), params)
+        grads = torch.autograd.grad(loss.sum(), sub)
         step += 1
         with torch.no_grad():
             c1, c2 = 1 - beta1**step, 1 - beta2**step
             for p, g, a, b in zip(params, grads, m1, m2):
-                on = active.view(-1, *([1] * (p.dim() - 1)))
-                a.copy_(torch.where(on, beta1 * a + (1 - beta1) * g, a))
-                b.copy_(torch.where(on, beta2 * b + (1 - beta2) * g * g, b))
-                update = settings.lr * (a / c1) / ((b / c2).sqrt() + eps)
-                p.sub_(torch.where(on, update, 0.0))
+                if everyone:
+                    a.mul_(beta1).add_(g, alpha=1 - beta1)
+                    b.mul_(beta2).addcmul_(g, g, value=1 - beta2)
+                    p.addcdiv_(a, (b / c2).sqrt_().add_(eps), value=-settings.lr / c1)
+                else:
+                    a[ids] = beta1 * a[ids] + (1 - beta1) * g
+                    b[ids] = beta2 * b[ids] + (1 - beta2) * g * g
+                    p[ids] -= settings.lr * (a[ids] / c1) / ((b[ids] / c2).sqrt() + eps)
         if step % settings.check_every == 0:
             current = _val_loss(net, val)
             improved = active & (current < best - torch.clamp(best * settings.rel_tol, min=settings.abs_tol))

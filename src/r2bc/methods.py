@@ -151,11 +151,20 @@ def _offline(others: str):
     return advance
 
 
+def _require_relabelling(ctx: Context, method: str) -> None:
+    """DAgger and DART label states the demonstrator did not choose to visit: a human at the controls, who can
+    only act now, cannot do that (DESIGN.md: a demonstrator says so with ``can_relabel``)."""
+    if not getattr(ctx.expert, "can_relabel", False):
+        raise ValueError(f"{method} needs a demonstrator that can label any state (can_relabel); "
+                         f"{type(ctx.expert).__name__} cannot")
+
+
 def _advance_dagger(ctx: Context, state: dict, team: Team, target: int) -> dict:
     """DAgger with the joint oracle (Ross et al., 2011). A round is N joint episodes (the episodes of an R2BC
     round). In round r each step is driven by the expert with probability beta_r = DAGGER_BETA**r and by the
     learned joint policy otherwise; the expert relabels every visited state for every agent; the data are
     aggregated across rounds and the policy refit after every round."""
+    _require_relabelling(ctx, "DAgger")
     N = ctx.task.n_agents
     episodes, c = _round_episodes(ctx, state, min(target, state["demos"] + N))
     beta = DAGGER_BETA ** state["round"]
@@ -175,6 +184,7 @@ def _advance_dart(ctx: Context, state: dict, team: Team, target: int) -> dict:
     agent with Gaussian noise N(0, diag(sigma2)) added to its actions; the stored labels are its clean
     actions. After each refit, sigma2 is re-estimated as the refitted learner's squared error against the
     expert on the states of the round just collected (per action dimension); round 0 is noise-free."""
+    _require_relabelling(ctx, "DART")
     N = ctx.task.n_agents
     episodes, c = _round_episodes(ctx, state, min(target, state["demos"] + N))
     sigma = state.get("dart_sigma2", torch.zeros(ctx.task.action_dim)).sqrt()

@@ -49,8 +49,13 @@ class EnsembleMLP(nn.Module):
         return self.weights[0].shape[0]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+        return self.forward_with(list(self.weights), list(self.biases), x)
+
+    @staticmethod
+    def forward_with(weights: list[torch.Tensor], biases: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+        """The same MLP with explicit parameters (a subset of the models, in r2bc.fit)."""
+        last = len(weights) - 1
+        for i, (w, b) in enumerate(zip(weights, biases)):
             x = torch.baddbmm(b[:, None, :], x, w)
             x = torch.relu(x) if i < last else torch.tanh(x)  # tanh: actions stay in VMAS's [-1, 1]
         return x
