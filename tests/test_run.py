@@ -27,7 +27,8 @@ def test_same_seed_same_results(small_run, tmp_path):
     b = run_experiment(RunConfig(**SMALL), tmp_path / "b", progress=False)
     pd.testing.assert_frame_equal(a, b)
     assert list(a.columns) == ["task", "method", "seed", "demos", "labelled_steps", "return", "normalized_score",
-                               "success"]
+                               "success", "train_loss", "test_loss", "loss_gap"]
+    assert (a.test_loss > 0).all() and (a.train_loss > 0).all()
     assert sorted(set(a.demos)) == [6] and len(a) == 2 * 2
     # an R2BC episode labels one agent, a JBC episode all three
     r2bc = a[(a.method == "r2bc") & (a.demos == 6)].labelled_steps

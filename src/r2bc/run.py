@@ -14,6 +14,7 @@ uninterrupted run gives; a folder made with different settings is refused.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from dataclasses import asdict, dataclass, field, fields
@@ -106,8 +107,9 @@ def _save_torch(path: Path, obj) -> None:
     _atomic_write(path, lambda p: torch.save(obj, p))
 
 
-def open_run_folder(config: RunConfig, folder: Path) -> None:
-    """Create the folder, or check that an existing one belongs to this config. Refuses foreign folders."""
+def open_run_folder(config: RunConfig, folder: Path, expert_sha256: str = "") -> None:
+    """Create the folder, or check that an existing one belongs to this config (and this expert checkpoint,
+    by content). Refuses foreign folders."""
     folder = Path(folder)
     config_file = folder / "config.json"
     if folder.exists() and any(folder.iterdir()) and not config_file.exists():
@@ -125,9 +127,12 @@ def open_run_folder(config: RunConfig, folder: Path) -> None:
         if diffs:
             raise ValueError(f"run folder {folder} was made with other settings ({'; '.join(diffs)}); "
                              f"use another --out or the same settings")
+        if saved.get("expert_sha256", expert_sha256) != expert_sha256:
+            raise ValueError(f"run folder {folder} was made with another expert checkpoint (its content changed); "
+                             f"use another --out")
         return
     folder.mkdir(parents=True, exist_ok=True)
-    _save_json(config_file, {"schema": RUN_SCHEMA, "config": config.to_json()})
+    _save_json(config_file, {"schema": RUN_SCHEMA, "config": config.to_json(), "expert_sha256": expert_sha256})
 
 
 def _load_state(path: Path) -> Optional[dict]:
@@ -145,7 +150,8 @@ def run_experiment(config: RunConfig, folder: Path, progress: bool = True) -> pd
     task = get_task(config.task)
     obs_dim = reset_episodes(make_env(task, 1), [0])[0].shape[-1]
     expert = load_expert(task, config.expert, obs_dim=obs_dim)
-    open_run_folder(config, folder)
+    expert_file = Path(config.expert) if config.expert else expert_path(task)
+    open_run_folder(config, folder, hashlib.sha256(expert_file.read_bytes()).hexdigest())
 
     ref_file = folder / "reference.json"
     if ref_file.exists():

@@ -92,6 +92,8 @@ class Validate(Callback):
             expert.save(self.out, task)
         self.best.update(total_frames=frames, train_seconds_total=seconds)
         self.state_file.write_text(json.dumps(self.best))
+        if self.best["frames"] == frames:  # keep the card true to the checkpoint beside it at every moment
+            write_card(task, self.out, settings, self.best)
 
 
 def _task_config(task: Task):
