@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import pandas as pd
 
 from r2bc.report import check_claims, write_report
@@ -34,3 +35,17 @@ def test_report_writes_figures_and_verdicts(tmp_path):
         assert f"| {claim}:" in report
     for fig in ("scores.png", "loss_gap.png", "ablations.png"):
         assert (tmp_path / "figures" / fig).stat().st_size > 10_000
+
+
+def test_sweep_collects_every_task_into_one_table(tmp_path, monkeypatch):
+    import r2bc.sweep as sweep
+
+    tiny = sweep.Profile(seeds=1, budgets={"navigation": (3, 3), "buzz_wire": (2, 2)}, methods=("r2bc", "jbc"))
+    monkeypatch.setitem(sweep.PROFILES, "tiny", tiny)
+    sweep.run_sweep("tiny", tmp_path, tasks=["navigation"], progress=False)
+    table = sweep.run_sweep("tiny", tmp_path, tasks=["buzz_wire"], progress=False)
+    assert set(table.task) == {"navigation", "buzz_wire"} and set(table.method) == {"r2bc", "jbc"}
+    timing = (tmp_path / "timing.json").read_text()
+    assert "navigation" in timing and "buzz_wire" in timing
+    with pytest.raises(ValueError, match="unknown profile 'huge'"):
+        sweep.run_sweep("huge", tmp_path)

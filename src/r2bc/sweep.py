@@ -48,18 +48,20 @@ def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True
     profile = PROFILES[profile_name]
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    tables, timing = [], {}
+    timing = {}
     for task in tasks or profile.budgets:
         budget, every = profile.budgets[task]
         SECONDS.clear()
         start = time.perf_counter()
         config = RunConfig(task=task, methods=profile.methods, budget=budget, seeds=profile.seeds, eval_every=every)
-        tables.append(run_experiment(config, folder / task, progress=progress))
+        run_experiment(config, folder / task, progress=progress)
         timing[task] = {"wall_seconds": round(time.perf_counter() - start, 1),
                         **{k: round(v, 1) for k, v in SECONDS.items()}}
         timing[task]["collection"] = round(timing[task].pop("collection and fitting", 0.0)
                                            - timing[task].get("fitting", 0.0), 1)
-    results = pd.concat(tables, ignore_index=True)
+    # the sweep's table holds every task run into this folder so far, not only this call's
+    done = [folder / t / "results.csv" for t in profile.budgets if (folder / t / "results.csv").exists()]
+    results = pd.concat([pd.read_csv(f) for f in done], ignore_index=True)
     results.to_csv(folder / "results.csv", index=False)
     previous = json.loads((folder / "timing.json").read_text()) if (folder / "timing.json").exists() else {}
     (folder / "timing.json").write_text(json.dumps({**previous, **timing}, indent=2) + "\n")
