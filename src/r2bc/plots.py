@@ -37,7 +37,8 @@ def _style(method: str):
 
 def _curves(results: pd.DataFrame, value: str, ylabel: str, title: str, out: Path, methods=None) -> Path:
     tasks = list(dict.fromkeys(results["task"]))
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.6), squeeze=False)
+    # wide enough for the title and a 4-column legend even with one task
+    fig, axes = plt.subplots(1, len(tasks), figsize=(max(4.2 * len(tasks), 12), 3.8), squeeze=False)
     summary = summarize(results, value)
     for ax, task in zip(axes[0], tasks):
         for method in methods or dict.fromkeys(results["method"]):
@@ -70,8 +71,8 @@ def scores_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
 
 
 def loss_gap_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
-    return _curves(results, "loss_gap", "loss gap (test − train MSE, lower is better)",
-                   "Train–test loss gap vs demonstrations (mean, shaded 99% CI)", out, methods)
+    return _curves(results, "loss_gap", "loss gap: test − train MSE",
+                   "Train–test loss gap vs demonstrations (lower is better; mean, shaded 99% CI)", out, methods)
 
 
 def ablation_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
