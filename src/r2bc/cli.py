@@ -14,6 +14,8 @@ import os
 import sys
 from pathlib import Path
 
+from r2bc.methods import METHODS
+
 
 def _expert_train(args) -> None:
     from r2bc.experts.mappo import MappoSettings, train_expert
@@ -74,8 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="run methods on a task and write a run folder")
     train.add_argument("--task", default="navigation", help="navigation, balance, buzz_wire or transport")
     train.add_argument("--method", nargs="+", default=["r2bc", "jbc", "dec_jbc"],
-                       help="one or more of: r2bc, jbc, dec_jbc, dagger, dart, offline_noop, offline_random, "
-                            "central_r2bc")
+                       help="one or more of: " + "; ".join(f"{m.name} ({m.description})" for m in METHODS.values()))
     train.add_argument("--budget", type=int, default=96, help="demonstration episodes per training seed")
     train.add_argument("--seeds", type=int, default=3, help="training seeds, run as one batch")
     train.add_argument("--eval-every", type=int, default=24, help="demonstrations between two evaluations")

@@ -61,7 +61,8 @@ class Method:
     description: str
 
 
-def _start(ctx: Context) -> dict:
+def start(ctx: Context) -> dict:
+    """The initial state of every method: no demonstrations yet (the caller makes freshly initialised policies)."""
     S, T, N, A = len(ctx.seeds), ctx.task.horizon, ctx.task.n_agents, ctx.task.action_dim
     return {"demos": 0, "round": 0, "fits": 0, "buffer": Demos.empty(S, T, N, ctx.obs_dim, A).state_dict()}
 
@@ -228,8 +229,3 @@ def get_method(name: str) -> Method:
     if name not in METHODS:
         raise ValueError(f"unknown method {name!r}; expected one of {', '.join(METHODS)}")
     return METHODS[name]
-
-
-def start(ctx: Context) -> dict:
-    """The initial state of every method: no demonstrations, freshly initialised policies (set by the caller)."""
-    return _start(ctx)
