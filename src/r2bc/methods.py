@@ -89,7 +89,7 @@ def _advance_r2bc(ctx: Context, state: dict, team: Team, target: int) -> dict:
             break
     episodes = range(first * N, c * N)
     M = len(episodes)
-    demonstrated = (torch.arange(M)[:, None] % N == torch.arange(N)[None, :]).expand(len(ctx.seeds), M, N)
+    demonstrated = _round_robin(ctx, M)
     actor = mix(demonstrated, ctx.expert, team.act)
     batch = collect(ctx.task, ctx.train_seeds(episodes), actor, labeller=ctx.expert, keep=demonstrated)
     buffer = Demos.from_state_dict(state["buffer"]).add(batch)
