@@ -24,7 +24,9 @@ def _expert_train(args) -> None:
     task = get_task(args.task)
     settings = MappoSettings(frames=args.frames, lr=args.lr, seed=args.seed, entropy_coef=args.entropy_coef,
                              n_envs=args.n_envs, frames_per_iter=args.frames_per_iter,
-                             init_from_heuristic=args.init_from_heuristic)
+                             init_from_heuristic=args.init_from_heuristic, init_from=args.init_from,
+                             init_std=args.init_std, heuristic_gain=args.heuristic_gain,
+                             minibatch_size=args.minibatch_size)
     card = train_expert(task, settings, out=args.out, work_dir=args.work_dir, resume=args.resume)
     print(json.dumps(card, indent=2))
 
@@ -105,12 +107,18 @@ def build_parser() -> argparse.ArgumentParser:
     et.add_argument("--entropy-coef", type=float, default=0.0)
     et.add_argument("--n-envs", type=int, default=60)
     et.add_argument("--frames-per-iter", type=int, default=6000)
+    et.add_argument("--minibatch-size", type=int, default=1000)
     et.add_argument("--seed", type=int, default=0)
     et.add_argument("--out", default=None, help="checkpoint path (default: the packaged one)")
     et.add_argument("--work-dir", default=None, help="BenchMARL's folder (default expert_runs/<task>)")
     et.add_argument("--resume", action="store_true", help="continue from the latest BenchMARL checkpoint")
     et.add_argument("--init-from-heuristic", action="store_true",
                     help="start the actor from a clone of VMAS's heuristic (transport)")
+    et.add_argument("--heuristic-gain", type=float, default=1.0,
+                    help="scale the heuristic's actions in the clone (with --init-from-heuristic)")
+    et.add_argument("--init-from", default=None, help="start the actor from this expert checkpoint (.pt)")
+    et.add_argument("--init-std", type=float, default=0.4,
+                    help="exploration scale when starting from a clone or a checkpoint")
     et.set_defaults(func=_expert_train)
     ee = expert_sub.add_parser("eval", help="expert vs random vs heuristic on the 50 evaluation episodes")
     ee.add_argument("--task", default="all")

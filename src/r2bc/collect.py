@@ -15,6 +15,8 @@ from typing import Callable, Optional
 
 import torch
 
+from vmas.simulator.environment import Environment
+
 from r2bc.tasks import Task, make_env, reset_episodes
 
 #: obs [S, M, N, O] -> actions [S, M, N, A]
@@ -32,6 +34,7 @@ class Episodes:
     alive   [S, M, T]        step t happened before or at the episode's first ``done``
     reward  [S, M, T]        team reward (mean over agents), zero after the first ``done``
     success [S, M]           the task's success condition held at some step up to the first ``done``
+    probe   [S, M, T, ...]   what ``collect``'s ``probe`` read from the env before each step (None without one)
     """
 
     obs: torch.Tensor
@@ -41,6 +44,7 @@ class Episodes:
     alive: torch.Tensor
     reward: torch.Tensor
     success: torch.Tensor
+    probe: Optional[torch.Tensor] = None
 
     def __post_init__(self):
         S, M, T, N, _ = self.obs.shape
@@ -75,6 +79,7 @@ def collect(
     labeller: Optional[Actor] = None,
     keep: Optional[torch.Tensor] = None,
     env=None,
+    probe: Optional[Callable[[Environment], torch.Tensor]] = None,
 ) -> Episodes:
     """Run S*M episodes of ``task`` as one VMAS batch and record them.
 
@@ -84,6 +89,8 @@ def collect(
     labeller obs [S, M, N, O] -> the demonstrator's labels [S, M, N, A]; called on every visited state.
     keep     [S, M, N] bool: which agents' labels are stored (default: all).
     env      an env of S*M episodes from ``make_env`` to reuse (building one costs more than resetting it).
+    probe    env -> [S*M, ...]: something to record before each step that the observations do not show (e.g.
+             the positions of every entity); zeros after every episode of the batch has ended.
     """
     if seeds.dim() != 2:
         raise ValueError(f"seeds must be [S, M], got shape {tuple(seeds.shape)}")
@@ -99,7 +106,7 @@ def collect(
     obs_list = reset_episodes(env, seeds.reshape(-1).tolist())
     alive_now = torch.ones(S * M, dtype=torch.bool)
     success = torch.zeros(S * M, dtype=torch.bool)
-    rec_obs, rec_act, rec_lab, rec_alive, rec_rew = [], [], [], [], []
+    rec_obs, rec_act, rec_lab, rec_alive, rec_rew, rec_probe = [], [], [], [], [], []
     with torch.no_grad():
         for _ in range(T):
             obs = torch.stack(obs_list, dim=1).reshape(S, M, N, -1)
@@ -110,6 +117,9 @@ def collect(
             else:
                 action = actor(obs).clamp(-1.0, 1.0)
                 label = action if labeller is None else labeller(obs)
+            if probe is not None:
+                probed = probe(env)
+                rec_probe.append(probed.reshape(S, M, *probed.shape[1:]))
             flat_action = action.reshape(S * M, N, -1)
             obs_list, rews, dones, _ = env.step([flat_action[:, i] for i in range(N)])
             team_reward = torch.stack(rews, dim=1).mean(1)
@@ -128,6 +138,8 @@ def collect(
                     rec_lab.append(torch.zeros_like(label))
                     rec_alive.append(alive_now.clone())
                     rec_rew.append(torch.zeros_like(team_reward))
+                    if probe is not None:
+                        rec_probe.append(torch.zeros_like(rec_probe[-1]))
                 break
 
     alive = torch.stack(rec_alive, dim=1).reshape(S, M, T)
@@ -139,6 +151,7 @@ def collect(
         alive=alive,
         reward=torch.stack(rec_rew, dim=1).reshape(S, M, T),
         success=success.reshape(S, M),
+        probe=torch.stack(rec_probe, dim=2) if probe is not None else None,
     )
 
 

@@ -32,13 +32,13 @@ def eval_seeds(n: int = N_EVAL_EPISODES, namespace: int = EVAL_NAMESPACE) -> tor
 
 
 def evaluate(task: Task, actor: Actor, groups: int = 1, namespace: int = EVAL_NAMESPACE,
-             labeller: Actor | None = None) -> Episodes:
+             labeller: Actor | None = None, probe=None) -> Episodes:
     """Run ``actor`` on the 50 evaluation episodes for each of ``groups`` groups (e.g. training seeds) at once.
 
     actor: obs [groups, 50, N, O] -> actions [groups, 50, N, A]. Returns the Episodes [groups, 50, ...].
     """
     seeds = eval_seeds(namespace=namespace).expand(groups, -1)
-    return collect(task, seeds, actor, labeller=labeller)
+    return collect(task, seeds, actor, labeller=labeller, probe=probe)
 
 
 @dataclass(frozen=True)

@@ -140,8 +140,9 @@ def fit(team: Team, demos: Demos, settings: FitSettings = FitSettings(), fit_ind
     j = torch.arange(settings.batch_size)[None, :]
     counts = train.count.clamp(min=1)[:, None]
 
-    # Adam, written out so that each model is updated, and stopped, on its own; a stopped model costs nothing
-    # more, since every step computes only the models still active.
+    # Adam, written out so that each model is updated, and stopped, on its own. The active set changes only at
+    # a check, so each block of ``check_every`` steps gathers the active models' weights and Adam moments once,
+    # runs on that compact ensemble, and writes them back before the check: a stopped model costs nothing more.
     beta1, beta2, eps = 0.9, 0.999, 1e-8
     m1 = [torch.zeros_like(p) for p in params]
     m2 = [torch.zeros_like(p) for p in params]
@@ -151,26 +152,36 @@ def fit(team: Team, demos: Demos, settings: FitSettings = FitSettings(), fit_ind
     step = 0
     while step < settings.max_steps and active.any():
         ids = active.nonzero().squeeze(1)
-        u = hash_uniform(model_seeds[ids], torch.tensor(fit_index), torch.tensor(step), j)
-        idx = (u * counts[ids]).long()
-        rows = ids[:, None]
-        everyone = len(ids) == E  # the common case early in a fit: skip the gathers and scatters
-        sub = params if everyone else [p.detach()[ids].requires_grad_() for p in params]
-        pred = net.forward_with(sub[:n_layers], sub[n_layers:], train.x[rows, idx])
-        loss = masked_mse(pred, train.y[rows, idx], train.w[rows, idx])
-        grads = torch.autograd.grad(loss.sum(), sub)
-        step += 1
-        with torch.no_grad():
-            c1, c2 = 1 - beta1**step, 1 - beta2**step
-            for p, g, a, b in zip(params, grads, m1, m2):
-                if everyone:
-                    a.mul_(beta1).add_(g, alpha=1 - beta1)
-                    b.mul_(beta2).addcmul_(g, g, value=1 - beta2)
-                    p.addcdiv_(a, (b / c2).sqrt_().add_(eps), value=-settings.lr / c1)
-                else:
-                    a[ids] = beta1 * a[ids] + (1 - beta1) * g
-                    b[ids] = beta2 * b[ids] + (1 - beta2) * g * g
-                    p[ids] -= settings.lr * (a[ids] / c1) / ((b[ids] / c2).sqrt() + eps)
+        everyone = len(ids) == E
+        block = torch.arange(step, min(step + settings.check_every, settings.max_steps))
+        # the block's minibatches at once: the same numbers as step by step (a hash of (model, fit, step, row))
+        u = hash_uniform(model_seeds[ids][None], torch.tensor(fit_index), block[:, None, None], j[None])
+        idx = (u * counts[ids][None]).long()  # [steps, active models, batch]
+        rows = ids[None, :, None]
+        xb, yb, wb = train.x[rows, idx], train.y[rows, idx], train.w[rows, idx]
+        if everyone:
+            w, a1, a2 = params, m1, m2
+        else:
+            w = [p.detach()[ids].requires_grad_() for p in params]
+            a1, a2 = [a[ids] for a in m1], [a[ids] for a in m2]
+        for b in range(len(block)):
+            pred = net.forward_with(w[:n_layers], w[n_layers:], xb[b])
+            loss = masked_mse(pred, yb[b], wb[b])
+            grads = torch.autograd.grad(loss.sum(), w)
+            step += 1
+            with torch.no_grad():
+                torch._foreach_mul_(a1, beta1)
+                torch._foreach_add_(a1, grads, alpha=1 - beta1)
+                torch._foreach_mul_(a2, beta2)
+                torch._foreach_addcmul_(a2, grads, grads, value=1 - beta2)
+                denom = torch._foreach_div(a2, 1 - beta2**step)
+                torch._foreach_sqrt_(denom)
+                torch._foreach_add_(denom, eps)
+                torch._foreach_addcdiv_(w, a1, denom, value=-settings.lr / (1 - beta1**step))
+        if not everyone:
+            with torch.no_grad():
+                for full, part in zip(params + m1 + m2, w + a1 + a2):
+                    full[ids] = part
         if step % settings.check_every == 0:
             current = _val_loss(net, val)
             improved = active & (current < best - torch.clamp(best * settings.rel_tol, min=settings.abs_tol))
