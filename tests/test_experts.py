@@ -21,6 +21,16 @@ def test_shipped_expert_beats_random_by_a_clear_margin(name):
     assert expert_ret > rand_ret + margin, (expert_ret, rand_ret)
 
 
+@pytest.mark.parametrize("name", [n for n, t in TASKS.items() if t.has_heuristic])
+def test_shipped_expert_beats_vmas_heuristic(name):
+    from r2bc.experts.heuristic import heuristic_actor
+
+    task = get_task(name)
+    expert_ret = evaluate(task, load_expert(task)).returns.mean().item()
+    heuristic_ret = evaluate(task, heuristic_actor(task)).returns.mean().item()
+    assert expert_ret > heuristic_ret, (expert_ret, heuristic_ret)
+
+
 def test_expert_of_the_wrong_size_is_refused(tmp_path, nav):
     path = tmp_path / "other.pt"
     Expert(16, 2, [8]).save(path, get_task("balance"))
@@ -52,3 +62,16 @@ def test_exported_actor_acts_like_benchmarl_policy(nav, tmp_path):
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         expected = policy(td)["agents", "action"]
     torch.testing.assert_close(export_actor(experiment, nav, settings.hidden)(obs), expected)
+
+
+def test_expert_loaded_into_benchmarl_actor_exports_back_unchanged(nav, tmp_path):
+    """--init-from and --init-from-heuristic start MAPPO's actor from an r2bc expert: the round trip is exact."""
+    pytest.importorskip("benchmarl")
+    from r2bc.experts.mappo import MappoSettings, _load_actor, build_experiment, export_actor
+
+    settings = MappoSettings(frames=6000, hidden=(32, 32))
+    experiment = build_experiment(nav, settings, tmp_path, callbacks=[])
+    start = Expert(18, 2, [32, 32])
+    _load_actor(experiment, start, init_std=0.2)
+    obs = torch.randn(5, 3, 18)
+    torch.testing.assert_close(export_actor(experiment, nav, settings.hidden)(obs), start(obs))

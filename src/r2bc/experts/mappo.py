@@ -271,5 +271,8 @@ def write_card(task: Task, out: Path, settings: MappoSettings, best: dict) -> di
         "random_success": ref.random_success,
         "machine": "2-core CPU",
     }
+    if settings.init_from:  # the training this one continued: its card's record travels with the new card
+        start_card = Path(settings.init_from).with_suffix(".json")
+        card["started_from"] = json.loads(start_card.read_text()) if start_card.exists() else settings.init_from
     out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
     return card
