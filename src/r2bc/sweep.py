@@ -36,9 +36,9 @@ PROFILES = {
     "quick": Profile(seeds=2, budgets={"navigation": (12, 6), "balance": (12, 6), "buzz_wire": (8, 4),
                                        "transport": (12, 6)}),
     # Past the paper's crossing points (R2BC overtakes JBC after 96, 144 and 54 demonstrations on navigation,
-    # balance and buzz wire) so that each curve can level off.
+    # balance and buzz wire) so that each curve can level off; transport's curves were still rising at 144.
     "full": Profile(seeds=10, budgets={"navigation": (144, 24), "balance": (216, 36), "buzz_wire": (96, 16),
-                                      "transport": (144, 24)}),
+                                      "transport": (288, 48)}),
 }
 
 
