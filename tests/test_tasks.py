@@ -44,3 +44,14 @@ def test_return_stops_at_first_done():
     assert ep.returns.mean() > -40  # unmasked it is about -200
     fell = ~ep.alive[..., -1]
     assert fell.any()
+
+
+def test_probe_records_the_env_state_behind_each_observation(nav):
+    """collect's probe reads the env before each step: here the agents' positions, which navigation's
+    observations also start with."""
+    positions = lambda env: torch.stack([a.state.pos for a in env.world.agents], 1)
+    seeds = torch.tensor([[11, 12], [13, 14]])
+    episodes = collect(nav, seeds, random_actor(nav, torch.Generator().manual_seed(0)), probe=positions)
+    assert episodes.probe.shape == (2, 2, nav.horizon, nav.n_agents, 2)
+    alive = episodes.alive
+    torch.testing.assert_close(episodes.probe[alive], episodes.obs[..., 0:2][alive])

@@ -22,25 +22,32 @@ def expert_table(task: Task, expert: Expert) -> dict:
             row["heuristic"], row["heuristic_success"] = h.returns.mean().item(), h.success.float().mean().item()
         except ImportError as exc:  # navigation's heuristic needs cvxpylayers
             row["heuristic_note"] = f"needs {exc.name}"
-    card = expert_card(task)
-    if card.get("train_seconds_to_best"):
-        row["train_minutes"] = card["train_seconds_to_best"] / 60
+    # a training that continued from an earlier one's best checkpoint carries that one's card: the time behind
+    # the shipped checkpoint is each stage's time to its best; the time spent includes what came after
+    stage, to_best, spent, frames = expert_card(task), 0.0, 0.0, 0
+    while isinstance(stage, dict):
+        to_best += stage.get("train_seconds_to_best") or 0.0
+        spent += stage.get("train_seconds_total") or 0.0
+        frames += stage.get("best_at_frames") or 0
+        stage = stage.get("started_from")
+    row.update(train_minutes=to_best / 60 or None, train_minutes_spent=spent / 60 or None, frames_to_best=frames)
     return row
 
 
 def format_expert_rows(rows: list[dict]) -> str:
     """A Markdown table of ``expert_table`` rows."""
     lines = ["| task | expert return | expert success | random return | random success | heuristic return "
-             "| heuristic success | MAPPO minutes to best |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| heuristic success | MAPPO frames to best | MAPPO minutes to best (spent) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["heuristic"] is None:
             h, hs = (r.get("heuristic_note", "none in VMAS"), "–")
         else:
             h, hs = f"{r['heuristic']:.3f}", f"{r['heuristic_success']:.0%}"
-        minutes = f"{r['train_minutes']:.1f}" if r["train_minutes"] else "–"
+        minutes = f"{r['train_minutes']:.1f} ({r['train_minutes_spent']:.1f})" if r["train_minutes"] else "–"
+        frames = f"{r['frames_to_best'] / 1e6:.2f}M" if r["frames_to_best"] else "–"
         lines.append(f"| {r['task']} | {r['expert']:.3f} ± {r['expert_std']:.3f} | {r['expert_success']:.0%} | "
-                     f"{r['random']:.3f} | {r['random_success']:.0%} | {h} | {hs} | {minutes} |")
+                     f"{r['random']:.3f} | {r['random_success']:.0%} | {h} | {hs} | {frames} | {minutes} |")
     return "\n".join(lines)
 
 
