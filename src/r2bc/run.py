@@ -7,7 +7,7 @@ Run folder layout (every file written atomically):
     <method>/policy.pt     the final policies (r2bc.policies.Team state)
     <method>/buffers.pt    the final per-agent demonstration buffers: {"seed{s}/agent{n}": {"obs", "label"}}
     results.csv            long format: task, method, seed, demos, labelled_steps, return, normalized_score,
-                           success
+                           success, train_loss, test_loss, loss_gap (RESULT_COLUMNS)
 Rerunning the same command on the folder continues where it stopped and ends with the results an
 uninterrupted run gives; a folder made with different settings is refused.
 """

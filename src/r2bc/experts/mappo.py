@@ -61,6 +61,10 @@ class MappoSettings:
     init_std: float = 0.4
     """Exploration scale (pre-tanh) of the Gaussian when the actor is initialised from a clone or checkpoint."""
 
+    def __post_init__(self):
+        if self.init_from_heuristic and self.init_from:
+            raise ValueError("give either init_from_heuristic or init_from, not both")
+
 
 class Validate(Callback):
     """Every ``eval_every`` iterations: export the actor, score it on the validation episodes, keep the best.
@@ -228,8 +232,6 @@ def train_expert(
     validate = Validate(task.name, settings, out, work_dir, resume)
     experiment = build_experiment(task, settings, work_dir, [validate], restore_file)
     if restore_file is None and (settings.init_from_heuristic or settings.init_from):
-        if settings.init_from_heuristic and settings.init_from:
-            raise ValueError("give either init_from_heuristic or init_from, not both")
         if settings.init_from:
             from r2bc.experts import load_expert
 
