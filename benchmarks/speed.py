@@ -1,4 +1,4 @@
-"""Speed of r2bc against raw VMAS and against a literal Algorithm 1 (issue 2, item 9). Not run by CI.
+"""Speed of r2bc against raw VMAS and against a literal Algorithm 1 . Not run by CI.
 
     python benchmarks/speed.py            # the measurement in the README (takes several minutes)
     python benchmarks/speed.py --quick    # a smoke run with small settings
@@ -21,7 +21,8 @@ import time
 import torch
 
 from r2bc.cli import set_threads
-from r2bc.collect import collect, mix
+from r2bc.collect import Roles, collect
+from r2bc.demonstrators import ExpertDemonstrator
 from r2bc.evaluate import evaluate, reference
 from r2bc.experts import load_expert
 from r2bc.literal import literal_r2bc
@@ -49,7 +50,7 @@ def collect_steps_per_second(task, expert, groups: int, per_group: int, obs_dim:
     env = make_env(task, groups * per_group)
     start_time = time.perf_counter()
     # every episode runs the full horizon: time only steps that both loops take (no early stop of the batch)
-    episodes = collect(task, seeds, mix(demonstrated, expert, team.act), labeller=expert, keep=demonstrated, env=env)
+    episodes = collect(task, seeds, Roles(expert, drives=demonstrated, others=team.act), env=env)
     seconds = time.perf_counter() - start_time
     return groups * per_group * task.horizon / seconds, episodes
 
@@ -80,18 +81,19 @@ def main() -> None:
     groups, per_group = 3, 6 * task.n_agents
     batch = groups * per_group
     raw = raw_steps_per_second(task, batch, task.horizon)
-    coll, _ = collect_steps_per_second(task, expert, groups, per_group, obs_dim)
+    demonstrator = ExpertDemonstrator(expert)
+    coll, _ = collect_steps_per_second(task, demonstrator, groups, per_group, obs_dim)
     raw2 = raw_steps_per_second(task, batch, task.horizon)
     raw = (raw + raw2) / 2  # measured before and after, on a noisy machine
     print(f"(a) batch {batch}: raw VMAS {raw:,.0f} env-steps/s, r2bc.collect {coll:,.0f} env-steps/s")
 
     # (b) the experiment, batched then literal
     t0 = time.perf_counter()
-    batched = batched_r2bc(task, expert, obs_dim, seeds, budget, eval_every)
+    batched = batched_r2bc(task, demonstrator, obs_dim, seeds, budget, eval_every)
     batched_s = time.perf_counter() - t0
     print(f"(b) batched R2BC: {batched_s:.1f} s")
     t0 = time.perf_counter()
-    literal = [literal_r2bc(task, expert, s, obs_dim, budget, eval_points=range(eval_every, budget + 1, eval_every))
+    literal = [literal_r2bc(task, demonstrator, s, obs_dim, budget, eval_points=range(eval_every, budget + 1, eval_every))
                for s in range(seeds)]
     literal_s = time.perf_counter() - t0
     print(f"(b) literal R2BC: {literal_s:.1f} s")

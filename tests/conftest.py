@@ -2,6 +2,7 @@ import pytest
 import torch
 
 from r2bc.cli import set_threads
+from r2bc.demonstrators import ExpertDemonstrator
 from r2bc.experts import load_expert
 from r2bc.tasks import get_task, make_env, reset_episodes
 
@@ -17,6 +18,11 @@ def nav():
 @pytest.fixture(scope="session")
 def nav_expert(nav):
     return load_expert(nav)
+
+
+@pytest.fixture(scope="session")
+def nav_demonstrator(nav_expert):
+    return ExpertDemonstrator(nav_expert)
 
 
 def obs_dim(task):

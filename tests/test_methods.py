@@ -18,18 +18,18 @@ def _run(ctx, name, target):
     return team, state
 
 
-def test_batched_r2bc_gives_the_buffers_of_the_literal_loop(nav, nav_expert):
+def test_batched_r2bc_gives_the_buffers_of_the_literal_loop(nav, nav_expert, nav_demonstrator):
     """Rounds between two updates, and several training seeds, run as one VMAS batch: same buffers.
 
     Round 0 (fresh policies) matches to float rounding. Later rounds follow policies fit in an ensemble of
     another size, whose weights differ in the last bits after hundreds of Adam steps, and 100 steps of
     contact dynamics amplify that: measured up to 3e-3 on observations of order 1.
     """
-    ctx = Context(nav, nav_expert, [0, 1], 18, budget=9, **FAST)
+    ctx = Context(nav, nav_demonstrator, [0, 1], 18, budget=9, **FAST)
     _, state = _run(ctx, "r2bc", 9)
     batched = Demos.from_state_dict(state["buffer"])
     for i, seed in enumerate(ctx.seeds):
-        lit = literal_r2bc(nav, nav_expert, seed, 18, budget=9, hidden=FAST["hidden"])["demos"]
+        lit = literal_r2bc(nav, nav_demonstrator, seed, 18, budget=9, hidden=FAST["hidden"])["demos"]
         torch.testing.assert_close(batched.keep[i], lit.keep[0])
         torch.testing.assert_close(batched.obs[i, :3], lit.obs[0, :3], atol=1e-5, rtol=0)
         torch.testing.assert_close(batched.label[i, :3], lit.label[0, :3], atol=1e-5, rtol=0)
@@ -37,19 +37,19 @@ def test_batched_r2bc_gives_the_buffers_of_the_literal_loop(nav, nav_expert):
         torch.testing.assert_close(batched.label[i], lit.label[0], atol=1e-2, rtol=0)
 
 
-def test_k_rounds_between_updates_follow_algorithm_1(nav, nav_expert):
-    ctx = Context(nav, nav_expert, [3], 18, budget=12, k=2, **FAST)
+def test_k_rounds_between_updates_follow_algorithm_1(nav, nav_expert, nav_demonstrator):
+    ctx = Context(nav, nav_demonstrator, [3], 18, budget=12, k=2, **FAST)
     _, state = _run(ctx, "r2bc", 12)
     assert state["fits"] == 2  # after rounds 0 and 2 (c mod k == 0), not after 1 and 3
-    lit = literal_r2bc(nav, nav_expert, 3, 18, budget=12, k=2, hidden=FAST["hidden"])["demos"]
+    lit = literal_r2bc(nav, nav_demonstrator, 3, 18, budget=12, k=2, hidden=FAST["hidden"])["demos"]
     batched = Demos.from_state_dict(state["buffer"])
     # round 0 ran before any update; rounds 1-2 ran as one batch of 6 episodes under the first fit
     torch.testing.assert_close(batched.obs[:, :3], lit.obs[:, :3], atol=1e-5, rtol=0)
     torch.testing.assert_close(batched.obs[:, 3:9, :20], lit.obs[:, 3:9, :20], atol=1e-3, rtol=0)
 
 
-def test_round_robin_labels_each_agent_equally(nav, nav_expert):
-    ctx = Context(nav, nav_expert, [0], 18, budget=12, **FAST)
+def test_round_robin_labels_each_agent_equally(nav, nav_expert, nav_demonstrator):
+    ctx = Context(nav, nav_demonstrator, [0], 18, budget=12, **FAST)
     _, state = _run(ctx, "r2bc", 12)
     demos = Demos.from_state_dict(state["buffer"])
     demonstrated = demos.keep.any(2)[0]  # [episodes, agents]
@@ -58,8 +58,8 @@ def test_round_robin_labels_each_agent_equally(nav, nav_expert):
     assert demonstrated[:, 0].nonzero().flatten().tolist() == [0, 3, 6, 9]  # in turn
 
 
-def test_joint_methods_keep_every_agent_and_share_demonstrations(nav, nav_expert):
-    ctx = Context(nav, nav_expert, [0], 18, budget=6, **FAST)
+def test_joint_methods_keep_every_agent_and_share_demonstrations(nav, nav_expert, nav_demonstrator):
+    ctx = Context(nav, nav_demonstrator, [0], 18, budget=6, **FAST)
     _, jbc = _run(ctx, "jbc", 6)
     _, dec = _run(ctx, "dec_jbc", 6)
     a, b = Demos.from_state_dict(jbc["buffer"]), Demos.from_state_dict(dec["buffer"])
@@ -68,17 +68,17 @@ def test_joint_methods_keep_every_agent_and_share_demonstrations(nav, nav_expert
     assert torch.equal(a.keep, alive[..., None].expand_as(a.keep))
 
 
-def test_r2bc_learns_navigation(nav, nav_expert):
+def test_r2bc_learns_navigation(nav, nav_expert, nav_demonstrator):
     """A method learns on a small task to a threshold: R2BC, 2 seeds, 24 demonstrations."""
-    ctx = Context(nav, nav_expert, [0, 1], 18, budget=24)
+    ctx = Context(nav, nav_demonstrator, [0, 1], 18, budget=24)
     team, _ = _run(ctx, "r2bc", 24)
     ref = reference(nav, nav_expert)
     scores = ref.normalize(evaluate(nav, team.act, groups=2).returns.mean(1))
     assert scores.mean() > 0.6, scores
 
 
-def test_dart_executes_noisy_actions_and_stores_clean_labels(nav, nav_expert):
-    ctx = Context(nav, nav_expert, [0], 18, budget=9, **FAST)
+def test_dart_executes_noisy_actions_and_stores_clean_labels(nav, nav_expert, nav_demonstrator):
+    ctx = Context(nav, nav_demonstrator, [0], 18, budget=9, **FAST)
     method = get_method("dart")
     team, state = ctx.new_team(method.team_kind), start(ctx)
     state = method.advance(ctx, state, team, 9)
@@ -94,8 +94,8 @@ def test_dart_executes_noisy_actions_and_stores_clean_labels(nav, nav_expert):
     assert not torch.allclose(rerun.obs[:, :, 5], new.obs[:, :, 5])
 
 
-def test_dagger_relabels_every_visited_state(nav, nav_expert):
-    ctx = Context(nav, nav_expert, [0], 18, budget=9, **FAST)
+def test_dagger_relabels_every_visited_state(nav, nav_expert, nav_demonstrator):
+    ctx = Context(nav, nav_demonstrator, [0], 18, budget=9, **FAST)
     method = get_method("dagger")
     team, state = ctx.new_team(method.team_kind), start(ctx)
     for _ in range(3):
@@ -107,8 +107,8 @@ def test_dagger_relabels_every_visited_state(nav, nav_expert):
     torch.testing.assert_close(demos.label[demos.keep], nav_expert(demos.obs)[demos.keep], rtol=0, atol=1e-5)
 
 
-def test_offline_noop_fits_once_and_others_stand_still(nav, nav_expert):
-    ctx = Context(nav, nav_expert, [0], 18, budget=9, **FAST)
+def test_offline_noop_fits_once_and_others_stand_still(nav, nav_expert, nav_demonstrator):
+    ctx = Context(nav, nav_demonstrator, [0], 18, budget=9, **FAST)
     method = get_method("offline_noop")
     team, state = ctx.new_team(method.team_kind), start(ctx)
     state = method.advance(ctx, state, team, 9)
@@ -119,8 +119,8 @@ def test_offline_noop_fits_once_and_others_stand_still(nav, nav_expert):
     assert demos.obs[..., 2:4][not_demo].abs().median() < 1e-6
 
 
-def test_centralized_r2bc_uses_one_joint_network_and_masks_labels(nav, nav_expert):
-    ctx = Context(nav, nav_expert, [0], 18, budget=6, **FAST)
+def test_centralized_r2bc_uses_one_joint_network_and_masks_labels(nav, nav_expert, nav_demonstrator):
+    ctx = Context(nav, nav_demonstrator, [0], 18, budget=6, **FAST)
     team, state = _run(ctx, "central_r2bc", 6)
     assert team.kind == "joint" and team.net.n_models == 1
     demos = Demos.from_state_dict(state["buffer"])
@@ -128,10 +128,10 @@ def test_centralized_r2bc_uses_one_joint_network_and_masks_labels(nav, nav_exper
 
 
 @pytest.mark.parametrize("name,budget", [("dagger", 24), ("dart", 24), ("offline_random", 24), ("central_r2bc", 48)])
-def test_other_methods_learn_navigation(nav, nav_expert, name, budget):
+def test_other_methods_learn_navigation(nav, nav_expert, nav_demonstrator, name, budget):
     """Centralized R2BC gets 48: its joint network sees only one agent's labels per step and learns slower
     (paper section VI; 0.25 at 24 demonstrations on seed 0, where standing still scores about 0.2)."""
-    ctx = Context(nav, nav_expert, [0], 18, budget=budget)
+    ctx = Context(nav, nav_demonstrator, [0], 18, budget=budget)
     team, _ = _run(ctx, name, budget)
     ref = reference(nav, nav_expert)
     score = ref.normalize(evaluate(nav, team.act).returns.mean()).item()

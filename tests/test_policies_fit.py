@@ -1,7 +1,7 @@
 import torch
 
 from r2bc.buffer import Demos
-from r2bc.collect import collect, mix
+from r2bc.collect import collect
 from r2bc.fit import FitSettings, fit, masked_mse, model_data
 from r2bc.policies import DECENTRALIZED, JOINT, Team
 

@@ -26,8 +26,8 @@ def test_same_seed_same_results(small_run, tmp_path):
     folder, a = small_run
     b = run_experiment(RunConfig(**SMALL), tmp_path / "b", progress=False)
     pd.testing.assert_frame_equal(a, b)
-    assert list(a.columns) == ["task", "method", "seed", "demos", "labelled_steps", "return", "normalized_score",
-                               "success", "train_loss", "test_loss", "loss_gap"]
+    assert list(a.columns) == ["task", "method", "seed", "eval_point", "demos", "labelled_steps", "return",
+                               "normalized_score", "success", "train_loss", "test_loss", "loss_gap"]
     assert (a.test_loss > 0).all() and (a.train_loss > 0).all()
     assert sorted(set(a.demos)) == [6] and len(a) == 2 * 2
     # an R2BC episode labels one agent, a JBC episode all three

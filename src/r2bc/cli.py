@@ -34,24 +34,49 @@ def _expert_train(args) -> None:
 def _expert_eval(args) -> None:
     from r2bc.experts import load_expert
     from r2bc.report import expert_table
-    from r2bc.tasks import TASKS, get_task
+    from r2bc.tasks import TASKS, get_task, observation_size
 
     names = list(TASKS) if args.task == "all" else [args.task]
+    if args.checkpoint and len(names) > 1:
+        raise ValueError("--checkpoint scores one checkpoint: give its --task too")
     rows = []
     for name in names:
         task = get_task(name)
-        expert = load_expert(task, args.checkpoint if args.checkpoint else None)
+        expert = load_expert(task, args.checkpoint if args.checkpoint else None, obs_dim=observation_size(task))
         rows.append(expert_table(task, expert))
     from r2bc.report import format_expert_rows
 
     print(format_expert_rows(rows))
 
 
+def _demonstrator_spec(args):
+    from r2bc.demonstrators import DemonstratorSpec, Imperfections
+
+    return DemonstratorSpec(args.demonstrator, Imperfections(
+        reaction_delay=args.reaction_delay, stick_noise=args.stick_noise, attention=args.attention,
+        attention_period=args.attention_period, seed=args.noise_seed))
+
+
+def _add_demonstrator_args(parser, default: str, kinds: str) -> None:
+    parser.add_argument("--demonstrator", default=default, help=kinds)
+    parser.add_argument("--expert", default=None,
+                        help="expert checkpoint (.pt): the score's 1 and the expert demonstrator "
+                             "(default: the one shipped for the task)")
+    group = parser.add_argument_group("simulated person (imperfections of the expert or heuristic demonstrator)")
+    group.add_argument("--reaction-delay", type=float, default=0.0, help="seconds from a state to the response")
+    group.add_argument("--stick-noise", type=float, default=0.0, help="std of noise on each stick axis (full = 1)")
+    group.add_argument("--attention", type=int, default=0,
+                       help="joint demonstrations: sticks attended to at a time (0: all)")
+    group.add_argument("--attention-period", type=float, default=2.0, help="seconds between attention shifts")
+    group.add_argument("--noise-seed", type=int, default=0, help="seed of the simulated person's noise")
+
+
 def _train(args) -> None:
     from r2bc.run import RunConfig, run_experiment
 
     config = RunConfig(task=args.task, methods=args.method, budget=args.budget, seeds=args.seeds,
-                       eval_every=args.eval_every, k=args.k, hidden=tuple(args.hidden))
+                       eval_every=args.eval_every, k=args.k, hidden=tuple(args.hidden), expert=args.expert,
+                       demonstrator=_demonstrator_spec(args))
     out = Path(args.out) if args.out else Path("runs") / config.default_name()
     run_experiment(config, out, progress=not args.quiet)
 
@@ -86,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="MLP hidden sizes")
     train.add_argument("--out", default=None, help="run folder (default runs/<task>-<methods>-b<budget>-s<seeds>)")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_demonstrator_args(train, "expert", "expert (default) or heuristic (VMAS's); with any imperfection "
+                                            "below, seen through a simulated person")
     train.set_defaults(func=_train)
 
     sweep = sub.add_parser("sweep", help="tasks x methods x seeds x budgets (the paper's study), then the report")
@@ -149,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args.func(args)
     except (ValueError, FileNotFoundError) as exc:
-        print(f"r2bc: error: {exc}", file=sys.stderr)
+        print(f"r2bc: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("\nr2bc: interrupted; rerun the same command to resume", file=sys.stderr)

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import torch
 
-from r2bc.collect import Actor, Episodes, collect, random_actor
+from r2bc.collect import Actor, Episodes, Roles, collect, random_actor
+from r2bc.demonstrators import Demonstrator
 from r2bc.tasks import Task, episode_seed
 
 N_EVAL_EPISODES = 50
@@ -32,13 +33,18 @@ def eval_seeds(n: int = N_EVAL_EPISODES, namespace: int = EVAL_NAMESPACE) -> tor
 
 
 def evaluate(task: Task, actor: Actor, groups: int = 1, namespace: int = EVAL_NAMESPACE,
-             labeller: Actor | None = None, probe=None) -> Episodes:
+             labeller: Demonstrator | None = None, probe=None) -> Episodes:
     """Run ``actor`` on the 50 evaluation episodes for each of ``groups`` groups (e.g. training seeds) at once.
 
-    actor: obs [groups, 50, N, O] -> actions [groups, 50, N, A]. Returns the Episodes [groups, 50, ...].
+    actor: obs [groups, 50, N, O] -> actions [groups, 50, N, A]. ``labeller``: a demonstrator that labels
+    every visited state (for the loss gap) without driving. Returns the Episodes [groups, 50, ...].
     """
     seeds = eval_seeds(namespace=namespace).expand(groups, -1)
-    return collect(task, seeds, actor, labeller=labeller, probe=probe)
+    roles = actor
+    if labeller is not None:
+        nobody = torch.zeros(groups, len(seeds[0]), task.n_agents, dtype=torch.bool)
+        roles = Roles(labeller, drives=nobody, others=actor, relabel=True)
+    return collect(task, seeds, roles, probe=probe)
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ import torch
 
 from r2bc.buffer import Demos
 from r2bc.policies import DECENTRALIZED, Team
+from r2bc.randomness import hash_uniform
 
 
 @dataclass(frozen=True)
@@ -61,21 +62,6 @@ class ModelData:
     y: torch.Tensor
     w: torch.Tensor
     count: torch.Tensor
-
-
-def _mix32(x: torch.Tensor) -> torch.Tensor:
-    """A 32-bit integer hash (int64 tensors holding values below 2**32)."""
-    x = ((x ^ (x >> 16)) * 0x45D9F3B) & 0xFFFFFFFF
-    x = ((x ^ (x >> 16)) * 0x45D9F3B) & 0xFFFFFFFF
-    return x ^ (x >> 16)
-
-
-def hash_uniform(*keys: torch.Tensor) -> torch.Tensor:
-    """Deterministic uniform numbers in [0, 1) from integer keys (broadcast together)."""
-    h = torch.zeros((), dtype=torch.long)
-    for k in keys:
-        h = _mix32((h * 0x9E3779B1 + torch.as_tensor(k, dtype=torch.long)) & 0xFFFFFFFF)
-    return h.double() / 2**32
 
 
 def holdout_mask(seeds: list[int], E: int, T: int, fraction: float) -> torch.Tensor:

@@ -12,14 +12,14 @@ from __future__ import annotations
 import torch
 
 from r2bc.buffer import Demos
-from r2bc.collect import collect, mix
+from r2bc.collect import Roles, collect
 from r2bc.evaluate import TRAIN_NAMESPACE, eval_seeds
 from r2bc.fit import FitSettings, fit
 from r2bc.policies import DECENTRALIZED, Team
 from r2bc.tasks import Task, episode_seed, make_env
 
 
-def literal_r2bc(task: Task, expert, seed: int, obs_dim: int, budget: int, k: int = 1,
+def literal_r2bc(task: Task, demonstrator, seed: int, obs_dim: int, budget: int, k: int = 1,
                  hidden=(64, 64), fit_settings: FitSettings = FitSettings(), eval_points=()) -> dict:
     """Returns {"demos": Demos of this seed, "team": Team, "returns": {demos: [50 returns]}}."""
     N = task.n_agents
@@ -32,8 +32,7 @@ def literal_r2bc(task: Task, expert, seed: int, obs_dim: int, budget: int, k: in
             demonstrated = torch.zeros(1, 1, N, dtype=torch.bool)
             demonstrated[..., i] = True
             seeds = torch.tensor([[episode_seed(TRAIN_NAMESPACE, seed, c * N + i)]])
-            episode = collect(task, seeds, mix(demonstrated, expert, team.act), labeller=expert,
-                              keep=demonstrated, env=env)
+            episode = collect(task, seeds, Roles(demonstrator, drives=demonstrated, others=team.act), env=env)
             demos = demos.add(episode)
         if c % k == 0:
             fit(team, demos, fit_settings, fit_index=fits)

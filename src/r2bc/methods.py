@@ -7,6 +7,14 @@ between two calls, so every method resumes after a kill from its last state and 
 State is a plain dict of tensors and numbers: ``demos`` (episodes used so far), ``round``, ``fits``,
 ``team`` (the learned policies) and ``buffer`` (r2bc.buffer.Demos state).
 
+Budgets: the round-robin methods (R2BC, centralized and offline R2BC) move in whole rounds of N demonstrations,
+one per agent (``Method.unit`` = N); the joint methods move one joint episode at a time. The run loop asks a
+method only for targets it can reach exactly, so no method ever runs past its budget.
+
+Randomness: each training seed draws its exploration (DAgger's mixing, DART's noise, offline R2BC's random
+others) from its own stream (r2bc.randomness.seed_streams), and DART estimates its noise per seed, so a seed's
+result does not depend on which seeds share the batch.
+
 Training episodes of seed s draw their initial states from ``episode_seed(TRAIN_NAMESPACE, s, e)`` where e is
 the episode's index in that seed's demonstration sequence — the same for every method, so R2BC's e-th episode
 and JBC's e-th episode start from the same state.
@@ -20,10 +28,12 @@ from typing import Callable
 import torch
 
 from r2bc.buffer import Demos
-from r2bc.collect import Actor, collect, mix, random_actor, zero_actor
+from r2bc.collect import Roles, collect, random_actor, zero_actor
+from r2bc.demonstrators import Demonstrator
 from r2bc.evaluate import TRAIN_NAMESPACE
 from r2bc.fit import FitSettings, fit
 from r2bc.policies import DECENTRALIZED, JOINT, Team
+from r2bc.randomness import per_seed, seed_streams
 from r2bc.tasks import Task, episode_seed
 from r2bc.timing import timed
 
@@ -33,7 +43,8 @@ class Context:
     """Everything a method needs that is not its state."""
 
     task: Task
-    expert: Actor
+    demonstrator: Demonstrator
+    """Who demonstrates (asked once per step; DAgger and DART need one that can relabel)."""
     seeds: list[int]
     obs_dim: int
     budget: int
@@ -43,6 +54,12 @@ class Context:
     fit_settings: FitSettings = FitSettings()
     cache: dict = field(default_factory=dict)
     """Work shared between methods of one run (JBC and Dec-JBC use the same joint demonstrations)."""
+    expert: Demonstrator | None = None
+    """The synthetic expert that labels the evaluation episodes for the loss gap (default: the demonstrator)."""
+
+    def __post_init__(self):
+        if self.expert is None:
+            self.expert = self.demonstrator
 
     def new_team(self, kind: str) -> Team:
         return Team(kind, self.seeds, self.task.n_agents, self.obs_dim, self.task.action_dim, self.hidden)
@@ -59,6 +76,23 @@ class Method:
     advance: Callable[[Context, dict, Team, int], dict]
     """(ctx, state, team, target demos) -> new state; ``team`` holds the state's policies and is updated."""
     description: str
+    round_robin: bool = False
+    """Moves in whole rounds of N demonstrations (one per agent), so it is evaluated after whole rounds."""
+    needs_relabel: bool = False
+    """Asks the demonstrator about states it did not visit (DAgger, DART): a person cannot be asked that."""
+
+    def unit(self, task: Task) -> int:
+        """Demonstrations between two points this method can stop at."""
+        return task.n_agents if self.round_robin else 1
+
+    def reachable(self, task: Task, point: int) -> int:
+        """The last number of demonstrations at or below ``point`` that this method can stop at."""
+        return point - point % self.unit(task)
+
+    def check_demonstrator(self, demonstrator: Demonstrator) -> None:
+        if self.needs_relabel and not demonstrator.can_relabel:
+            raise ValueError(f"{self.name} needs a demonstrator that can label any state (can_relabel); "
+                             f"{demonstrator.name} cannot")
 
 
 def start(ctx: Context) -> dict:
@@ -88,10 +122,8 @@ def _advance_r2bc(ctx: Context, state: dict, team: Team, target: int) -> dict:
         if (c - 1) % k == 0 or c * N >= target:
             break
     episodes = range(first * N, c * N)
-    M = len(episodes)
-    demonstrated = _round_robin(ctx, M)
-    actor = mix(demonstrated, ctx.expert, team.act)
-    batch = collect(ctx.task, ctx.train_seeds(episodes), actor, labeller=ctx.expert, keep=demonstrated)
+    roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, len(episodes)), others=team.act)
+    batch = collect(ctx.task, ctx.train_seeds(episodes), roles)
     buffer = Demos.from_state_dict(state["buffer"]).add(batch)
     state = {**state, "round": c, "demos": c * N, "buffer": buffer.state_dict()}
     if (c - 1) % k == 0:
@@ -100,10 +132,10 @@ def _advance_r2bc(ctx: Context, state: dict, team: Team, target: int) -> dict:
 
 
 def _joint_demos(ctx: Context, n_episodes: int) -> Demos:
-    """The expert's joint demonstrations, episodes 0..n_episodes-1 of every seed (collected once per run)."""
+    """The demonstrator's joint demonstrations, episodes 0..n_episodes-1 of every seed (collected once per run)."""
     cached = ctx.cache.get("joint_demos")
     if cached is None or cached.n_episodes < n_episodes:
-        batch = collect(ctx.task, ctx.train_seeds(range(n_episodes)), ctx.expert)
+        batch = collect(ctx.task, ctx.train_seeds(range(n_episodes)), Roles(ctx.demonstrator))
         S, T, N, A = len(ctx.seeds), ctx.task.horizon, ctx.task.n_agents, ctx.task.action_dim
         cached = ctx.cache["joint_demos"] = Demos.empty(S, T, N, ctx.obs_dim, A).add(batch)
     return cached.first(n_episodes)
@@ -120,8 +152,16 @@ def _advance_joint_bc(ctx: Context, state: dict, team: Team, target: int) -> dic
 def _round_episodes(ctx: Context, state: dict, target: int) -> tuple[range, int]:
     """The episodes of the rounds from ``state['round']`` up to ``target`` demonstrations, and the new round."""
     N = ctx.task.n_agents
-    rounds = max(1, (target - state["demos"]) // N)
+    rounds = (target - state["demos"]) // N
+    if rounds < 1 or target % N:
+        raise ValueError(f"target {target} is not a whole number of rounds past {state['demos']} (N = {N})")
     return range(state["round"] * N, (state["round"] + rounds) * N), state["round"] + rounds
+
+
+def _joint_round(ctx: Context, state: dict, target: int) -> range:
+    """DAgger's and DART's next round: N joint episodes (the episodes of an R2BC round), fewer if ``target``
+    is nearer."""
+    return range(state["demos"], min(target, state["demos"] + ctx.task.n_agents))
 
 
 def _round_robin(ctx: Context, M: int) -> torch.Tensor:
@@ -130,73 +170,57 @@ def _round_robin(ctx: Context, M: int) -> torch.Tensor:
     return (torch.arange(M)[:, None] % N == torch.arange(N)[None, :]).expand(len(ctx.seeds), M, N)
 
 
-def _noise(state: dict, salt: int) -> torch.Generator:
-    """The random stream of one step of a method: fixed by the round, so a resumed run draws the same."""
-    return torch.Generator().manual_seed(salt * 1_000_003 + state["round"])
-
-
 def _offline(others: str):
     def advance(ctx: Context, state: dict, team: Team, target: int) -> dict:
         """Offline R2BC: round-robin demonstrations while the other agents stand still (no-op) or act uniformly
         at random; no policy is updated while collecting, so every round up to ``target`` is one batch and the
         policies are fit once on all of it (warm-started from the previous evaluation point's fit)."""
         episodes, c = _round_episodes(ctx, state, target)
-        demonstrated = _round_robin(ctx, len(episodes))
-        gen = _noise(state, 11)
-        other = zero_actor(ctx.task) if others == "noop" else random_actor(ctx.task, gen)
-        batch = collect(ctx.task, ctx.train_seeds(episodes), mix(demonstrated, ctx.expert, other),
-                        labeller=ctx.expert, keep=demonstrated)
+        streams = seed_streams(11, ctx.seeds, state["round"])
+        other = zero_actor(ctx.task) if others == "noop" else random_actor(ctx.task, streams)
+        roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, len(episodes)), others=other)
+        batch = collect(ctx.task, ctx.train_seeds(episodes), roles)
         buffer = Demos.from_state_dict(state["buffer"]).add(batch)
         return _refit(ctx, {**state, "round": c, "demos": c * ctx.task.n_agents}, team, buffer)
 
     return advance
 
 
-def _require_relabelling(ctx: Context, method: str) -> None:
-    """DAgger and DART label states the demonstrator did not choose to visit: a human at the controls, who can
-    only act now, cannot do that (DESIGN.md: a demonstrator says so with ``can_relabel``)."""
-    if not getattr(ctx.expert, "can_relabel", False):
-        raise ValueError(f"{method} needs a demonstrator that can label any state (can_relabel); "
-                         f"{type(ctx.expert).__name__} cannot")
-
-
 def _advance_dagger(ctx: Context, state: dict, team: Team, target: int) -> dict:
     """DAgger with the joint oracle (Ross et al., 2011). A round is N joint episodes (the episodes of an R2BC
-    round). In round r each step is driven by the expert with probability beta_r = DAGGER_BETA**r and by the
-    learned joint policy otherwise; the expert relabels every visited state for every agent; the data are
-    aggregated across rounds and the policy refit after every round."""
-    _require_relabelling(ctx, "DAgger")
-    N = ctx.task.n_agents
-    episodes, c = _round_episodes(ctx, state, min(target, state["demos"] + N))
+    round). In round r each step is driven by the demonstrator with probability beta_r = DAGGER_BETA**r and by
+    the learned joint policy otherwise (the whole team at once); the demonstrator relabels every visited state
+    for every agent; the data are aggregated across rounds and the policy refit after every round."""
+    episodes = _joint_round(ctx, state, target)
+    S, M, T, N = len(ctx.seeds), len(episodes), ctx.task.horizon, ctx.task.n_agents
     beta = DAGGER_BETA ** state["round"]
-    gen = _noise(state, 13)
-
-    def actor(obs):
-        expert_drives = torch.rand(obs.shape[:2], generator=gen) < beta  # [S, M]: the whole team at once
-        return torch.where(expert_drives[..., None, None], ctx.expert(obs), team.act(obs))
-
-    batch = collect(ctx.task, ctx.train_seeds(episodes), actor, labeller=ctx.expert)
+    streams = seed_streams(13, ctx.seeds, state["round"])
+    demonstrator_drives = per_seed(streams, lambda g: torch.rand(M, T, generator=g) < beta)  # [S, M, T]
+    roles = Roles(ctx.demonstrator, drives=demonstrator_drives[..., None].expand(S, M, T, N), others=team.act,
+                  relabel=True)
+    batch = collect(ctx.task, ctx.train_seeds(episodes), roles)
     buffer = Demos.from_state_dict(state["buffer"]).add(batch)
-    return _refit(ctx, {**state, "round": c, "demos": c * N}, team, buffer)
+    return _refit(ctx, {**state, "round": state["round"] + 1, "demos": episodes.stop}, team, buffer)
 
 
 def _advance_dart(ctx: Context, state: dict, team: Team, target: int) -> dict:
-    """DART with the joint oracle (Laskey et al., 2017). A round is N joint episodes. The expert drives every
-    agent with Gaussian noise N(0, diag(sigma2)) added to its actions; the stored labels are its clean
-    actions. After each refit, sigma2 is re-estimated as the refitted learner's squared error against the
-    expert on the states of the round just collected (per action dimension); round 0 is noise-free."""
-    _require_relabelling(ctx, "DART")
-    N = ctx.task.n_agents
-    episodes, c = _round_episodes(ctx, state, min(target, state["demos"] + N))
-    sigma = state.get("dart_sigma2", torch.zeros(ctx.task.action_dim)).sqrt()
-    gen = _noise(state, 17)
-    actor = lambda obs: ctx.expert(obs) + sigma * torch.randn(*obs.shape[:-1], ctx.task.action_dim, generator=gen)
-    batch = collect(ctx.task, ctx.train_seeds(episodes), actor, labeller=ctx.expert)
+    """DART with the joint oracle (Laskey et al., 2017). A round is N joint episodes. The demonstrator drives
+    every agent with Gaussian noise N(0, diag(sigma2_s)) added to its actions; the stored labels are its clean
+    actions. After each refit, each training seed's sigma2_s is re-estimated as its refitted learner's squared
+    error against the demonstrator on the states of the round just collected (per action dimension); round 0
+    is noise-free."""
+    episodes = _joint_round(ctx, state, target)
+    S, M, T, N, A = len(ctx.seeds), len(episodes), ctx.task.horizon, ctx.task.n_agents, ctx.task.action_dim
+    sigma = state.get("dart_sigma2", torch.zeros(S, A)).sqrt()  # [S, A]
+    streams = seed_streams(17, ctx.seeds, state["round"])
+    noise = per_seed(streams, lambda g: torch.randn(M, T, N, A, generator=g)) * sigma[:, None, None, None, :]
+    batch = collect(ctx.task, ctx.train_seeds(episodes), Roles(ctx.demonstrator, perturb=noise, relabel=True))
     buffer = Demos.from_state_dict(state["buffer"]).add(batch)
-    state = _refit(ctx, {**state, "round": c, "demos": c * N}, team, buffer)
-    visited = batch.keep  # [S, M, T, N]
-    error = (team.act(batch.obs.flatten(1, 2)).view_as(batch.label) - batch.label)[visited]
-    return {**state, "dart_sigma2": (error**2).mean(0)}
+    state = _refit(ctx, {**state, "round": state["round"] + 1, "demos": episodes.stop}, team, buffer)
+    visited = batch.keep[..., None].float()  # [S, M, T, N, 1]
+    error = team.act(batch.obs.flatten(1, 2)).view_as(batch.label) - batch.label
+    sigma2 = ((error**2) * visited).sum((1, 2, 3)) / visited.sum((1, 2, 3)).clamp(min=1)
+    return {**state, "dart_sigma2": sigma2}
 
 
 DAGGER_BETA = 0.5
@@ -206,21 +230,25 @@ METHODS: dict[str, Method] = {
     m.name: m
     for m in [
         Method("r2bc", DECENTRALIZED, _advance_r2bc,
-               "Round-Robin BC: one agent demonstrated per episode, the others act with their current policies"),
+               "Round-Robin BC: one agent demonstrated per episode, the others act with their current policies",
+               round_robin=True),
         Method("jbc", JOINT, _advance_joint_bc,
                "Joint BC: one centralized network on joint expert demonstrations"),
         Method("dec_jbc", DECENTRALIZED, _advance_joint_bc,
                "Decentralized JBC: the same joint demonstrations, one network per agent"),
         Method("dagger", JOINT, _advance_dagger,
-               "DAgger, joint oracle: beta-mixed learner drives, expert relabels every visited state"),
+               "DAgger, joint oracle: beta-mixed learner drives, expert relabels every visited state",
+               needs_relabel=True),
         Method("dart", JOINT, _advance_dart,
-               "DART, joint oracle: expert drives with noise fit to the learner's error, clean labels"),
+               "DART, joint oracle: expert drives with noise fit to the learner's error, clean labels",
+               needs_relabel=True),
         Method("offline_noop", DECENTRALIZED, _offline("noop"),
-               "Offline R2BC: round-robin demonstrations, the other agents stand still, one fit"),
+               "Offline R2BC: round-robin demonstrations, the other agents stand still, one fit", round_robin=True),
         Method("offline_random", DECENTRALIZED, _offline("random"),
-               "Offline R2BC: round-robin demonstrations, the other agents act at random, one fit"),
+               "Offline R2BC: round-robin demonstrations, the other agents act at random, one fit", round_robin=True),
         Method("central_r2bc", JOINT, _advance_r2bc,
-               "Centralized R2BC: one joint network acts for the others, loss masked to the demonstrated agent"),
+               "Centralized R2BC: one joint network acts for the others, loss masked to the demonstrated agent",
+               round_robin=True),
     ]
 }
 

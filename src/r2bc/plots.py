@@ -17,7 +17,7 @@ matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from r2bc.stats import summarize  # noqa: E402
+from r2bc.stats import final_rows, point_column, summarize  # noqa: E402
 
 STYLE = {
     "r2bc": ("R2BC (ours)", "#1f77b4", "-"),
@@ -65,7 +65,7 @@ def _curves(results: pd.DataFrame, value: str, ylabel: str, title: str, out: Pat
 
 
 def scores_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
-    seeds = results.groupby(["task", "method", "demos"]).size().max()
+    seeds = results.groupby(["task", "method", point_column(results)]).size().max()
     return _curves(results, "normalized_score", "normalized score (0 = random, 1 = expert)",
                    f"Normalized score vs demonstrations (mean, shaded 99% CI over {seeds} seeds)", out, methods)
 
@@ -77,7 +77,7 @@ def loss_gap_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
 
 def ablation_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
     """Bars at each task's final budget: normalized score with 99% CI error bars."""
-    final = results[results.demos == results.groupby("task").demos.transform("max")]
+    final = final_rows(results)
     summary = summarize(final)
     tasks = list(dict.fromkeys(results["task"]))
     methods = list(methods or dict.fromkeys(results["method"]))

@@ -3,7 +3,8 @@
 Every training seed has its own policies, and in the decentralized methods every agent has its own network
 (paper section IV: pi_i over agent i's local observation). All of them live in one ``EnsembleMLP`` whose leading
 dimension indexes the models, so acting and fitting for every seed and agent is one batched matmul
-(notes/vmas-facts.md §5: the bmm ensemble is the fastest way to train many small models on this CPU).
+(measured on a 2-core CPU: a baddbmm ensemble trained 10 small MLPs 1.8x faster than one after another, and
+faster than torch.func's vmap).
 
 A ``Team`` maps the batch layout of r2bc.collect (obs [S, M, N, O]) onto the models:
     decentralized: model (s, n) = seed s, agent n, input o_n             -> a_n        (S*N models)
@@ -13,9 +14,12 @@ A ``Team`` maps the batch layout of r2bc.collect (obs [S, M, N, O]) onto the mod
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import torch
 from torch import nn
+
+from r2bc import __version__
 
 DECENTRALIZED, JOINT = "decentralized", "joint"
 
@@ -119,3 +123,32 @@ class Team:
 
 def _model_seed(train_seed: int, agent: int) -> int:
     return (int(train_seed) * 1_000_003 + (agent + 1) * 7_919) % (2**31 - 1)
+
+
+POLICY_SCHEMA = "r2bc-policy/1"
+
+
+def save_policy(path: Path, team: Team, task, method: str | None = None, **extra) -> None:
+    """Write ``team`` with what it is for: task, method, agent count, observation and action sizes and bounds,
+    the training seeds, the network sizes and the r2bc version (plus any ``extra`` fields)."""
+    torch.save({"schema": POLICY_SCHEMA, "r2bc_version": __version__, "task": task.name, "method": method,
+                "kind": team.kind, "seeds": team.seeds, "n_agents": team.N, "obs_dim": team.O,
+                "action_dim": team.A, "action_low": task.action_low, "action_high": task.action_high,
+                "hidden": list(team.net.sizes[1:-1]), **extra, "team": team.state_dict()}, path)
+
+
+def load_policy(path: Path) -> tuple[Team, dict]:
+    """A policy file written by ``save_policy``: (the Team, its description). One-line errors for anything else."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no policy file at {path}")
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ValueError(f"{path} is not a readable r2bc policy ({exc.__class__.__name__})") from None
+    if not isinstance(saved, dict) or saved.get("schema") != POLICY_SCHEMA:
+        raise ValueError(f"{path} is not an r2bc policy file (expected schema {POLICY_SCHEMA!r})")
+    team = Team(saved["kind"], saved["seeds"], saved["n_agents"], saved["obs_dim"], saved["action_dim"],
+                tuple(saved["hidden"]))
+    team.load_state_dict(saved["team"])
+    return team, {k: v for k, v in saved.items() if k != "team"}

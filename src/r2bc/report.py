@@ -5,6 +5,7 @@ from __future__ import annotations
 from r2bc.evaluate import evaluate, random_return
 from r2bc.experts import Expert, expert_card
 from r2bc.experts.heuristic import heuristic_actor
+from r2bc.stats import final_rows, point_column
 from r2bc.tasks import Task
 
 
@@ -59,7 +60,7 @@ ALPHA = 0.05
 
 
 def _final(results):
-    return results[results.demos == results.groupby("task").demos.transform("max")]
+    return final_rows(results)
 
 
 def _scores(final, task, method, value="normalized_score"):
@@ -81,7 +82,7 @@ def _not_worse(final, ours, theirs, tasks):
 
 
 def check_claims(results) -> list[dict]:
-    """C1-C6 of the issue, each {claim, holds (True/False/None if untestable), evidence (text)}."""
+    """The paper's simulated claims C1-C6 (listed in the report), each {claim, holds (True/False/None if untestable), evidence (text)}."""
     from r2bc.stats import welch_greater
 
     final = _final(results)
@@ -169,7 +170,7 @@ def write_report(folder, command: str = "") -> Path:
     scores_figure(results, figures / "scores.png")
     loss_gap_figure(results, figures / "loss_gap.png")
     ablation_figure(results, figures / "ablations.png")
-    seeds = results.groupby(["task", "method", "demos"]).size().max()
+    seeds = results.groupby(["task", "method", point_column(results)]).size().max()
     lines = [f"# R2BC reproduction report", "",
              f"Results: `{folder / 'results.csv'}` ({len(results)} rows, {seeds} training seeds, "
              "50 evaluation episodes)." + (f" Made by `{command}`." if command else ""), ""]

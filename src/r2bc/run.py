@@ -1,15 +1,19 @@
 """One experiment: methods x training seeds on one task, into a run folder that resumes after a kill.
 
-Run folder layout (every file written atomically):
-    config.json            schema, the resolved config, the expert used
+Run folder layout (every file written atomically; every file says which r2bc version wrote it):
+    config.json            schema, r2bc version, the resolved config, the expert checkpoint's hash
     reference.json         random and expert returns on the 50 evaluation episodes (the score's 0 and 1)
     <method>/state.pt      the method's state after its last step: policies, buffers, results so far
-    <method>/policy.pt     the final policies (r2bc.policies.Team state)
+    <method>/policy.pt     the final policies with their task, shapes and version (r2bc.policies.save_policy)
     <method>/buffers.pt    the final per-agent demonstration buffers: {"seed{s}/agent{n}": {"obs", "label"}}
-    results.csv            long format: task, method, seed, demos, labelled_steps, return, normalized_score,
-                           success, train_loss, test_loss, loss_gap (RESULT_COLUMNS)
+    results.csv            long format: task, method, seed, eval_point, demos, labelled_steps, return,
+                           normalized_score, success, train_loss, test_loss, loss_gap (RESULT_COLUMNS)
 Rerunning the same command on the folder continues where it stopped and ends with the results an
-uninterrupted run gives; a folder made with different settings is refused.
+uninterrupted run gives; a folder made with different settings, or by another r2bc version, is refused.
+
+Evaluation points: every ``eval_every`` demonstrations and at the budget. A round-robin method (R2BC and its
+variants) gives one demonstration per agent per round, so it is evaluated after the last whole round at or
+below each point (``demos`` says where; ``eval_point`` is the point asked for) and never runs past the budget.
 """
 
 from __future__ import annotations
@@ -25,19 +29,25 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
+from r2bc import __version__
 from r2bc.buffer import Demos
+from r2bc.demonstrators import DemonstratorSpec, ExpertDemonstrator
 from r2bc.evaluate import Reference, evaluate, reference
 from r2bc.experts import expert_path, load_expert
 from r2bc.fit import FitSettings
 from r2bc.methods import Context, get_method, start
+from r2bc.policies import save_policy
 from r2bc.stats import summarize
-from r2bc.tasks import get_task, make_env, reset_episodes
+from r2bc.tasks import get_task, observation_size
 from r2bc.timing import timed
 
-RUN_SCHEMA = "r2bc-run/1"
+RUN_SCHEMA = "r2bc-run/2"
 _REFERENCES: dict = {}
-RESULT_COLUMNS = ["task", "method", "seed", "demos", "labelled_steps", "return", "normalized_score", "success",
-                  "train_loss", "test_loss", "loss_gap"]
+RESULT_COLUMNS = ["task", "method", "seed", "eval_point", "demos", "labelled_steps", "return", "normalized_score",
+                  "success", "train_loss", "test_loss", "loss_gap"]
+#: Up to this many training seeds the table shows each seed's score beside the mean: a 99% interval from two
+#: or three seeds (Student t with 1-2 degrees of freedom) is honest but too wide to read.
+PER_SEED_UP_TO = 3
 
 
 @dataclass(frozen=True)
@@ -55,7 +65,11 @@ class RunConfig:
     hidden: tuple = (64, 64)
     fit: FitSettings = field(default_factory=FitSettings)
     expert: Optional[str] = None
-    """Expert checkpoint (default: the one shipped for the task)."""
+    """Expert checkpoint (default: the one shipped for the task): the score's 1, and the demonstrator unless
+    ``demonstrator`` says otherwise."""
+    demonstrator: DemonstratorSpec = field(default_factory=DemonstratorSpec)
+    """Who demonstrates: the expert (default), VMAS's heuristic, either seen through a simulated person's
+    imperfections."""
 
     def __post_init__(self):
         object.__setattr__(self, "methods", tuple(self.methods))
@@ -65,6 +79,8 @@ class RunConfig:
             get_method(m)
         if len(set(self.methods)) != len(self.methods):
             raise ValueError(f"methods listed twice: {list(self.methods)}")
+        if not self.hidden or any(int(h) != h or h < 1 for h in self.hidden):
+            raise ValueError(f"hidden sizes must be whole numbers >= 1, got {list(self.hidden)}")
         if self.budget < task.n_agents:
             raise ValueError(f"budget {self.budget} is smaller than one round ({task.n_agents} demonstrations, "
                              f"one per agent of {task.name})")
@@ -74,9 +90,25 @@ class RunConfig:
             raise ValueError(f"eval_every must be >= 1, got {self.eval_every}")
         if self.k < 1:
             raise ValueError(f"k (update frequency) must be >= 1, got {self.k}")
+        if self.demonstrator.kind == "person":
+            raise ValueError("a person demonstrates in the studio (r2bc teach); r2bc train runs the expert, the "
+                             "heuristic or a simulated person")
+        round_robin = [m for m in self.methods if get_method(m).round_robin]
+        if round_robin and self.eval_every < task.n_agents:
+            raise ValueError(f"eval_every {self.eval_every} is shorter than one round of {', '.join(round_robin)} "
+                             f"({task.n_agents} demonstrations on {task.name}, one per agent); use "
+                             f"--eval-every {task.n_agents} or more")
 
     def eval_points(self) -> list[int]:
         return sorted(set(range(self.eval_every, self.budget + 1, self.eval_every)) | {self.budget})
+
+    def method_points(self, name: str) -> dict[int, list[int]]:
+        """Where method ``name`` is evaluated: {demonstrations given: [evaluation points it stands for]}."""
+        method, task = get_method(name), get_task(self.task)
+        plan: dict[int, list[int]] = {}
+        for point in self.eval_points():
+            plan.setdefault(method.reachable(task, point), []).append(point)
+        return plan
 
     def default_name(self) -> str:
         return f"{self.task}-{'+'.join(self.methods)}-b{self.budget}-s{self.seeds}"
@@ -84,12 +116,14 @@ class RunConfig:
     def to_json(self) -> dict:
         d = asdict(self)
         d["methods"], d["hidden"] = list(self.methods), list(self.hidden)
+        d["demonstrator"] = self.demonstrator.to_json()
         return d
 
     @classmethod
     def from_json(cls, d: dict) -> "RunConfig":
         d = dict(d)
         d["fit"] = FitSettings(**d["fit"])
+        d["demonstrator"] = DemonstratorSpec.from_json(d.get("demonstrator"))
         return cls(**d)
 
 
@@ -119,6 +153,11 @@ def open_run_folder(config: RunConfig, folder: Path, expert_sha256: str = "") ->
             saved = json.loads(config_file.read_text())
         except json.JSONDecodeError:
             raise ValueError(f"{config_file} is corrupt (not JSON); move the folder away or choose another --out") from None
+        if saved.get("schema") == "r2bc-run/1" or (saved.get("schema") == RUN_SCHEMA
+                                                   and saved.get("r2bc_version") != __version__):
+            made_by = saved.get("r2bc_version", "0.1.0 or earlier")
+            raise ValueError(f"run folder {folder} was made by r2bc {made_by}, this is r2bc {__version__}: resuming "
+                             f"would mix two versions in one table; finish it with r2bc {made_by} or use another --out")
         if saved.get("schema") != RUN_SCHEMA:
             raise ValueError(f"{folder} is not an r2bc run folder of schema {RUN_SCHEMA} (found {saved.get('schema')!r})")
         mine = config.to_json()
@@ -132,7 +171,8 @@ def open_run_folder(config: RunConfig, folder: Path, expert_sha256: str = "") ->
                              f"use another --out")
         return
     folder.mkdir(parents=True, exist_ok=True)
-    _save_json(config_file, {"schema": RUN_SCHEMA, "config": config.to_json(), "expert_sha256": expert_sha256})
+    _save_json(config_file, {"schema": RUN_SCHEMA, "r2bc_version": __version__, "config": config.to_json(),
+                             "expert_sha256": expert_sha256})
 
 
 def _load_state(path: Path) -> Optional[dict]:
@@ -148,8 +188,11 @@ def run_experiment(config: RunConfig, folder: Path, progress: bool = True) -> pd
     """Run (or resume) every method of ``config`` and return the long results table."""
     folder = Path(folder)
     task = get_task(config.task)
-    obs_dim = reset_episodes(make_env(task, 1), [0])[0].shape[-1]
+    obs_dim = observation_size(task)
     expert = load_expert(task, config.expert, obs_dim=obs_dim)
+    demonstrator = config.demonstrator.build(task, expert)
+    for name in config.methods:
+        get_method(name).check_demonstrator(demonstrator)
     expert_file = Path(config.expert) if config.expert else expert_path(task)
     open_run_folder(config, folder, hashlib.sha256(expert_file.read_bytes()).hexdigest())
 
@@ -164,18 +207,18 @@ def run_experiment(config: RunConfig, folder: Path, progress: bool = True) -> pd
         _save_json(ref_file, asdict(ref))
 
     seeds = list(range(config.seeds))
-    ctx = Context(task, expert, seeds, obs_dim, budget=config.budget, k=config.k, hidden=config.hidden,
-                  fit_settings=config.fit)
+    ctx = Context(task, demonstrator, seeds, obs_dim, budget=config.budget, k=config.k, hidden=config.hidden,
+                  fit_settings=config.fit, expert=ExpertDemonstrator(expert))
     all_rows = []
     for name in config.methods:
         all_rows += _run_method(ctx, config, name, folder / name, ref, progress)
     results = pd.DataFrame(all_rows, columns=RESULT_COLUMNS)
     _atomic_write(folder / "results.csv", lambda p: results.to_csv(p, index=False))
     if progress:
-        print(f"\n{task.name}: normalized score (mean ± 99% CI over {config.seeds} training seeds); "
-              f"0 = random ({ref.random_return:.3f}), 1 = expert ({ref.expert_return:.3f})")
+        print(f"\n{task.name}: normalized score, 0 = random ({ref.random_return:.3f}), "
+              f"1 = expert ({ref.expert_return:.3f}), demonstrator: {demonstrator.name}")
         print(format_table(results))
-        print(f"\nresults: {folder / 'results.csv'}")
+        print("\n" + conclusion(results, folder))
     return results
 
 
@@ -188,24 +231,27 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
         state = {**start(ctx), "rows": []}
     else:
         team.load_state_dict(state["team"])
-    points = config.eval_points()
-    bar = tqdm(total=config.budget, initial=state["demos"], desc=f"{ctx.task.name} {name}", unit="demo",
+    plan = config.method_points(name)
+    targets = sorted(plan)
+    bar = tqdm(total=targets[-1], initial=state["demos"], desc=f"{ctx.task.name} {name}", unit="demo",
                disable=not progress, leave=True)
-    while state["demos"] < config.budget:
-        target = next(p for p in points if p > state["demos"])
+    while state["demos"] < targets[-1]:
+        target = next(p for p in targets if p > state["demos"])
         before = state["demos"]
         with timed("collection and fitting"):
             state = method.advance(ctx, state, team, target)
-        if state["demos"] in points:
+        if state["demos"] in plan:
             with timed("evaluation"):
-                new_rows = _evaluate_rows(ctx, name, team, state, ref)
+                new_rows = [{**row, "eval_point": point} for point in plan[state["demos"]]
+                            for row in _evaluate_rows(ctx, name, team, state, ref)]
             state["rows"] = state["rows"] + new_rows
             bar.set_postfix(score=f"{sum(r['normalized_score'] for r in new_rows) / len(new_rows):.2f}")
         state["team"] = team.state_dict()
+        state["r2bc_version"] = __version__
         _save_torch(out / "state.pt", state)
         bar.update(state["demos"] - before)
     bar.close()
-    _save_torch(out / "policy.pt", team.state_dict())
+    _atomic_write(out / "policy.pt", lambda p: save_policy(p, team, ctx.task, method=name))
     _save_torch(out / "buffers.pt", _agent_buffers(ctx, state))
     return state["rows"]
 
@@ -247,13 +293,47 @@ def _agent_buffers(ctx: Context, state: dict) -> dict:
         for n in range(ctx.task.n_agents):
             obs, label = demos.agent_buffer(i, n)
             out[f"seed{seed}/agent{n}"] = {"obs": obs, "label": label}
-    return {"schema": "r2bc-buffers/1", "buffers": out}
+    return {"schema": "r2bc-buffers/2", "r2bc_version": __version__, "task": ctx.task.name,
+            "n_agents": ctx.task.n_agents, "obs_dim": ctx.obs_dim, "action_dim": ctx.task.action_dim, "buffers": out}
 
 
 def format_table(results: pd.DataFrame) -> str:
-    """Normalized score per demonstrations (rows) and method (columns), as mean ± 99% CI."""
+    """Normalized score per evaluation point (rows) and method (columns).
+
+    With more than ``PER_SEED_UP_TO`` training seeds: mean ± 99% CI over seeds; with fewer, the mean and each
+    seed's score in brackets. Round-robin methods evaluated after the last whole round below a point are
+    listed under the table with where they were evaluated.
+    """
     summary = summarize(results)
-    summary["cell"] = [f"{m:6.3f} ± {c:.3f}" if c == c else f"{m:6.3f}" for m, c in zip(summary["mean"], summary["ci"])]
-    table = summary.pivot(index="demos", columns="method", values="cell")
+    n_seeds = int(summary["n_seeds"].max())
+    if n_seeds > PER_SEED_UP_TO:
+        header = f"mean ± 99% CI over {n_seeds} training seeds"
+        cells = [f"{m:6.3f} ± {c:.3f}" if c == c else f"{m:6.3f}" for m, c in zip(summary["mean"], summary["ci"])]
+    else:
+        header = (f"mean over {n_seeds} training seed{'s' * (n_seeds > 1)}"
+                  + (", each seed's score in brackets" if n_seeds > 1 else ""))
+        cells = [f"{m:6.3f}" + (" [" + " ".join(f"{v:.2f}" for v in vals) + "]" if len(vals) > 1 else "")
+                 for m, vals in zip(summary["mean"], summary["values"])]
+    summary["cell"] = cells
+    table = summary.pivot(index="eval_point", columns="method", values="cell")
+    table.index.name = "demos"
     methods = list(dict.fromkeys(results["method"]))
-    return table[methods].to_string()
+    lines = [header, table[methods].to_string()]
+    for method in methods:
+        s = summary[summary.method == method]
+        moved = s[s["demos"] != s["eval_point"]]
+        if len(moved):
+            where = ", ".join(f"{d:g} for {p}" for d, p in zip(moved["demos"], moved["eval_point"]))
+            lines.append(f"{method} gives whole rounds (one demonstration per agent): evaluated at {where}")
+    return "\n".join(lines)
+
+
+def conclusion(results: pd.DataFrame, folder: Path) -> str:
+    """One line saying what the table shows, and where the run folder is."""
+    summary = summarize(results)
+    last = summary[summary["eval_point"] == summary["eval_point"].max()]
+    parts = [f"{row.method} {row.mean:.2f}" for row in last.itertuples()]
+    steps = ", ".join(f"{row.method} {row.labelled_steps:,.0f}" for row in last.itertuples())
+    point = int(last["eval_point"].iloc[0])
+    return (f"At {point} demonstrations the learned teams reach {', '.join(parts)} of the expert's score "
+            f"(0 = random), labelling {steps} agent-steps per seed. Run folder: {folder}")

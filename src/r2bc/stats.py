@@ -25,13 +25,29 @@ def mean_ci(values, confidence: float = 0.99) -> tuple[float, float]:
     return mean, half
 
 
+def point_column(results: pd.DataFrame) -> str:
+    """The column naming each evaluation point: ``eval_point`` (the requested point; a round-robin method is
+    evaluated after the last whole round at or below it, in ``demos``), or ``demos`` in older tables."""
+    return "eval_point" if "eval_point" in results.columns else "demos"
+
+
+def final_rows(results: pd.DataFrame) -> pd.DataFrame:
+    """The rows of each task's last evaluation point."""
+    col = point_column(results)
+    return results[results[col] == results.groupby("task")[col].transform("max")]
+
+
 def summarize(results: pd.DataFrame, value: str = "normalized_score", confidence: float = 0.99) -> pd.DataFrame:
-    """Mean and CI of ``value`` over training seeds per (task, method, demos)."""
+    """Mean and CI of ``value`` over training seeds per (task, method, evaluation point); ``demos`` is the mean
+    number of demonstrations actually given at that point, ``values`` the per-seed values in seed order."""
+    col = point_column(results)
     rows = []
-    for (task, method, demos), group in results.groupby(["task", "method", "demos"], sort=False):
+    for (task, method, point), group in results.groupby(["task", "method", col], sort=False):
         mean, half = mean_ci(group[value], confidence)
-        rows.append({"task": task, "method": method, "demos": demos, "labelled_steps": group["labelled_steps"].mean(),
-                     "mean": mean, "ci": half, "n_seeds": len(group)})
+        rows.append({"task": task, "method": method, "eval_point": point, "demos": group["demos"].mean(),
+                     "labelled_steps": group["labelled_steps"].mean(), "mean": mean, "ci": half,
+                     "n_seeds": len(group), "values": list(group.sort_values("seed")[value]) if "seed" in group
+                     else list(group[value])})
     return pd.DataFrame(rows)
 
 

@@ -27,6 +27,8 @@ from vmas.simulator.environment import Environment
 
 #: Horizon of every task: BenchMARL's VMAS configs use max_steps 100 for all four.
 HORIZON = 100
+#: VMAS's world step for these scenarios (their default dt): the control period, 10 Hz.
+CONTROL_PERIOD = 0.1
 
 
 def _success_on_done(scenario) -> torch.Tensor:
@@ -56,7 +58,13 @@ class Task:
     """Scenario kwargs passed to ``vmas.make_env`` (n_agents is added for scenarios that take it)."""
     horizon: int = HORIZON
     action_dim: int = 2
-    """Every task here takes VMAS's holonomic 2-D force in [-1, 1]."""
+    """Every task here takes VMAS's holonomic 2-D force."""
+    action_low: float = -1.0
+    action_high: float = 1.0
+    """Bounds of every action element (VMAS's u_range of 1 for these tasks); the rollout clamps to them."""
+    action_units: str = "force (VMAS units, x then y)"
+    dt: float = CONTROL_PERIOD
+    """Seconds of simulated time per step: the control period of a live session."""
     success: Callable = _success_on_done
     """scenario -> bool [B]: whether each env is in a success state now. An episode succeeds when this is
     true at some step up to its first ``done``."""
@@ -64,6 +72,13 @@ class Task:
     """buzz_wire has exactly 2 agents and takes no n_agents kwarg."""
     has_heuristic: bool = False
     """Whether VMAS ships a ``HeuristicPolicy`` for the scenario."""
+
+    def clamp(self, action: torch.Tensor) -> torch.Tensor:
+        return action.clamp(self.action_low, self.action_high)
+
+    @property
+    def episode_seconds(self) -> float:
+        return self.horizon * self.dt
 
     def scenario_kwargs(self) -> dict:
         kwargs = dict(self.kwargs)
@@ -144,6 +159,17 @@ def make_env(task: Task, num_envs: int, device: str = "cpu") -> Environment:
     )
 
 
+_OBS_SIZES: dict = {}
+
+
+def observation_size(task: Task) -> int:
+    """The size of each agent's local observation in ``task`` (read from VMAS once per process)."""
+    key = (task.scenario, repr(sorted(task.scenario_kwargs().items())))
+    if key not in _OBS_SIZES:
+        _OBS_SIZES[key] = reset_episodes(make_env(task, 1), [0])[0].shape[-1]
+    return _OBS_SIZES[key]
+
+
 def episode_seed(namespace: int, train_seed: int, episode: int) -> int:
     """The seed of one episode's initial state: a function of (namespace, training seed, episode index) alone."""
     return int(np.random.SeedSequence([namespace, train_seed, episode]).generate_state(1)[0])
@@ -156,7 +182,8 @@ def reset_episodes(env: Environment, seeds: list[int] | np.ndarray) -> list[torc
     vmas_random_state``), so a plain ``reset(seed=...)`` makes episode i depend on the batch size and on what
     ran before. Seeding VMAS's random state before each ``reset_at(i)`` makes episode i's initial state depend
     on ``seeds[i]`` alone — in any batch, in any order — which is what lets R2BC run the episodes between two
-    policy updates, and several training seeds, as one batch (DESIGN.md, "Exact parallelism").
+    policy updates, and several training seeds, as one batch (the same algorithm, not an approximation: the
+    episodes between two policy updates are independent given the policies).
 
     Returns the observations: a list over agents of [num_envs, obs_dim].
     """

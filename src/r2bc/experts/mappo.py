@@ -5,9 +5,9 @@ BenchMARL (``--resume`` continues from the latest one); every ``eval_every`` ite
 to plain torch and scored on validation episodes (kept apart from the 50 evaluation episodes), and the best
 actor so far is written to the output checkpoint with a JSON card beside it.
 
-What MAPPO leaves open is tuned for a 2-core CPU (../shared/notes/vmas-facts.md, section 4): 6000 frames per
-iteration from 60 envs, 10 epochs of 6 minibatches of 1000 (60 gradient steps instead of BenchMARL's 675),
-lr 3e-4, an MLP of 256x256 Tanh for actor and critic.
+What MAPPO leaves open is tuned for a 2-core CPU: 6000 frames per iteration from 60 envs, 10 epochs of 6
+minibatches of 1000 (60 gradient steps instead of BenchMARL's 675, which cost about 4x more per frame here for
+no better navigation return), lr 3e-4, an MLP of 256x256 Tanh for actor and critic.
 """
 
 from __future__ import annotations
@@ -118,18 +118,19 @@ def _task_config(task: Task):
 
 def _pretrain_on_heuristic(task: Task, hidden, gain: float = 1.0, steps: int = 3000, episodes: int = 120) -> Expert:
     """Clone VMAS's heuristic into an ``Expert`` network: noisy heuristic rollouts, clean heuristic labels."""
-    from r2bc.collect import collect
-    from r2bc.experts.heuristic import heuristic_actor
+    from r2bc.collect import Roles, collect
+    from r2bc.demonstrators import HeuristicDemonstrator
     from r2bc.tasks import episode_seed
 
-    vmas_heuristic = heuristic_actor(task)
-    if vmas_heuristic is None:
-        raise ValueError(f"task {task.name!r} has no VMAS heuristic to start from")
-    heuristic = lambda o: (gain * vmas_heuristic(o)).clamp(-1, 1)
+    heuristic = HeuristicDemonstrator(task)
+    vmas_heuristic = heuristic.policy
+    heuristic.policy = lambda o: (gain * vmas_heuristic(o)).clamp(-1, 1)
     noise = torch.Generator().manual_seed(0)
+    shape = (1, episodes, task.n_agents, task.action_dim)
+    # drawn step by step, in the order the shipped transport expert's clone drew them
+    perturb = torch.stack([0.3 * torch.randn(shape, generator=noise) for _ in range(task.horizon)], dim=2)
     seeds = torch.tensor([[episode_seed(99, 0, e) for e in range(episodes)]])
-    batch = collect(task, seeds, lambda o: heuristic(o) + 0.3 * torch.randn(o.shape[:-1] + (2,), generator=noise),
-                    labeller=heuristic)
+    batch = collect(task, seeds, Roles(heuristic, perturb=perturb, relabel=True))
     x, y = batch.obs[batch.keep], batch.label[batch.keep].clamp(-0.97, 0.97)
     expert = Expert(x.shape[-1], task.action_dim, list(hidden))
     opt = torch.optim.Adam(expert.net.parameters(), lr=1e-3)
