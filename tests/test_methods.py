@@ -136,3 +136,41 @@ def test_other_methods_learn_navigation(nav, nav_expert, nav_demonstrator, name,
     ref = reference(nav, nav_expert)
     score = ref.normalize(evaluate(nav, team.act).returns.mean()).item()
     assert score > 0.5, score
+
+
+ALL_METHODS = ["r2bc", "jbc", "dec_jbc", "dagger", "dart", "offline_noop", "offline_random", "central_r2bc"]
+
+
+@pytest.mark.parametrize("name", ALL_METHODS)
+def test_a_seed_does_not_depend_on_the_seeds_beside_it(nav, nav_demonstrator, name):
+    """Seed 1's buffers after two rounds are the same alone and beside seeds 0 and 2: each seed draws its
+    exploration from its own stream and DART estimates its noise per seed.
+
+    The first round matches to 1e-5. The only difference left in the second is float rounding: it follows
+    policies fit in an ensemble of another size (measured: 1.2e-5 at most)."""
+    budget = 2 * nav.n_agents
+    alone_ctx = Context(nav, nav_demonstrator, [1], 18, budget=budget, **FAST)
+    crowd_ctx = Context(nav, nav_demonstrator, [0, 1, 2], 18, budget=budget, **FAST)
+    _, alone = _run(alone_ctx, name, budget)
+    _, crowd = _run(crowd_ctx, name, budget)
+    a, c = Demos.from_state_dict(alone["buffer"]), Demos.from_state_dict(crowd["buffer"])
+    assert torch.equal(a.keep[0], c.keep[1]), "the buffers differ in which steps they hold"
+    for episodes, tol in [(slice(0, nav.n_agents), 1e-5), (slice(nav.n_agents, budget), 1e-4)]:
+        kept = a.keep[0, episodes]
+        torch.testing.assert_close(a.obs[0, episodes][kept], c.obs[1, episodes][kept], atol=tol, rtol=0)
+        torch.testing.assert_close(a.label[0, episodes][kept], c.label[1, episodes][kept], atol=tol, rtol=0)
+    if name == "dart":
+        torch.testing.assert_close(alone["dart_sigma2"][0], crowd["dart_sigma2"][1], atol=1e-6, rtol=1e-4)
+        assert not torch.allclose(crowd["dart_sigma2"][0], crowd["dart_sigma2"][1])  # each seed its own noise
+
+
+def test_methods_that_need_relabelling_refuse_a_person(nav):
+    from r2bc.demonstrators import Person
+
+    for name in ALL_METHODS:
+        method = get_method(name)
+        if method.needs_relabel:
+            with pytest.raises(ValueError, match=f"{name} needs a demonstrator that can label any state"):
+                method.check_demonstrator(Person(3, 2))
+        else:
+            method.check_demonstrator(Person(3, 2))

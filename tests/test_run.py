@@ -6,20 +6,63 @@ import pandas as pd
 import pytest
 import torch
 
+import r2bc
 import r2bc.run as run_module
 from r2bc.cli import main
 from r2bc.fit import FitSettings
 from r2bc.methods import get_method
 from r2bc.run import RunConfig, run_experiment
 
+from r2bc.methods import METHODS
+
 SMALL = dict(task="navigation", methods=("r2bc", "jbc"), budget=6, seeds=2, eval_every=6, hidden=(16, 16),
              fit=FitSettings(max_steps=60))
+#: every method, two evaluation points each (every method's advance is called at least twice)
+EVERY = dict(SMALL, methods=tuple(METHODS), eval_every=3)
 
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("runs") / "a"
     return folder, run_experiment(RunConfig(**SMALL), folder, progress=False)
+
+
+@pytest.fixture(scope="module")
+def every_method_run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("runs") / "every"
+    return folder, run_experiment(RunConfig(**EVERY), folder, progress=False)
+
+
+def _rows(results, name):
+    return results[results.method == name].reset_index(drop=True)
+
+
+@pytest.mark.parametrize("name", list(METHODS))
+def test_same_seed_same_results_for_every_method(every_method_run, tmp_path, name):
+    alone = run_experiment(RunConfig(**{**EVERY, "methods": (name,)}), tmp_path / name, progress=False)
+    pd.testing.assert_frame_equal(_rows(every_method_run[1], name), alone)
+    assert sorted(set(alone.eval_point)) == [3, 6] and (alone.demos <= 6).all()
+
+
+@pytest.mark.parametrize("name", list(METHODS))
+def test_every_method_resumes_after_a_kill_to_identical_results(every_method_run, tmp_path, monkeypatch, name):
+    config = RunConfig(**{**EVERY, "methods": (name,)})
+    calls = {"n": 0}
+    method = get_method(name)
+
+    def advance(*args):
+        calls["n"] += 1
+        if calls["n"] == 2:  # after the first evaluation point was checkpointed
+            raise KeyboardInterrupt
+        return method.advance(*args)
+
+    monkeypatch.setattr(run_module, "get_method", lambda n: dataclasses.replace(method, advance=advance))
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(config, tmp_path / "killed", progress=False)
+    assert torch.load(tmp_path / "killed" / name / "state.pt", weights_only=True)["rows"]
+    monkeypatch.undo()
+    resumed = run_experiment(config, tmp_path / "killed", progress=False)
+    pd.testing.assert_frame_equal(_rows(every_method_run[1], name), resumed)
 
 
 def test_same_seed_same_results(small_run, tmp_path):
@@ -31,38 +74,75 @@ def test_same_seed_same_results(small_run, tmp_path):
     assert (a.test_loss > 0).all() and (a.train_loss > 0).all()
     assert sorted(set(a.demos)) == [6] and len(a) == 2 * 2
     # an R2BC episode labels one agent, a JBC episode all three
-    r2bc = a[(a.method == "r2bc") & (a.demos == 6)].labelled_steps
-    jbc = a[(a.method == "jbc") & (a.demos == 6)].labelled_steps
-    assert (jbc.values % 3 == 0).all() and (r2bc.values <= 6 * 100).all()
+    r2bc_steps = a[(a.method == "r2bc") & (a.demos == 6)].labelled_steps
+    jbc_steps = a[(a.method == "jbc") & (a.demos == 6)].labelled_steps
+    assert (jbc_steps.values % 3 == 0).all() and (r2bc_steps.values <= 6 * 100).all()
     for name in ("config.json", "reference.json", "results.csv", "r2bc/policy.pt", "r2bc/buffers.pt"):
         assert (folder / name).exists()
-    buffers = torch.load(folder / "r2bc" / "buffers.pt", weights_only=True)["buffers"]
-    assert set(buffers) == {f"seed{s}/agent{n}" for s in (0, 1) for n in range(3)}
+    buffers = torch.load(folder / "r2bc" / "buffers.pt", weights_only=True)
+    assert set(buffers["buffers"]) == {f"seed{s}/agent{n}" for s in (0, 1) for n in range(3)}
+    assert buffers["r2bc_version"] == r2bc.__version__ and buffers["obs_dim"] == 18 and buffers["n_agents"] == 3
 
 
-def test_killed_run_resumes_to_identical_results(small_run, tmp_path, monkeypatch):
-    full = small_run[1]
+def test_saved_policy_says_what_it_is_and_loads_to_the_same_policy(small_run):
+    from r2bc.policies import load_policy
 
-    calls = {"n": 0}
+    folder = small_run[0]
+    team, info = load_policy(folder / "r2bc" / "policy.pt")
+    assert (info["task"], info["method"], info["n_agents"], info["obs_dim"], info["action_dim"]) == \
+        ("navigation", "r2bc", 3, 18, 2)
+    assert info["r2bc_version"] == r2bc.__version__ and info["kind"] == "decentralized"
+    state = torch.load(folder / "r2bc" / "state.pt", weights_only=True)
+    again = type(team)(team.kind, team.seeds, 3, 18, 2, (16, 16))
+    again.load_state_dict(state["team"])
+    obs = torch.randn(2, 4, 3, 18)
+    torch.testing.assert_close(team.act(obs), again.act(obs), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="not an r2bc policy file"):
+        load_policy(folder / "r2bc" / "buffers.pt")
 
-    def dying(name):
-        method = get_method(name)
 
-        def advance(*args):
-            calls["n"] += 1
-            if calls["n"] == 2:  # after R2BC's first round
-                raise KeyboardInterrupt
-            return method.advance(*args)
+def test_budgets_that_are_not_whole_rounds(tmp_path):
+    """R2BC moves in rounds of 3 on navigation: at points 4, 8, 10 it is evaluated after 3, 6 and 9
+    demonstrations, and says so; the joint methods stop exactly at each point; nobody runs past the budget."""
+    config = RunConfig(**{**SMALL, "methods": ("r2bc", "jbc", "dagger"), "budget": 10, "eval_every": 4, "seeds": 1})
+    results = run_experiment(config, tmp_path / "b10", progress=False)
+    for name, demos in [("r2bc", [3, 6, 9]), ("jbc", [4, 8, 10]), ("dagger", [4, 8, 10])]:
+        rows = _rows(results, name)
+        assert rows.eval_point.tolist() == [4, 8, 10] and rows.demos.tolist() == demos, (name, rows)
+    from r2bc.run import format_table
 
-        return dataclasses.replace(method, advance=advance)
+    table = format_table(results)
+    assert "r2bc gives whole rounds (one demonstration per agent): evaluated at 3 for 4, 6 for 8, 9 for 10" in table
+    with pytest.raises(ValueError, match="eval_every 2 is shorter than one round of r2bc"):
+        RunConfig(**{**SMALL, "eval_every": 2})
 
-    monkeypatch.setattr(run_module, "get_method", dying)
-    with pytest.raises(KeyboardInterrupt):
-        run_experiment(RunConfig(**SMALL), tmp_path / "killed", progress=False)
-    assert (tmp_path / "killed" / "r2bc" / "state.pt").exists()
-    monkeypatch.undo()
-    resumed = run_experiment(RunConfig(**SMALL), tmp_path / "killed", progress=False)
-    pd.testing.assert_frame_equal(full, resumed)
+
+def test_two_points_in_one_round_are_both_reported(tmp_path):
+    config = RunConfig(**{**SMALL, "methods": ("r2bc",), "budget": 7, "eval_every": 6, "seeds": 1})
+    rows = run_experiment(config, tmp_path / "b7", progress=False)
+    assert rows.eval_point.tolist() == [6, 7] and rows.demos.tolist() == [6, 6]
+    assert rows["return"].nunique() == 1  # one evaluation, two rows
+
+
+def test_the_default_table_shows_each_seed_and_says_what_it_shows(small_run, capsys):
+    from r2bc.run import conclusion, format_table
+
+    folder, results = small_run
+    table = format_table(results)
+    assert "each seed's score in brackets" in table and "[" in table and "±" not in table
+    line = conclusion(results, folder)
+    assert line.startswith("At 6 demonstrations the learned teams reach r2bc ") and str(folder) in line
+    assert "\n" not in line
+
+
+def test_a_folder_made_by_another_version_is_refused(small_run, tmp_path):
+    folder = tmp_path / "old"
+    shutil.copytree(small_run[0], folder)
+    config = json.loads((folder / "config.json").read_text())
+    config["r2bc_version"] = "0.1.9"
+    (folder / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match=f"made by r2bc 0.1.9, this is r2bc {r2bc.__version__}"):
+        run_experiment(RunConfig(**SMALL), folder, progress=False)
 
 
 def test_bad_input_gets_one_line_errors(tmp_path, capsys):
@@ -70,11 +150,25 @@ def test_bad_input_gets_one_line_errors(tmp_path, capsys):
         (["train", "--task", "navigaton"], "unknown task 'navigaton'"),
         (["train", "--method", "r2bcc"], "unknown method 'r2bcc'"),
         (["train", "--budget", "2"], "budget 2 is smaller than one round (3 demonstrations"),
+        (["train", "--hidden", "0"], "hidden sizes must be whole numbers >= 1, got [0]"),
+        (["train", "--eval-every", "1"], "eval_every 1 is shorter than one round of r2bc"),
+        (["train", "--method", "dagger", "--stick-noise", "0.1"],
+         "dagger needs a demonstrator that can label any state (can_relabel); simulated person (expert) cannot"),
+        (["train", "--demonstrator", "robot"], "unknown demonstrator 'robot'"),
+        (["train", "--expert", "missing.pt"], "no expert checkpoint at missing.pt"),
+        (["train", "--stick-noise", "nan"], "stick_noise must be a finite number >= 0, got nan"),
     ]
     for argv, message in cases:
         assert main(argv + ["--out", str(tmp_path / "x")]) == 2
         err = capsys.readouterr().err.strip()
         assert message in err and len(err.splitlines()) == 1, err
+    from r2bc.experts import expert_path
+    from r2bc.tasks import get_task
+
+    transport = str(expert_path(get_task("transport")))
+    assert main(["expert", "eval", "--task", "navigation", "--checkpoint", transport]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "takes observations of size 11, but task 'navigation' has 18" in err and len(err.splitlines()) == 1
 
 
 def test_run_folder_checks(small_run, tmp_path, capsys):
