@@ -4,6 +4,8 @@
     r2bc train --task T --method M ...     one experiment into a run folder (resumes if the folder exists)
     r2bc expert train --task T             train a MAPPO expert with BenchMARL
     r2bc expert eval --task T              the expert's return and success beside random and VMAS's heuristic
+    r2bc teach --task T --session DIR      the teaching studio: a person teaches the team in the browser
+    r2bc eval DIR                          score a session's policies on the 50 evaluation episodes
 """
 
 from __future__ import annotations
@@ -81,6 +83,21 @@ def _train(args) -> None:
     run_experiment(config, out, progress=not args.quiet)
 
 
+def _teach(args) -> None:
+    try:
+        from r2bc.studio.app import run_teach
+    except ImportError as exc:
+        raise ValueError(f"the studio needs the studio extra ({exc.name} is missing): "
+                         "pip install -e '.[studio]'") from None
+    run_teach(args)
+
+
+def _eval(args) -> None:
+    from r2bc.studio.app import run_eval
+
+    run_eval(args)
+
+
 def _sweep(args) -> None:
     from r2bc.report import write_report
     from r2bc.sweep import run_sweep
@@ -114,6 +131,40 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demonstrator_args(train, "expert", "expert (default) or heuristic (VMAS's); with any imperfection "
                                             "below, seen through a simulated person")
     train.set_defaults(func=_train)
+
+    teach = sub.add_parser("teach", help="the teaching studio: teach the team in the browser, one robot at a time")
+    teach.add_argument("--task", default="navigation", help="navigation, balance, buzz_wire or transport")
+    teach.add_argument("--session", default=None, help="session folder (default sessions/<task>-<mode>); "
+                                                       "rerun the same command to resume it")
+    teach.add_argument("--mode", default="round-robin",
+                       help="round-robin (R2BC: one robot per episode, in turn) or joint (drive every robot: the "
+                            "demonstrations JBC and decentralized JBC train on)")
+    teach.add_argument("--seed", type=int, default=0, help="training seed: the initial states of r2bc train's seed")
+    teach.add_argument("--k", type=int, default=1, help="refit every k rounds")
+    teach.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="MLP hidden sizes")
+    teach.add_argument("--host", default="127.0.0.1",
+                       help="address to listen on (0.0.0.0: reachable over the LAN, e.g. from a phone; a warning)")
+    teach.add_argument("--port", type=int, default=8765, help="port (0: any free one)")
+    teach.add_argument("--open", action="store_true", help="open the page in this machine's browser")
+    teach.add_argument("--speed", default="1", help="simulated seconds per second: 1 real time, 0.5 slow motion; "
+                                                    "max: as fast as a simulated demonstrator answers")
+    teach.add_argument("--countdown", type=float, default=None, help="seconds of 3-2-1 before each episode")
+    teach.add_argument("--budget", type=int, default=None,
+                       help="stop once the session holds this many demonstrations (refit and scored)")
+    teach.add_argument("--async-refits", action="store_true",
+                       help="do not wait for refits: continue on the current policies (not Algorithm 1)")
+    teach.add_argument("--interventions", type=int, default=2, help="watch and intervene: takeovers per episode")
+    teach.add_argument("--intervention-seconds", type=float, default=3.0, help="... each at most this long")
+    teach.add_argument("--keep-interventions", action="store_true",
+                       help="intervened steps join that robot's buffer (flagged as interventions)")
+    _add_demonstrator_args(teach, "person", "person (default: you, at the page), or expert / heuristic: a "
+                                            "simulated person that drives through the page's own messages")
+    teach.set_defaults(func=_teach)
+
+    evaluate = sub.add_parser("eval", help="score a session's policies (or a policy.pt) on the 50 evaluation episodes")
+    evaluate.add_argument("target", help="a session folder or a policy file")
+    evaluate.add_argument("--expert", default=None, help="expert checkpoint defining the score's 1 (policy files)")
+    evaluate.set_defaults(func=_eval)
 
     sweep = sub.add_parser("sweep", help="tasks x methods x seeds x budgets (the paper's study), then the report")
     sweep.add_argument("--profile", default="quick", help="quick (a few minutes) or full (the paper's protocol)")
