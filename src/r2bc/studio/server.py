@@ -97,6 +97,10 @@ def build_app(studio: Studio, token: str, port_of, bind_host: str) -> FastAPI:
             return HTMLResponse(FORBIDDEN, status_code=403)
         return HTMLResponse(_static("index.html"), headers={"Cache-Control": "no-store"})
 
+    @app.get("/favicon.ico")
+    async def favicon():
+        return Response(status_code=204)
+
     @app.get("/static/{name}")
     async def static(name: str, request: Request):
         if name not in STATIC or not authorised(request.cookies.get(COOKIE)) or not host_ok(request.headers.get("host")):

@@ -50,6 +50,9 @@ ROUND_ROBIN, JOINT = "round-robin", "joint"
 MODES = (ROUND_ROBIN, JOINT)
 #: Watch-and-intervene episodes draw their initial states from their own namespace.
 WATCH_NAMESPACE = 4
+#: Settings a later run on the same session may change: the supervisor's budget (each watch episode records
+#: the budget it had).
+PER_RUN = ("interventions", "intervention_seconds")
 
 
 @dataclass(frozen=True)
@@ -124,6 +127,24 @@ def _append_line(path: Path, record: dict) -> None:
         os.fsync(f.fileno())
 
 
+def repair_manifest(path: Path) -> None:
+    """Drop a last line cut short by a crash, so that new lines start on a line of their own."""
+    if not path.exists():
+        return
+    text = path.read_text()
+    if not text or text.endswith("\n"):
+        return
+    head, _, tail = text.rpartition("\n")
+    try:
+        json.loads(tail)
+        fixed = text + "\n"
+    except json.JSONDecodeError:
+        fixed = head + "\n" if head else ""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(fixed)
+    os.replace(tmp, path)
+
+
 def read_manifest(path: Path) -> list[dict]:
     """The manifest's records; a last line cut short by a crash is ignored."""
     if not path.exists():
@@ -179,7 +200,7 @@ class Session:
                                  f"{__version__}: continue it with that version or start another --session")
             mine = self.config.to_json()
             diffs = [f"{k}: session has {saved['config'].get(k)!r}, command line asks {mine[k]!r}"
-                     for k in mine if saved["config"].get(k) != mine[k]]
+                     for k in mine if saved["config"].get(k) != mine[k] and k not in PER_RUN]
             if diffs:
                 raise ValueError(f"session {folder} was made with other settings ({'; '.join(diffs)}); "
                                  f"use the same settings or another --session")
@@ -215,6 +236,7 @@ class Session:
         return self.folder / "policies" / f"policy_v{version:04d}.pt"
 
     def _resume(self) -> None:
+        repair_manifest(self.manifest_path)
         records = read_manifest(self.manifest_path)
         kept = {r["index"] for r in records if r.get("event") == "episode" and r.get("kind") == "demonstration"
                 and r.get("kept")}
@@ -295,6 +317,9 @@ class Session:
                   "demonstrator": demonstrator, "started": started, "ended": time.time(),
                   "steps": int(alive.sum()), "return": float(episodes.returns[0, 0]),
                   "success": bool(episodes.success[0, 0]), "interventions": interventions or []}
+        if plan.kind == "watch":
+            record["budget"] = {"interventions": self.config.interventions,
+                                "seconds": self.config.intervention_seconds}
         table = storage.episode_table(episodes, plan.index, record, source, policy_action)
         path = self.episode_path(plan.index) if plan.kind == "demonstration" else self.watch_path(plan.index)
         storage.write_table(path, table)

@@ -1,0 +1,235 @@
+"""The studio's loop without a browser or a socket: a fake clock, workers in this process, a client in this
+process that answers like the simulated person's websocket client."""
+
+import asyncio
+import json
+
+import pytest
+import torch
+
+from r2bc.buffer import Demos
+from r2bc.collect import Roles, collect
+from r2bc.methods import Context, get_method, start
+from r2bc.studio import storage
+from r2bc.studio.controller import Studio, StudioOptions
+from r2bc.studio.protocol import BadMessage, parse
+from r2bc.studio.session import Session, SessionConfig, read_manifest
+from r2bc.tasks import reset_episodes, make_env
+
+from studio_helpers import Client, FakeClock, InlineWorker
+
+FAST = dict(hidden=(32, 32))
+
+
+def _studio(folder, options, mode="round-robin", **config):
+    session = Session(folder, SessionConfig(mode=mode, **{**FAST, **config}))
+    return Studio(session, options, refits=InlineWorker(), evaluations=InlineWorker(), clock=FakeClock())
+
+
+def _teach(studio, demonstrator, hook=None, timeout=120):
+    async def main():
+        client = Client(studio, demonstrator)
+        client.hook = hook
+        await studio.start()
+        await studio.connect(1, client.send)
+        await asyncio.wait_for(studio.done.wait(), timeout)
+        await studio.close()
+        return client
+
+    return asyncio.run(main())
+
+
+def _batched_r2bc(nav, demonstrator, demos):
+    ctx = Context(nav, demonstrator, [0], 18, budget=demos, **FAST)
+    method = get_method("r2bc")
+    team, state = ctx.new_team(method.team_kind), start(ctx)
+    while state["demos"] < demos:
+        state = method.advance(ctx, state, team, demos)
+    return Demos.from_state_dict(state["buffer"]), team
+
+
+@pytest.fixture(scope="module")
+def six_demos(tmp_path_factory, nav, nav_demonstrator):
+    """An undisturbed session of two rounds, in real-time mode on the fake clock."""
+    folder = tmp_path_factory.mktemp("s") / "plain"
+    studio = _studio(folder, StudioOptions(countdown=3.0, stop_after=6))
+    client = _teach(studio, nav_demonstrator)
+    return folder, studio.session, client
+
+
+def test_a_session_is_algorithm_1_one_episode_at_a_time(six_demos, nav, nav_demonstrator):
+    folder, session, client = six_demos
+    assert session.demos == 6 and session.version == 2 and sorted(session.scores) == [1, 2]
+    assert [ep["record"]["agents"] for ep in session.episodes] == [[0], [1], [2], [0], [1], [2]]
+    assert [ep["record"]["policy_version"] for ep in session.episodes] == [0, 0, 0, 1, 1, 1]
+    batched, team = _batched_r2bc(nav, nav_demonstrator, 6)
+    live = session.buffer()
+    assert torch.equal(live.keep, batched.keep)
+    torch.testing.assert_close(live.obs[live.keep], batched.obs[batched.keep], atol=1e-5, rtol=0)
+    torch.testing.assert_close(live.label[live.keep], batched.label[batched.keep], atol=1e-5, rtol=0)
+    obs = torch.randn(1, 5, 3, 18)
+    torch.testing.assert_close(session.team.act(obs), team.act(obs), atol=1e-5, rtol=0)
+    # what the page saw: a card naming the robot, a 3-2-1 countdown, states every tick
+    titles = [m["title"] for m in client.of_type("card") if m["phase"] == "ready"]
+    assert "You control robot 1 (blue)" in titles and "You control robot 2 (orange)" in titles
+    assert {m.get("countdown") for m in client.of_type("card") if m["phase"] == "countdown"} >= {3.0, 2.0, 1.0, 0.0}
+    assert len(client.of_type("state")) >= 6 * 20
+
+
+def test_episode_files_are_open_parquet_with_a_versioned_description(six_demos):
+    import pandas as pd
+
+    folder = six_demos[0]
+    table = pd.read_parquet(folder / "episodes" / "episode_00001.parquet")
+    assert list(table.columns) == list(storage.COLUMNS)
+    assert set(table.source) == {"demonstrator", "policy"}
+    assert (table[table.kept].agent == 1).all() and (table[table.kept].source == "demonstrator").all()
+    info = json.loads((folder / "meta" / "info.json").read_text())
+    assert info["format"] == storage.FORMAT and info["obs_dim"] == 18 and info["r2bc_version"]
+    record = storage.episode_record(folder / "episodes" / "episode_00001.parquet")
+    assert record["agents"] == [1] and record["round"] == 0 and record["mode"] == "round-robin"
+
+
+def test_discard_drops_the_episode_and_replays_the_same_agent_and_start(tmp_path, six_demos, nav_demonstrator):
+    """lerobot #2164 (re-record never fired), #1372 (wrong episode count after a re-record): B in the middle of
+    demonstration 1 drops it, and the same robot replays it from the same initial state."""
+    discarded = {"done": False}
+
+    async def hook(client, msg):
+        if msg["type"] == "state" and client.plan["index"] == 1 and msg["tick"] == 30 and not discarded["done"]:
+            discarded["done"] = True
+            await client.studio.handle(1, {"type": "discard"})
+
+    studio = _studio(tmp_path / "s", StudioOptions(countdown=0.0, stop_after=6))
+    client = _teach(studio, nav_demonstrator, hook)
+    manifest = read_manifest(tmp_path / "s" / "manifest.jsonl")
+    episodes = [r for r in manifest if r["event"] == "episode"]
+    assert [(r["index"], r["agents"], r["kept"]) for r in episodes][:3] == [(0, [0], True), (1, [1], False), (1, [1], True)]
+    assert episodes[1]["seed"] == episodes[2]["seed"] and episodes[1]["steps"] == 30
+    assert studio.session.demos == 6 and sorted(p.name for p in (tmp_path / "s" / "episodes").iterdir()) == \
+        [f"episode_{i:05d}.parquet" for i in range(6)]
+    torch.testing.assert_close(studio.session.buffer().obs, six_demos[1].buffer().obs, atol=1e-5, rtol=0)
+    assert [m for m in client.of_type("episode_end") if not m["kept"]]
+
+
+def test_a_crash_mid_episode_resumes_at_that_episode_with_the_same_policies(tmp_path, six_demos, nav_demonstrator):
+    """lerobot #564 (resume skipped the reset): the studio dies in the middle of demonstration 4; a new one on
+    the same folder plays demonstration 4 again from its seeded initial state, and the session ends as an
+    undisturbed one does."""
+    folder = tmp_path / "s"
+
+    async def crash(client, msg):  # the process dies: nothing after this point runs
+        if msg["type"] == "state" and client.plan["index"] == 4 and msg["tick"] == 50:
+            client.studio._main.cancel()
+
+    studio = _studio(folder, StudioOptions(countdown=0.0))
+
+    async def main():
+        client = Client(studio, nav_demonstrator)
+        client.hook = crash
+        await studio.start()
+        await studio.connect(1, client.send)
+        with pytest.raises(asyncio.CancelledError):
+            await studio._main
+
+    asyncio.run(main())
+    assert studio.session.demos == 4 and not (folder / "episodes" / "episode_00004.parquet").exists()
+    resumed = _studio(folder, StudioOptions(countdown=0.0, stop_after=6))
+    assert resumed.session.demos == 4 and resumed.session.version == 1 and resumed.plan.index == 4
+    client = _teach(resumed, nav_demonstrator)
+    first = client.of_type("episode_start")[0]
+    assert first["plan"]["index"] == 4 and list(first["plan"]["drives"]) == [1]
+    env = make_env(resumed.task, 1)
+    torch.testing.assert_close(torch.tensor(first["obs"]), torch.stack(reset_episodes(env, [first["plan"]["seed"]]), 1)[0])
+    torch.testing.assert_close(resumed.session.buffer().obs, six_demos[1].buffer().obs, atol=1e-5, rtol=0)
+    assert resumed.session.version == 2
+
+
+def test_an_episode_file_without_its_manifest_line_is_recovered(tmp_path, six_demos):
+    import shutil
+
+    folder = tmp_path / "copy"
+    shutil.copytree(six_demos[0], folder)
+    lines = (folder / "manifest.jsonl").read_text().splitlines()
+    last_episode = max(i for i, l in enumerate(lines) if '"event": "episode"' in l)
+    (folder / "manifest.jsonl").write_text("\n".join(lines[:last_episode]) + "\n" + '{"event": "refit", "vers')
+    session = Session(folder, SessionConfig(**FAST))
+    assert session.demos == 6
+    assert any(r.get("recovered") for r in read_manifest(folder / "manifest.jsonl"))
+
+
+def test_stale_input_pauses_the_episode_and_a_press_of_a_resumes_it(tmp_path, nav_demonstrator):
+    events = {"paused": None}
+
+    async def hook(client, msg):
+        if msg["type"] == "state" and msg["tick"] == 20 and client.plan["index"] == 0 and events["paused"] is None:
+            client.answer = False  # the gamepad is unplugged
+            events["paused"] = False
+        if msg["type"] == "card" and msg["phase"] == "paused" and not events["paused"]:
+            events["paused"] = msg["pause_reason"]
+            client.answer = True
+            await client.studio.handle(1, {"type": "start"})
+
+    studio = _studio(tmp_path / "s", StudioOptions(countdown=1.0, stop_after=1, deadman=0.3))
+    _teach(studio, nav_demonstrator, hook)
+    assert events["paused"].startswith("no input for 0.3 s")
+    ep = studio.session.episodes[0]
+    assert ep["record"]["steps"] == 100 or ep["record"]["success"]
+    # the ticks without input before the pause replayed the last input: at most the deadman's 3 ticks
+    assert studio.session.demos == 1
+
+
+def test_watch_and_intervene_enforces_the_budget_and_logs_each_takeover(tmp_path, six_demos, nav_demonstrator):
+    import shutil
+
+    folder = tmp_path / "watch"
+    shutil.copytree(six_demos[0], folder)
+    studio = _studio(folder, StudioOptions(countdown=0.0), interventions=2, intervention_seconds=1.5)
+
+    async def main():
+        client = Client(studio, None, auto_start=False)
+        await studio.start()
+        await studio.connect(1, client.send)
+        await studio.handle(1, {"type": "view", "view": "watch"})
+        await studio.handle(1, {"type": "select", "robot": 2})
+
+        async def hold(c, msg):  # the supervisor holds RB for the whole episode, pushing left
+            if msg["type"] == "card" and msg["phase"] == "ready" and msg["plan"]["kind"] == "watch":
+                await studio.handle(1, {"type": "start"})
+            if msg["type"] in ("episode_start", "state"):
+                await studio.handle(1, {"type": "input", "seq": 1, "tick": msg.get("tick", 0), "sent": 0.0,
+                                        "attempt": msg["attempt"], "actions": [[-1.0, 0.0]], "hold": True})
+
+        client.hook = hold
+        while studio.session.watched < 1:
+            await asyncio.sleep(0.01)
+        await studio.close()
+
+    asyncio.run(main())
+    ep = storage.read_episode(folder / "watch" / "watch_00000.parquet", studio.task)
+    takeovers = ep["record"]["interventions"]
+    assert [t["robot"] for t in takeovers] == [2, 2] and all(t["seconds"] <= 1.5 + 1e-9 for t in takeovers)
+    intervened = ep["source"] == storage.SOURCES.index("intervention")
+    assert intervened[:, 2].sum() == 30 and not intervened[:, :2].any()
+    assert (ep["action"][intervened] == torch.tensor([-1.0, 0.0])).all()
+    assert torch.isfinite(ep["policy_action"][intervened]).all()  # what the policy would have done, logged
+    assert not ep["kept"].any()  # not kept unless the session asks for it
+    assert studio.session.demos == 6
+
+
+def test_messages_are_validated():
+    msg, notes = parse('{"type": "input", "seq": 3, "tick": 1, "actions": [[2.0, -0.5]]}', 3)
+    assert msg["actions"] == [[1.0, -0.5]] and "clamped" in notes[0]
+    for text, reason in [
+        ('{"type": "input", "seq": 1, "actions": [[NaN, 0]]}', "NaN is not a number JSON allows"),
+        ('{"type": "input", "seq": 1, "actions": [[1e999, 0]]}', "must be finite"),
+        ('{"type": "input", "seq": 1, "actions": [[0, 0], [0, 0], [0, 0], [0, 0]]}', "at most 3"),
+        ('{"type": "input", "seq": -1, "actions": []}', "seq must be a whole number"),
+        ('{"type": "launch"}', "unknown message type 'launch'"),
+        ("[1, 2]", "a message must be a JSON object"),
+        ("{not json", "not JSON"),
+        ('{"type": "select", "robot": 7}', "robot must be a whole number in [0, 2]"),
+        ('{"type": "input", "seq": 1, "actions": [[0, 0]], "pad": "' + "x" * 5000 + '"}', "over the 4096-byte limit"),
+    ]:
+        with pytest.raises(BadMessage, match=reason.replace("[", r"\[").replace("]", r"\]")):
+            parse(text, 3)
