@@ -122,7 +122,8 @@ def _advance_r2bc(ctx: Context, state: dict, team: Team, target: int) -> dict:
         if (c - 1) % k == 0 or c * N >= target:
             break
     episodes = range(first * N, c * N)
-    roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, len(episodes)), others=team.act)
+    # act_each: bitwise the actions of a live session, which runs one episode at a time (Team.act_each)
+    roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, len(episodes)), others=team.act_each)
     batch = collect(ctx.task, ctx.train_seeds(episodes), roles)
     buffer = Demos.from_state_dict(state["buffer"]).add(batch)
     state = {**state, "round": c, "demos": c * N, "buffer": buffer.state_dict()}

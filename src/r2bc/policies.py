@@ -111,6 +111,17 @@ class Team:
 
     __call__ = act
 
+    @torch.no_grad()
+    def act_each(self, obs: torch.Tensor) -> torch.Tensor:
+        """``act``, one episode at a time: episode m's actions are bitwise those of a batch holding it alone.
+
+        A batched matmul picks its kernel by shape, so a row's result can differ in the last bit between a
+        batch of three episodes and a batch of one (measured: 1.5e-8), and 100 steps of contact dynamics turn
+        that into visible differences. R2BC's rollouts act this way so that a live session, which steps one
+        episode at a time, gives ``r2bc train``'s demonstrations exactly. Costs one batched matmul per episode.
+        """
+        return torch.cat([self.act(obs[:, m : m + 1]) for m in range(obs.shape[1])], dim=1)
+
     def state_dict(self) -> dict:
         return {"kind": self.kind, "seeds": self.seeds, "sizes": self.net.sizes,
                 "params": {k: v.detach().clone() for k, v in self.net.state_dict().items()}}
