@@ -197,8 +197,12 @@ function viewBox(geometry, posesNow) {
       x0 = Math.min(x0, x - m); x1 = Math.max(x1, x + m); y0 = Math.min(y0, y - m); y1 = Math.max(y1, y + m);
     });
   }
-  const target = [Math.max(x0, -6), Math.min(x1, 6), Math.max(y0, -6), Math.min(y1, 6)];
-  shown = shown ? shown.map((v, k) => v + (target[k] - v) * 0.08) : target;
+  const target = [Math.max(x0, -20), Math.min(x1, 20), Math.max(y0, -20), Math.min(y1, 20)];
+  // widen quickly (a robot leaving the view), narrow slowly (no jumps when it comes back)
+  shown = shown ? shown.map((v, k) => {
+    const widening = k % 2 === 0 ? target[k] < v : target[k] > v;
+    return v + (target[k] - v) * (widening ? 0.3 : 0.04);
+  }) : target;
   const cx = (shown[0] + shown[1]) / 2, cy = (shown[2] + shown[3]) / 2;
   const half = Math.max(shown[1] - shown[0], shown[3] - shown[2]) / 2;
   return [cx - half, cx + half, cy - half, cy + half];
@@ -227,11 +231,12 @@ function draw() {
   const posesNow = interpolated();
   const box = viewBox(geometry, posesNow);
   const { scale, X, Y } = worldToCanvas(box);
-  ctx.strokeStyle = "#eeeee8"; ctx.lineWidth = 1;  // a grid every 0.25 units
-  for (let v = Math.floor(box[0] * 4) / 4; v <= box[1]; v += 0.25) {
+  ctx.strokeStyle = "#eeeee8"; ctx.lineWidth = 1;  // a grid every 0.25 units (every unit when zoomed out)
+  const step = box[1] - box[0] > 5 ? 1 : 0.25;
+  for (let v = Math.floor(box[0] / step) * step; v <= box[1]; v += step) {
     ctx.beginPath(); ctx.moveTo(X(v), 0); ctx.lineTo(X(v), w); ctx.stroke();
   }
-  for (let v = Math.floor(box[2] * 4) / 4; v <= box[3]; v += 0.25) {
+  for (let v = Math.floor(box[2] / step) * step; v <= box[3]; v += step) {
     ctx.beginPath(); ctx.moveTo(0, Y(v)); ctx.lineTo(w, Y(v)); ctx.stroke();
   }
   if (!geometry || !posesNow) return;
@@ -248,10 +253,12 @@ function draw() {
       ctx.beginPath(); ctx.arc(0, 0, r, 0, 2 * Math.PI);
       if (g.agent !== undefined) {
         ctx.fillStyle = g.color; ctx.fill();
-        if (controlled.has(g.agent)) {  // the robot you drive: a thick ring and a pulsing halo
+        if (controlled.has(g.agent)) {  // the robot you drive: a thick ring, a pulsing halo and "you"
           const pulse = 4 + 3 * Math.sin(performance.now() / 180);
           ctx.lineWidth = 4; ctx.strokeStyle = "#1d1d1f"; ctx.stroke();
           ctx.beginPath(); ctx.arc(0, 0, r + 6 + pulse, 0, 2 * Math.PI); ctx.lineWidth = 2; ctx.strokeStyle = g.color; ctx.stroke();
+          ctx.save(); ctx.rotate(rot); ctx.fillStyle = "#1d1d1f"; ctx.font = "bold 13px system-ui"; ctx.textAlign = "center";
+          ctx.fillText("you", 0, -r - 14); ctx.restore();
         }
         ctx.rotate(rot);
         ctx.fillStyle = "white"; ctx.font = `bold ${Math.max(10, Math.min(18, r))}px system-ui`;

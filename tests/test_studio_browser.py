@@ -1,0 +1,112 @@
+"""End to end in a real headless browser: Debian's Chromium driven by Playwright, a gamepad stubbed into the
+page, the real ``r2bc teach`` command serving it.
+
+open the page -> card and countdown -> drive an episode -> the next robots -> refit -> next round -> discard
+and re-record -> close the tab mid-episode -> reopen it and resume.
+"""
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from r2bc.studio.session import read_manifest
+
+try:
+    from playwright.sync_api import sync_playwright
+except ImportError:
+    if os.environ.get("CI"):
+        raise
+    pytest.skip("playwright is not installed (pip install -e '.[test]')", allow_module_level=True)
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+if CHROMIUM is None:
+    if os.environ.get("CI"):
+        raise RuntimeError("CI needs Debian's chromium for the browser test (apt-get install -y chromium)")
+    pytest.skip("no chromium on this machine (apt-get install -y chromium)", allow_module_level=True)
+
+GAMEPAD = """
+window.__pad = {id: 'Xbox 360 Controller (stub)', index: 0, connected: true, mapping: 'standard', timestamp: 0,
+  axes: [0, 0, 0, 0], buttons: Array.from({length: 17}, () => ({pressed: false, touched: false, value: 0}))};
+navigator.getGamepads = () => [window.__pad];
+window.__press = (b) => { window.__pad.buttons[b] = {pressed: true, touched: true, value: 1};
+  setTimeout(() => { window.__pad.buttons[b] = {pressed: false, touched: false, value: 0}; }, 150); };
+"""
+LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+               "--no-first-run", "--disable-sync", "--disable-quic"]
+
+
+def _card(page) -> str:
+    return page.inner_text("#card-title")
+
+
+def _wait_card(page, text, timeout=60):
+    page.wait_for_function("t => document.querySelector('#card-title').innerText.includes(t) && "
+                           "!document.querySelector('#card').classList.contains('hidden')", arg=text,
+                           timeout=timeout * 1000)
+
+
+def test_a_person_teaches_in_the_browser(tmp_path):
+    folder = tmp_path / "alice"
+    proc = subprocess.Popen([sys.executable, "-m", "r2bc.cli", "teach", "--session", str(folder), "--port", "0",
+                             "--speed", "8", "--countdown", "1", "--hidden", "16", "16"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        url = None
+        while url is None:
+            line = proc.stdout.readline()
+            assert line, "r2bc teach exited before printing its URL"
+            found = re.search(r"open (http://\S+)", line)
+            url = found.group(1) if found else None
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
+            context = browser.new_context(viewport={"width": 1200, "height": 860})
+            context.add_init_script(GAMEPAD)
+            page = context.new_page()
+            page.goto(url)
+            assert "token" not in page.url  # exchanged for a cookie and dropped from the address bar
+            _wait_card(page, "You control robot 1 (blue)")
+            assert "Press A" in page.inner_text("#card-sub")
+            page.evaluate("window.__press(0)")  # A
+            page.wait_for_function("document.querySelector('#card-countdown').innerText !== ''", timeout=10_000)
+            page.evaluate("window.__pad.axes = [0.9, 0.3, 0, 0]")  # drive right and a little down
+            page.wait_for_function("document.querySelector('#card').classList.contains('hidden')", timeout=10_000)
+            page.wait_for_timeout(500)
+            page.screenshot(path=str(tmp_path / "studio.png"))
+            for robot in ("2 (orange)", "3 (green)"):
+                _wait_card(page, f"You control robot {robot}")
+                page.evaluate("window.__press(0)")
+            _wait_card(page, "You control robot 1 (blue)")  # round 2
+            page.wait_for_function("document.querySelector('#version').innerText === 'v1'", timeout=60_000)
+            page.wait_for_function("window.r2bc.state.scores.length >= 1", timeout=60_000)
+            assert page.inner_text("#round") == "2"
+            page.evaluate("window.__press(0)")
+            page.wait_for_function("document.querySelector('#card').classList.contains('hidden')", timeout=10_000)
+            page.keyboard.press("Backspace")  # discard and re-record, from the keyboard
+            _wait_card(page, "You control robot 1 (blue)")
+            assert page.inner_text("#round") == "2"
+            page.evaluate("window.__press(0)")
+            page.wait_for_function("document.querySelector('#card').classList.contains('hidden')", timeout=10_000)
+            page.wait_for_timeout(300)
+            page.close()  # closed mid-episode: the studio pauses
+            page = context.new_page()
+            page.goto(url)
+            _wait_card(page, "Paused: the page")  # hidden, then closed: either pauses it
+            page.keyboard.press("Space")  # go on
+            _wait_card(page, "You control robot 2 (orange)")
+            stats = page.evaluate("({sent: window.r2bc.stats.sent, states: window.r2bc.stats.states})")
+            assert stats["sent"] > 10
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    manifest = read_manifest(folder / "manifest.jsonl")
+    episodes = [(r["index"], r["agents"], r["kept"]) for r in manifest if r["event"] == "episode"]
+    assert episodes == [(0, [0], True), (1, [1], True), (2, [2], True), (3, [0], False), (3, [0], True)]
+    assert [r["version"] for r in manifest if r["event"] == "refit"] == [1]
+    assert (tmp_path / "studio.png").stat().st_size > 10_000
