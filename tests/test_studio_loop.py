@@ -233,3 +233,27 @@ def test_messages_are_validated():
     ]:
         with pytest.raises(BadMessage, match=reason.replace("[", r"\[").replace("]", r"\]")):
             parse(text, 3)
+
+
+def test_joint_sessions_train_jbc_and_decentralized_jbc(tmp_path, nav_demonstrator, six_demos):
+    """A joint session (the person drives every robot) is what JBC and Dec-JBC train on (r2bc train --demos)."""
+    from r2bc.run import RunConfig, run_experiment
+
+    folder = tmp_path / "joint"
+    studio = _studio(folder, StudioOptions(countdown=0.0, stop_after=4), mode="joint")
+    client = _teach(studio, nav_demonstrator)
+    assert [ep["record"]["agents"] for ep in studio.session.episodes] == [[0, 1, 2]] * 4
+    assert "You control every robot: robot 1 (blue), robot 2 (orange), robot 3 (green)" in \
+        [m["title"] for m in client.of_type("card")]
+    assert studio.session.buffer().keep.any(-1).sum() == studio.session.buffer().keep.sum() / 3  # all agents kept
+    config = RunConfig(methods=("jbc", "dec_jbc"), budget=4, seeds=2, eval_every=2, hidden=(16, 16), demos=str(folder))
+    results = run_experiment(config, tmp_path / "run", progress=False)
+    assert sorted(set(results.method)) == ["dec_jbc", "jbc"] and sorted(set(results.demos)) == [2, 4]
+    buffers = torch.load(tmp_path / "run" / "jbc" / "state.pt", weights_only=True)["buffer"]
+    torch.testing.assert_close(buffers["obs"][1], studio.session.buffer().obs[0])  # every seed, the same demos
+    with pytest.raises(ValueError, match="holds round-robin demonstrations"):
+        run_experiment(RunConfig(methods=("jbc",), budget=3, seeds=1, demos=str(six_demos[0])), tmp_path / "x")
+    with pytest.raises(ValueError, match="r2bc collect their demonstrations as they learn"):
+        RunConfig(methods=("r2bc", "jbc"), budget=3, demos=str(folder))
+    with pytest.raises(ValueError, match="holds 4 demonstrations, budget asks for 6"):
+        run_experiment(RunConfig(methods=("jbc",), budget=6, seeds=1, eval_every=6, demos=str(folder)), tmp_path / "y")

@@ -177,3 +177,25 @@ def test_kill_9_mid_episode_loses_only_that_episode(tmp_path, nav):
         ep = storage.read_episode(folder / r["file"], nav)
         torch.testing.assert_close(ep["obs"][0], torch.stack(reset_episodes(env, [r["seed"]]), 1)[0])
     assert not list(folder.rglob("*.tmp"))
+
+
+def test_a_simulated_person_gives_the_same_demonstrations_live_and_batched(tmp_path):
+    """With a reaction delay and stick noise, the simulated person teaching through the websocket and the same
+    simulated person in r2bc train's batched rollout give the same demonstrations."""
+    from r2bc.buffer import Demos
+    from r2bc.demonstrators import Imperfections
+    from r2bc.run import RunConfig, run_experiment
+    from r2bc.studio.app import serve
+
+    spec = DemonstratorSpec("expert", Imperfections(reaction_delay=0.25, stick_noise=0.1))
+    session = Session(tmp_path / "session", SessionConfig(demonstrator=spec, hidden=(16, 16)))
+    asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=6), port=0))
+    run_experiment(RunConfig(methods=("r2bc",), budget=6, seeds=1, eval_every=6, hidden=(16, 16), demonstrator=spec),
+                   tmp_path / "run", progress=False)
+    trained = Demos.from_state_dict(torch.load(tmp_path / "run" / "r2bc" / "state.pt", weights_only=True)["buffer"])
+    taught = session.buffer()
+    assert torch.equal(taught.keep, trained.keep)
+    assert torch.equal(taught.obs[trained.keep], trained.obs[trained.keep])
+    assert torch.equal(taught.label[trained.keep], trained.label[trained.keep])
+    record = session.episodes[0]["record"]
+    assert record["demonstrator"] == "simulated person (expert)"

@@ -76,9 +76,17 @@ def _add_demonstrator_args(parser, default: str, kinds: str) -> None:
 def _train(args) -> None:
     from r2bc.run import RunConfig, run_experiment
 
-    config = RunConfig(task=args.task, methods=args.method, budget=args.budget, seeds=args.seeds,
-                       eval_every=args.eval_every, k=args.k, hidden=tuple(args.hidden), expert=args.expert,
-                       demonstrator=_demonstrator_spec(args))
+    budget, task, expert = args.budget, args.task, args.expert
+    if args.demos:
+        from r2bc.run import session_size
+        from r2bc.studio.session import Session
+
+        session_config = Session.load_config(Path(args.demos))
+        task, expert = session_config.task, expert or session_config.expert
+        budget = budget or session_size(Path(args.demos))
+    config = RunConfig(task=task, methods=args.method, budget=budget or 96, seeds=args.seeds,
+                       eval_every=args.eval_every, k=args.k, hidden=tuple(args.hidden), expert=expert,
+                       demonstrator=_demonstrator_spec(args), demos=args.demos)
     out = Path(args.out) if args.out else Path("runs") / config.default_name()
     run_experiment(config, out, progress=not args.quiet)
 
@@ -121,13 +129,16 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--task", default="navigation", help="navigation, balance, buzz_wire or transport")
     train.add_argument("--method", nargs="+", default=["r2bc", "jbc", "dec_jbc"],
                        help="one or more of: " + "; ".join(f"{m.name} ({m.description})" for m in METHODS.values()))
-    train.add_argument("--budget", type=int, default=96, help="demonstration episodes per training seed")
+    train.add_argument("--budget", type=int, default=None,
+                       help="demonstration episodes per training seed (default 96, or all of --demos)")
     train.add_argument("--seeds", type=int, default=3, help="training seeds, run as one batch")
     train.add_argument("--eval-every", type=int, default=24, help="demonstrations between two evaluations")
     train.add_argument("--k", type=int, default=1, help="R2BC update frequency: refit every k rounds")
     train.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="MLP hidden sizes")
     train.add_argument("--out", default=None, help="run folder (default runs/<task>-<methods>-b<budget>-s<seeds>)")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
+    train.add_argument("--demos", default=None,
+                       help="a joint studio session: train jbc / dec_jbc on its recorded demonstrations")
     _add_demonstrator_args(train, "expert", "expert (default) or heuristic (VMAS's); with any imperfection "
                                             "below, seen through a simulated person")
     train.set_defaults(func=_train)

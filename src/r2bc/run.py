@@ -45,6 +45,8 @@ RUN_SCHEMA = "r2bc-run/2"
 _REFERENCES: dict = {}
 RESULT_COLUMNS = ["task", "method", "seed", "eval_point", "demos", "labelled_steps", "return", "normalized_score",
                   "success", "train_loss", "test_loss", "loss_gap"]
+#: Methods that train on a fixed set of joint demonstrations, and so can train on a recorded session.
+OFFLINE_METHODS = ("jbc", "dec_jbc")
 #: Up to this many training seeds the table shows each seed's score beside the mean: a 99% interval from two
 #: or three seeds (Student t with 1-2 degrees of freedom) is honest but too wide to read.
 PER_SEED_UP_TO = 3
@@ -70,6 +72,9 @@ class RunConfig:
     demonstrator: DemonstratorSpec = field(default_factory=DemonstratorSpec)
     """Who demonstrates: the expert (default), VMAS's heuristic, either seen through a simulated person's
     imperfections."""
+    demos: Optional[str] = None
+    """A joint studio session (r2bc teach --mode joint) whose recorded demonstrations JBC and decentralized
+    JBC train on, instead of demonstrations collected now; every training seed trains on the same ones."""
 
     def __post_init__(self):
         object.__setattr__(self, "methods", tuple(self.methods))
@@ -93,6 +98,11 @@ class RunConfig:
         if self.demonstrator.kind == "person":
             raise ValueError("a person demonstrates in the studio (r2bc teach); r2bc train runs the expert, the "
                              "heuristic or a simulated person")
+        if self.demos is not None:
+            online = [m for m in self.methods if m not in OFFLINE_METHODS]
+            if online:
+                raise ValueError(f"{', '.join(online)} collect their demonstrations as they learn; with --demos give "
+                                 f"{' or '.join(OFFLINE_METHODS)} (train R2BC on a person in the studio: r2bc teach)")
         round_robin = [m for m in self.methods if get_method(m).round_robin]
         if round_robin and self.eval_every < task.n_agents:
             raise ValueError(f"eval_every {self.eval_every} is shorter than one round of {', '.join(round_robin)} "
@@ -209,6 +219,8 @@ def run_experiment(config: RunConfig, folder: Path, progress: bool = True) -> pd
     seeds = list(range(config.seeds))
     ctx = Context(task, demonstrator, seeds, obs_dim, budget=config.budget, k=config.k, hidden=config.hidden,
                   fit_settings=config.fit, expert=ExpertDemonstrator(expert))
+    if config.demos is not None:
+        ctx.cache["joint_demos"] = recorded_joint_demos(Path(config.demos), task, config.budget, len(seeds))
     all_rows = []
     for name in config.methods:
         all_rows += _run_method(ctx, config, name, folder / name, ref, progress)
@@ -220,6 +232,31 @@ def run_experiment(config: RunConfig, folder: Path, progress: bool = True) -> pd
         print(format_table(results))
         print("\n" + conclusion(results, folder))
     return results
+
+
+def recorded_joint_demos(folder: Path, task, budget: int, n_seeds: int) -> Demos:
+    """The first ``budget`` demonstrations of a joint studio session, as every training seed's buffer."""
+    from r2bc.studio.session import JOINT, Session
+
+    config = Session.load_config(folder)
+    if config.task != task.name:
+        raise ValueError(f"session {folder} is a {config.task} session, not {task.name}")
+    if config.mode != JOINT:
+        raise ValueError(f"session {folder} holds {config.mode} demonstrations (one robot each); JBC and "
+                         f"decentralized JBC need joint ones (r2bc teach --mode joint)")
+    session = Session(folder, config)
+    if session.demos < budget:
+        raise ValueError(f"session {folder} holds {session.demos} demonstrations, budget asks for {budget}")
+    demos = session.buffer(budget)
+    expand = lambda t: t.expand(n_seeds, *t.shape[1:]).clone()
+    return Demos(expand(demos.obs), expand(demos.label), expand(demos.keep))
+
+
+def session_size(folder: Path) -> int:
+    """How many demonstrations a studio session holds."""
+    from r2bc.studio.session import Session
+
+    return Session(Path(folder), Session.load_config(Path(folder))).demos
 
 
 def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Reference, progress: bool) -> list:
