@@ -76,8 +76,6 @@ def test_a_person_teaches_in_the_browser(tmp_path):
             page.wait_for_function("document.querySelector('#card-countdown').innerText !== ''", timeout=10_000)
             page.evaluate("window.__pad.axes = [0.9, 0.3, 0, 0]")  # drive right and a little down
             page.wait_for_function("document.querySelector('#card').classList.contains('hidden')", timeout=10_000)
-            page.wait_for_timeout(500)
-            page.screenshot(path=str(tmp_path / "studio.png"))
             for robot in ("2 (orange)", "3 (green)"):
                 _wait_card(page, f"You control robot {robot}")
                 page.evaluate("window.__press(0)")
@@ -87,6 +85,10 @@ def test_a_person_teaches_in_the_browser(tmp_path):
             assert page.inner_text("#round") == "2"
             page.evaluate("window.__press(0)")
             page.wait_for_function("document.querySelector('#card').classList.contains('hidden')", timeout=10_000)
+            page.evaluate("window.__pad.axes = [-0.6, -0.6, 0, 0]")
+            page.wait_for_timeout(400)
+            shot = Path(os.environ.get("R2BC_SCREENSHOT", tmp_path / "studio.png"))
+            page.screenshot(path=str(shot))  # round 2, robot 1 driven, the others on their first policies
             page.keyboard.press("Backspace")  # discard and re-record, from the keyboard
             _wait_card(page, "You control robot 1 (blue)")
             assert page.inner_text("#round") == "2"
@@ -109,4 +111,4 @@ def test_a_person_teaches_in_the_browser(tmp_path):
     episodes = [(r["index"], r["agents"], r["kept"]) for r in manifest if r["event"] == "episode"]
     assert episodes == [(0, [0], True), (1, [1], True), (2, [2], True), (3, [0], False), (3, [0], True)]
     assert [r["version"] for r in manifest if r["event"] == "refit"] == [1]
-    assert (tmp_path / "studio.png").stat().st_size > 10_000
+    assert shot.stat().st_size > 10_000

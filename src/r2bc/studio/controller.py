@@ -116,8 +116,6 @@ class Studio:
         self._pending_results: list[dict] = []
         self._score_futures: list[Future] = []
         self.reference: Optional[dict] = None
-        self.lateness: list[float] = []
-        self.tick_seconds: list[float] = []
         self.done = asyncio.Event()
         self.controls = self._load_controls()
         self._main: Optional[asyncio.Task] = None
@@ -426,6 +424,7 @@ class Studio:
         t_next = self.clock.now() + period
         self.last_input_at = self.clock.now()
         needs_input = bool(plan.drives)
+        late, step_seconds = [], []
         try:
             while not ep.finished and not self._discard:
                 if self.phase == "paused":
@@ -443,7 +442,7 @@ class Studio:
                         continue
                 else:
                     await self.clock.sleep_until(t_next)
-                    self.lateness.append(self.clock.now() - t_next)
+                    late.append(self.clock.now() - t_next)
                 if self.phase != "running" or self._discard:
                     continue
                 intervening = self._update_intervention(plan, ep)
@@ -462,7 +461,7 @@ class Studio:
                     drives[list(plan.drives)] = True
                     ep.tick(drives, source=DEMONSTRATOR)
                 self.applied_seq = self.last_seq
-                self.tick_seconds.append(time.perf_counter() - tick_start)
+                step_seconds.append(time.perf_counter() - tick_start)
                 await self.broadcast(self._state_message(ep, plan))
                 await self._poll_jobs()
                 t_next += period
@@ -476,14 +475,16 @@ class Studio:
         if self.intervention is not None:
             self._end_intervention(ep, "the episode ended")
         episodes, source, policy = ep.recorded()
+        timing = _timing(late, step_seconds)
         record = s.record(plan, episodes, source, policy, started, self.interventions,
-                          demonstrator=self.demonstrator_name)
+                          demonstrator=self.demonstrator_name, timing=timing)
         await self.broadcast({"type": "episode_end", "kept": True, "return": record["return"],
                               "success": record["success"], "steps": record["steps"], **self._progress()})
         self._maybe_refit()
         await self._poll_jobs()
 
     demonstrator_name = "person"
+    """Recorded with each episode: who demonstrated (the teach command names a simulated person)."""
 
     async def _await_input(self, tick: int) -> bool:
         """Lockstep: wait for the answer to the state of ``tick``."""
@@ -580,3 +581,16 @@ class Studio:
         tmp = path.with_name("controls.json.tmp")
         tmp.write_text(json.dumps(self.controls, indent=2) + "\n")
         tmp.replace(path)
+
+
+def _timing(late: list[float], step_seconds: list[float]) -> dict:
+    """How the episode's ticks kept time: lateness against the deadline schedule (real time only) and the
+    time one tick's step took (policies, physics, recording)."""
+    def ms(values, q):
+        if not values:
+            return None
+        ordered = sorted(values)
+        return round(1000 * ordered[min(len(ordered) - 1, int(q * len(ordered)))], 3)
+
+    return {"tick_late_max_ms": ms(late, 1.0), "tick_late_p99_ms": ms(late, 0.99),
+            "step_ms_median": ms(step_seconds, 0.5), "step_ms_max": ms(step_seconds, 1.0), "ticks": len(step_seconds)}

@@ -308,7 +308,7 @@ class Session:
 
     # ---- recording --------------------------------------------------------------------------------------
     def record(self, plan: Plan, episodes, source: torch.Tensor, policy_action: torch.Tensor, started: float,
-               interventions: list | None = None, demonstrator: str = "") -> dict:
+               interventions: list | None = None, demonstrator: str = "", timing: dict | None = None) -> dict:
         """Save a finished episode (atomically, then its manifest line) and add it to the buffers."""
         alive = episodes.alive[0, 0]
         record = {"kind": plan.kind, "index": plan.index, "round": plan.round, "agents": list(plan.drives),
@@ -316,7 +316,8 @@ class Session:
                   "policy_version": self.version, "seed": plan.seed, "task": self.task.name,
                   "demonstrator": demonstrator, "started": started, "ended": time.time(),
                   "steps": int(alive.sum()), "return": float(episodes.returns[0, 0]),
-                  "success": bool(episodes.success[0, 0]), "interventions": interventions or []}
+                  "success": bool(episodes.success[0, 0]), "interventions": interventions or [],
+                  "timing": timing or {}}
         if plan.kind == "watch":
             record["budget"] = {"interventions": self.config.interventions,
                                 "seconds": self.config.intervention_seconds}

@@ -43,6 +43,7 @@ function onMessage(msg) {
       progress(msg); buildHelp(); break;
     case "card": onCard(msg); progress(msg); break;
     case "episode_start":
+      sentAt.clear(); measuredUpTo = seq;  // inputs sent before the episode were never meant to be applied
       S.attempt = msg.attempt; S.plan = msg.plan; S.geometry = msg.geometry; S.view = msg.view;
       S.prev = S.cur = msg.poses; S.curAt = performance.now(); S.obs = msg.obs; S.tick = msg.tick; S.replay = null;
       break;

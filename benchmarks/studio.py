@@ -1,0 +1,162 @@
+"""How the teaching studio keeps time, measured end to end. Not a test: it takes about three minutes.
+
+    python benchmarks/studio.py [--episodes 3] [--sim-episodes 7]
+
+(1) A person at the page: the real ``r2bc teach`` command, the page in headless Chromium (Debian's) with a
+    gamepad stubbed in and its stick moving, navigation at real time (10 Hz), while another process refits a
+    team on 48 demonstrations over and over (a refit running during the measured episodes). Measures:
+    - tick_late_max_ms: how late the latest tick started against its deadline (the server's own record of
+      each episode, in the session's manifest);
+    - input_to_applied_p95_ms: from the page sending an input to the page receiving the first state in which
+      the server applied it or a newer one (the page stamps each input, the server echoes the sequence number
+      it applied); one control period (100 ms) bounds it, plus the round trip;
+    - page_fps: animation frames the page drew per second while the episodes ran.
+(2) The simulated person at real time: ``r2bc teach --demonstrator expert`` on 10 s navigation episodes with
+    the default 3 s countdown; everything between two episodes counts (countdown, saving, waiting for a refit).
+    - demos_per_hour: demonstrations finished per hour of wall time.
+Prints each figure on a line of its own at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from test_studio_browser import GAMEPAD, LAUNCH_ARGS  # noqa: E402
+
+from r2bc.studio.session import read_manifest  # noqa: E402
+
+
+def refit_forever(stop) -> None:
+    """A refit of 3 decentralized policies on 48 navigation demonstrations, again and again (one core)."""
+    import torch
+
+    from r2bc.buffer import Demos
+    from r2bc.cli import set_threads
+    from r2bc.collect import Roles, collect
+    from r2bc.demonstrators import ExpertDemonstrator
+    from r2bc.experts import load_expert
+    from r2bc.fit import FitSettings, fit
+    from r2bc.policies import Team
+    from r2bc.tasks import get_task
+
+    set_threads()
+    task = get_task("navigation")
+    expert = ExpertDemonstrator(load_expert(task))
+    batch = collect(task, torch.arange(48).view(1, 48) + 500, Roles(expert))
+    demos = Demos.empty(1, task.horizon, 3, 18, 2).add(batch)
+    i = 0
+    while not stop.is_set():
+        fit(Team("decentralized", [i], 3, 18, 2), demos, FitSettings(), fit_index=i)
+        i += 1
+
+
+def start_teach(folder: Path, *args: str) -> tuple[subprocess.Popen, str]:
+    proc = subprocess.Popen([sys.executable, "-m", "r2bc.cli", "teach", "--session", str(folder), "--port", "0",
+                             *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    while True:
+        line = proc.stdout.readline()
+        if not line:
+            raise RuntimeError("r2bc teach exited before printing its URL")
+        found = re.search(r"open (http://\S+)", line)
+        if found:
+            return proc, found.group(1)
+
+
+def percentile(values, q):
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(math.ceil(q * len(ordered))) - 1)]
+
+
+def person_at_the_page(folder: Path, episodes: int) -> dict:
+    from playwright.sync_api import sync_playwright
+
+    stop = multiprocessing.get_context("spawn").Event()
+    load = multiprocessing.get_context("spawn").Process(target=refit_forever, args=(stop,))
+    load.start()
+    proc, url = start_teach(folder, "--countdown", "1")
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=LAUNCH_ARGS)
+            context = browser.new_context(viewport={"width": 1200, "height": 860})
+            context.add_init_script(GAMEPAD)
+            page = context.new_page()
+            page.goto(url)
+            # the stick sweeps a circle, so that inputs keep changing
+            page.evaluate("setInterval(() => { const t = performance.now() / 1000; "
+                          "window.__pad.axes = [0.8 * Math.cos(t), 0.8 * Math.sin(t), 0, 0]; }, 20)")
+            page.wait_for_function("document.querySelector('#card-title').innerText.includes('You control')")
+            page.evaluate("window.r2bc.stats.latencies.length = 0")
+            start_frames = None
+            for n in range(episodes):
+                page.evaluate("window.__press(0)")
+                page.wait_for_function("document.querySelector('#card').classList.contains('hidden')",
+                                       timeout=30_000)
+                if start_frames is None:
+                    page.evaluate("window.r2bc.stats.latencies.length = 0; window.r2bc.stats.frames.length = 0")
+                    start_frames = time.perf_counter()
+                page.wait_for_function(f"window.r2bc.state.scores !== undefined && "
+                                       f"!document.querySelector('#card').classList.contains('hidden') && "
+                                       f"document.querySelector('#demos').innerText.startsWith('{n + 1} ')",
+                                       timeout=60_000)
+            stats = page.evaluate("({lat: window.r2bc.stats.latencies, frames: window.r2bc.stats.frames})")
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+        stop.set()
+        load.join(timeout=30)
+    frames = stats["frames"]
+    records = [r for r in read_manifest(folder / "manifest.jsonl") if r["event"] == "episode" and r["kept"]]
+    return {"tick_late_max_ms": max(r["timing"]["tick_late_max_ms"] for r in records),
+            "tick_late_p99_ms": max(r["timing"]["tick_late_p99_ms"] for r in records),
+            "step_ms_median": sorted(r["timing"]["step_ms_median"] for r in records)[len(records) // 2],
+            "input_to_applied_p50_ms": percentile(stats["lat"], 0.5),
+            "input_to_applied_p95_ms": percentile(stats["lat"], 0.95), "inputs_measured": len(stats["lat"]),
+            "page_fps": (len(frames) - 1) / ((frames[-1] - frames[0]) / 1000), "episodes": len(records)}
+
+
+def simulated_person_at_real_time(folder: Path, episodes: int) -> dict:
+    proc, _ = start_teach(folder, "--demonstrator", "expert", "--budget", str(episodes))
+    out, _ = proc.communicate(timeout=episodes * 30 + 120)
+    if proc.returncode != 0:
+        raise RuntimeError(out)
+    records = [r for r in read_manifest(folder / "manifest.jsonl") if r["event"] == "episode" and r["kept"]]
+    span = records[-1]["ended"] - records[0]["ended"]  # from one episode's end to the last one's
+    return {"demos_per_hour": (len(records) - 1) / span * 3600, "seconds_per_demo": span / (len(records) - 1),
+            "episode_seconds": sum(r["ended"] - r["started"] for r in records[1:]) / (len(records) - 1)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--episodes", type=int, default=3, help="episodes a person drives in (1)")
+    parser.add_argument("--sim-episodes", type=int, default=7, help="episodes the simulated person gives in (2)")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        page = person_at_the_page(Path(tmp) / "person", args.episodes)
+        print(f"(1) a person at the page, {page['episodes']} episodes, a refit running beside: ticks late by at "
+              f"most {page['tick_late_max_ms']:.2f} ms (p99 {page['tick_late_p99_ms']:.2f}), a tick's step "
+              f"{page['step_ms_median']:.1f} ms median; input -> applied p50 {page['input_to_applied_p50_ms']:.0f} "
+              f"ms over {page['inputs_measured']} inputs; {page['page_fps']:.0f} frames/s")
+        sim = simulated_person_at_real_time(Path(tmp) / "simulated", args.sim_episodes)
+        print(f"(2) the simulated person at real time: {sim['seconds_per_demo']:.1f} s per demonstration "
+              f"({sim['episode_seconds']:.1f} s of it in the episode)")
+    print(f"tick_late_max_ms: {page['tick_late_max_ms']:.2f}")
+    print(f"input_to_applied_p95_ms: {page['input_to_applied_p95_ms']:.1f}")
+    print(f"page_fps: {page['page_fps']:.1f}")
+    print(f"demos_per_hour: {sim['demos_per_hour']:.0f}")
+
+
+if __name__ == "__main__":
+    main()
