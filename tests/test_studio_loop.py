@@ -257,3 +257,39 @@ def test_joint_sessions_train_jbc_and_decentralized_jbc(tmp_path, nav_demonstrat
         RunConfig(methods=("r2bc", "jbc"), budget=3, demos=str(folder))
     with pytest.raises(ValueError, match="holds 4 demonstrations, budget asks for 6"):
         run_experiment(RunConfig(methods=("jbc",), budget=6, seeds=1, eval_every=6, demos=str(folder)), tmp_path / "y")
+
+
+def test_replay_resimulates_a_recorded_episode(six_demos, nav_demonstrator, tmp_path):
+    """Replay re-runs the physics from the episode's initial state with its executed actions: the frames the
+    page plays put every agent where the recorded observations say it was."""
+    import shutil
+
+    folder = tmp_path / "replay"
+    shutil.copytree(six_demos[0], folder)
+    studio = _studio(folder, StudioOptions(countdown=0.0))
+
+    async def main():
+        client = Client(studio, None, auto_start=False)
+        await studio.connect(1, client.send)
+        await studio.handle(1, {"type": "replay", "kind": "demonstration", "index": 4})
+        await studio.handle(1, {"type": "replay", "kind": "demonstration", "index": 99})
+        return client
+
+    client = asyncio.run(main())
+    replay = client.of_type("replay")[0]
+    ep = storage.read_episode(folder / "episodes" / "episode_00004.parquet", studio.task)
+    agents = [i for i, g in enumerate(replay["geometry"]) if "agent" in g]
+    frames = torch.tensor(replay["frames"])[:, agents, :2]  # [T + 1, N, 2]
+    torch.testing.assert_close(frames[: len(ep["obs"])], ep["obs"][:, :, :2], atol=1e-4, rtol=0)
+    assert "no recorded demonstration episode 99" in client.of_type("error")[0]["message"]
+
+
+def test_r2bc_eval_scores_a_session_as_the_studio_did(six_demos, capsys, tmp_path):
+    from r2bc.cli import main
+
+    folder, session, _ = six_demos
+    assert main(["eval", str(folder)]) == 0
+    out = capsys.readouterr().out
+    assert f"normalized score {session.scores[2]['normalized_score']:.3f}" in out and "6 demonstrations" in out
+    assert main(["eval", str(tmp_path / "nothing")]) == 2
+    assert "neither a session folder nor a policy file" in capsys.readouterr().err

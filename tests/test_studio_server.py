@@ -114,11 +114,21 @@ def test_bad_messages_are_refused_and_the_server_goes_on(tmp_path):
     assert not [r for r in read_manifest(tmp_path / "s" / "manifest.jsonl") if r["event"] == "episode"]
 
 
+def _assert_same_demonstrations(session, run_folder):
+    """The session's buffers are, bitwise, those of the run folder's R2BC."""
+    from r2bc.buffer import Demos
+
+    trained = Demos.from_state_dict(torch.load(run_folder / "r2bc" / "state.pt", weights_only=True)["buffer"])
+    taught = session.buffer()
+    assert torch.equal(taught.keep, trained.keep)
+    assert torch.equal(taught.obs[trained.keep], trained.obs[trained.keep])
+    assert torch.equal(taught.label[trained.keep], trained.label[trained.keep])
+
+
 def test_a_session_taught_through_the_websocket_is_r2bc_train(tmp_path, nav):
     """The simulated person without imperfections, navigation, seed 0, 24 demonstrations, through the page's
     own messages, gives the demonstrations and the score of r2bc train --method r2bc --budget 24 --seeds 1:
     bitwise (JSON carries float32 values exactly; R2BC's batched rollout acts one episode at a time)."""
-    from r2bc.buffer import Demos
     from r2bc.run import RunConfig, run_experiment
     from r2bc.studio.app import serve
 
@@ -126,11 +136,7 @@ def test_a_session_taught_through_the_websocket_is_r2bc_train(tmp_path, nav):
     asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=24), port=0))
     results = run_experiment(RunConfig(task="navigation", methods=("r2bc",), budget=24, seeds=1, eval_every=24),
                              tmp_path / "run", progress=False)
-    trained = Demos.from_state_dict(torch.load(tmp_path / "run" / "r2bc" / "state.pt", weights_only=True)["buffer"])
-    taught = session.buffer()
-    assert torch.equal(taught.keep, trained.keep)
-    assert torch.equal(taught.obs[trained.keep], trained.obs[trained.keep])
-    assert torch.equal(taught.label[trained.keep], trained.label[trained.keep])
+    _assert_same_demonstrations(session, tmp_path / "run")
     score = session.scores[session.version]
     assert session.version == 8 and score["demos"] == 24
     assert abs(score["normalized_score"] - results.normalized_score.iloc[-1]) < 1e-6
@@ -182,7 +188,6 @@ def test_kill_9_mid_episode_loses_only_that_episode(tmp_path, nav):
 def test_a_simulated_person_gives_the_same_demonstrations_live_and_batched(tmp_path):
     """With a reaction delay and stick noise, the simulated person teaching through the websocket and the same
     simulated person in r2bc train's batched rollout give the same demonstrations."""
-    from r2bc.buffer import Demos
     from r2bc.demonstrators import Imperfections
     from r2bc.run import RunConfig, run_experiment
     from r2bc.studio.app import serve
@@ -192,10 +197,6 @@ def test_a_simulated_person_gives_the_same_demonstrations_live_and_batched(tmp_p
     asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=6), port=0))
     run_experiment(RunConfig(methods=("r2bc",), budget=6, seeds=1, eval_every=6, hidden=(16, 16), demonstrator=spec),
                    tmp_path / "run", progress=False)
-    trained = Demos.from_state_dict(torch.load(tmp_path / "run" / "r2bc" / "state.pt", weights_only=True)["buffer"])
-    taught = session.buffer()
-    assert torch.equal(taught.keep, trained.keep)
-    assert torch.equal(taught.obs[trained.keep], trained.obs[trained.keep])
-    assert torch.equal(taught.label[trained.keep], trained.label[trained.keep])
+    _assert_same_demonstrations(session, tmp_path / "run")
     record = session.episodes[0]["record"]
     assert record["demonstrator"] == "simulated person (expert)"

@@ -100,6 +100,9 @@ class Studio:
         self.episode: Optional[LiveEpisode] = None
         self.env = make_env(self.task, 1)
         self.selected_robot = 0
+        self.intervention: Optional[dict] = None
+        """The takeover in progress (watch mode): robot, start step, seconds left."""
+        self.interventions: list[dict] = []
         self.attempt = 0
         """Counts episode starts; inputs name the attempt they answer, so a late one is not applied."""
         self.last_input_at = -math.inf
@@ -171,7 +174,7 @@ class Studio:
         s = self.session
         return {"type": "hello", "task": self.task.name, "mode": s.config.mode, "n_agents": self.task.n_agents,
                 "dt": self.task.dt, "horizon": self.task.horizon, "speed": self.options.speed,
-                "holonomic": True, "agents": [{"name": agent_colour(i)[0], "color": agent_colour(i)[1]}
+                "agents": [{"name": agent_colour(i)[0], "color": agent_colour(i)[1]}
                                               for i in range(self.task.n_agents)],
                 "controls": self.controls, "interventions": s.config.interventions,
                 "intervention_seconds": s.config.intervention_seconds, "deadman": self.options.deadman,
@@ -410,8 +413,7 @@ class Studio:
         self.attempt += 1
         self.last_input_tick = -1
         self.person.release()
-        self.intervention: Optional[dict] = None
-        self.interventions: list[dict] = []
+        self.intervention, self.interventions = None, []
         self.held = False
         started = time.time()
         self.phase = "running"

@@ -57,12 +57,15 @@ class Channel:
         self.ready.set()
 
     async def _send_loop(self) -> None:
-        while True:
-            await self.ready.wait()
-            self.ready.clear()
-            batch, self.pending = self.pending, []
-            for msg in batch:
-                await self.websocket.send_text(json.dumps(msg))
+        try:
+            while True:
+                await self.ready.wait()
+                self.ready.clear()
+                batch, self.pending = self.pending, []
+                for msg in batch:
+                    await self.websocket.send_text(json.dumps(msg))
+        except Exception:  # the page went away: its receive loop ends the connection
+            return
 
 
 def build_app(studio: Studio, token: str, port_of, bind_host: str) -> FastAPI:
