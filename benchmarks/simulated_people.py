@@ -61,6 +61,9 @@ def main() -> None:
                     "--seeds", str(args.seeds), "--eval-every", str(args.budget // 2), *IMPERFECTIONS, *ATTENTION,
                     "--out", str(out / "runs/batched"), "--quiet"))
     (out / "log.txt").write_text("\n".join(log))
+    # the sessions and run folders stay beside (not committed); their tables are copied up
+    shutil.copy(out / "runs/joint-session/results.csv", out / "joint-session-results.csv")
+    shutil.copy(out / "runs/batched/results.csv", out / "batched-results.csv")
 
     score_rr = float(rr_eval.split("normalized score ")[1].split()[0])
     joint = pd.read_csv(out / "runs/joint-session/results.csv")

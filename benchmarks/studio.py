@@ -38,7 +38,8 @@ from r2bc.studio.session import read_manifest  # noqa: E402
 
 
 def refit_forever(stop) -> None:
-    """A refit of 3 decentralized policies on 48 navigation demonstrations, again and again (one core)."""
+    """A refit of 3 decentralized policies on 48 navigation demonstrations, again and again (one core, at the
+    priority of the studio's refit worker)."""
     import torch
 
     from r2bc.buffer import Demos
@@ -48,9 +49,11 @@ def refit_forever(stop) -> None:
     from r2bc.experts import load_expert
     from r2bc.fit import FitSettings, fit
     from r2bc.policies import Team
+    from r2bc.studio.worker import BACKGROUND_NICENESS
     from r2bc.tasks import get_task
 
     set_threads()
+    os.nice(BACKGROUND_NICENESS)  # as the studio's own refit worker runs
     task = get_task("navigation")
     expert = ExpertDemonstrator(load_expert(task))
     batch = collect(task, torch.arange(48).view(1, 48) + 500, Roles(expert))

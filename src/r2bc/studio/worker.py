@@ -15,10 +15,21 @@ from concurrent.futures import Future, ProcessPoolExecutor
 import torch
 
 
+BACKGROUND_NICENESS = 10
+"""Workers run at a lower priority than the live loop: on a machine with few cores a refit must never take the
+core a tick needs (the loop waits for a refit only between episodes)."""
+
+
 def _init_worker() -> None:
+    import os
+
     from r2bc.cli import set_threads
 
     set_threads()
+    try:
+        os.nice(BACKGROUND_NICENESS)
+    except OSError:  # not permitted here: run at the same priority
+        pass
 
 
 def _team(job: dict):

@@ -290,8 +290,9 @@ function draw() {
   const total = S.hello ? S.hello.horizon * S.hello.dt : 10;
   const left = S.replay ? total - S.replay.frame * S.replay.dt : S.timeLeft;
   if (left != null) {
-    $("timefill").style.width = `${100 * Math.max(0, left) / total}%`;
-    $("timetext").textContent = `${Math.max(0, left).toFixed(1)} s left`;
+    const width = `${(100 * Math.max(0, left) / total).toFixed(1)}%`;
+    if ($("timefill").style.width !== width) $("timefill").style.width = width;
+    setText("timetext", `${Math.max(0, left).toFixed(1)} s left`);
   }
 }
 
@@ -388,15 +389,19 @@ function currentActions(list) {
 }
 
 let lastSend = 0;
+function setText(id, text) {  // touch the DOM only when the text changes: no layout work on every frame
+  const el = $(id);
+  if (el.textContent !== text) el.textContent = text;
+}
 function inputFrame(now) {
   const list = pads();
-  $("pad-status").textContent = list.length ?
+  setText("pad-status", list.length ?
     `Gamepad: ${list[0].id}${list[0].mapping === "standard" ? "" : " (not in the standard mapping: buttons may differ)"}` :
-    "No gamepad yet: press any button on it to connect (browsers show a gamepad to a page only after its first button press). The keyboard works too: WASD or the arrow keys.";
+    "No gamepad yet: press any button on it to connect (browsers show a gamepad to a page only after its first button press). The keyboard works too: WASD or the arrow keys.");
   readButtons(list);
   const actions = currentActions(list);
   S.hold = keys.has("ShiftLeft") || keys.has("ShiftRight") || (list[0] && pressed(list[0], 5)) || touch.active;
-  $("input-readout").textContent = actions.map((a) => `[${a[0].toFixed(2)}, ${a[1].toFixed(2)}]`).join(" ") + (S.hold ? " hold" : "");
+  setText("input-readout", actions.map((a) => `[${a[0].toFixed(2)}, ${a[1].toFixed(2)}]`).join(" ") + (S.hold ? " hold" : ""));
   // send at about 30 Hz while the page is visible: this is also the deadman's heartbeat
   if (now - lastSend >= 30 && !document.hidden) {
     lastSend = now; seq++;
