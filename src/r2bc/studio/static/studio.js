@@ -57,6 +57,8 @@ function onMessage(msg) {
       break;
     case "episode_end":
       progress(msg);
+      S.lastEnd = msg.kept ? `Last episode saved (return ${msg.return.toFixed(2)}${msg.success ? ", goal reached" : ""}).` :
+        `Last episode discarded: ${msg.reason}.`;
       toast(msg.kept ? `Saved: return ${msg.return.toFixed(2)}${msg.success ? ", success" : ""}` : msg.reason);
       break;
     case "refit": progress(msg); toast(`Policies refit (v${msg.version}, ${msg.seconds.toFixed(1)} s)`); break;
@@ -107,7 +109,8 @@ function onCard(card) {
     showCard("Replay", "Choose a recorded episode on the right.");
     return;
   }
-  const start = "Press A (or Space) to start";
+  const last = S.lastEnd ? `<br><small>${S.lastEnd}</small>` : "";
+  const start = "Press A (or Space) to start" + last;
   if (card.phase === "ready") showCard(card.title, start, controlsFor(card.plan));
   else if (card.phase === "countdown") showCard(card.title, "Get ready…", controlsFor(card.plan), card.countdown);
   else if (card.phase === "waiting for refit") showCard(card.title, "The team is being refit on your demonstrations…");
@@ -120,7 +123,7 @@ function controlsFor(plan) {
   if (!S.hello || !S.controls) return "";
   if (plan.kind === "watch") return "Select a robot with Tab or the d-pad; hold RB or Shift to drive it.";
   if (plan.drives.length === 1) return "Left stick, WASD or the arrow keys: push the robot (up is up on the screen).";
-  const names = (k) => k.map((c) => c.replace("Key", "").replace("Arrow", "")).join("");
+  const names = (k) => k.every((c) => c.startsWith("Arrow")) ? "the arrow keys" : k.map((c) => c.replace("Key", "")).join("");
   return plan.drives.map((i) => {
     const st = S.controls.sticks[i] || [0, 0, 1], keys = S.controls.keys[i] || [];
     return `${agentLabel(i)}: pad ${st[0] + 1} ${st[1] < 2 ? "left" : "right"} stick or ${names(keys)}`;
