@@ -64,3 +64,25 @@ def test_models_fit_together_equal_models_fit_alone(nav, nav_expert):
     fit(alone, Demos(demos.obs[1:], demos.label[1:], demos.keep[1:]), FitSettings(max_steps=200))
     obs = torch.randn(1, 6, 3, 18)
     torch.testing.assert_close(together.act(obs.expand(2, -1, -1, -1))[1], alone.act(obs)[0], atol=1e-5, rtol=1e-4)
+
+
+def test_bounded_actions_are_fit_in_the_unit_box_and_come_out_in_the_task_units(nav, nav_expert):
+    """A task whose actions are (v, w) with v in [-0.2, 0.2] and w in [-8, 8]: the policies act within those
+    bounds, and the fit learns labels of either size equally well (it trains on them scaled to [-1, 1])."""
+    import dataclasses
+
+    from r2bc.collect import random_actor
+
+    task = dataclasses.replace(nav, action_low=(-0.2, -8.0), action_high=(0.2, 8.0))
+    demos = _demos(nav, nav_expert)
+    demos = Demos(demos.obs, task.from_unit(demos.label), demos.keep)  # the expert's labels in those units
+    team = Team(DECENTRALIZED, [0, 1], 3, 18, 2, action_low=task.action_low, action_high=task.action_high)
+    fit(team, demos, FitSettings(max_steps=400))
+    pred = team.act(demos.obs.flatten(1, 2))
+    assert (pred[..., 0].abs() <= 0.2).all() and (pred[..., 1].abs() <= 8).all()
+    err = (team.to_unit(pred) - team.to_unit(demos.label.flatten(1, 2))) ** 2
+    kept = demos.keep.flatten(1, 2)
+    assert err[kept][:, 0].mean() < 0.05 and err[kept][:, 1].mean() < 0.05  # both dimensions learned
+    a = random_actor(task, torch.Generator().manual_seed(0))(torch.zeros(4, 1000, 3, 18))
+    assert a[..., 0].abs().max() <= 0.2 and a[..., 1].abs().max() > 7
+    torch.testing.assert_close(task.clamp(torch.tensor([1.0, -9.0])), torch.tensor([0.2, -8.0]))

@@ -65,7 +65,8 @@ def random_actor(task: Task, generators: Union[torch.Generator, list]) -> Actor:
     ``generators``: one generator for the whole batch, or one per group (per training seed, obs [S, ...]), so
     that what a group draws does not depend on the groups beside it.
     """
-    low, span = task.action_low, task.action_high - task.action_low
+    low = torch.tensor(task.action_low)
+    span = torch.tensor(task.action_high) - low
 
     def act(obs: torch.Tensor) -> torch.Tensor:
         shape = (*obs.shape[:-1], task.action_dim)

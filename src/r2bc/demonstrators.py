@@ -157,6 +157,7 @@ class SimulatedPerson(Demonstrator):
         stick = self._past(lag, now)
         if frac > 1e-9:
             stick = (1 - frac) * stick + frac * self._past(lag + 1, now)
+        stick = self.task.to_unit(stick)  # noise and the stick's reach are in stick units, whatever the task's
         keys = self.keys[..., None, None]
         agent, dim = torch.arange(N)[:, None], torch.arange(A)
         if imp.stick_noise:
@@ -169,7 +170,7 @@ class SimulatedPerson(Demonstrator):
             rank = score.argsort(-1).argsort(-1)
             held = drives & (rank < imp.attention)
         self.t += 1
-        return torch.where(held[..., None], self.task.clamp(stick), 0.0)
+        return torch.where(held[..., None], self.task.from_unit(stick), 0.0)
 
     def describe(self) -> dict:
         return {**super().describe(), "inner": self.inner.describe(), "imperfections": asdict(self.imp)}

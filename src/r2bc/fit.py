@@ -73,7 +73,8 @@ def holdout_mask(seeds: list[int], E: int, T: int, fraction: float) -> torch.Ten
 
 
 def model_data(team: Team, demos: Demos, holdout: float) -> tuple[ModelData, ModelData]:
-    """Split the buffers into each model's (training, held-out) data."""
+    """Split the buffers into each model's (training, held-out) data, labels in the networks' unit box."""
+    demos = Demos(demos.obs, team.to_unit(demos.label), demos.keep)
     S, E, T, N, O = demos.obs.shape
     held = holdout_mask(team.seeds, E, T, holdout)[..., None].expand(S, E, T, N)
     train_keep, val_keep = demos.keep & ~held, demos.keep & held

@@ -23,7 +23,7 @@ def literal_r2bc(task: Task, demonstrator, seed: int, obs_dim: int, budget: int,
                  hidden=(64, 64), fit_settings: FitSettings = FitSettings(), eval_points=()) -> dict:
     """Returns {"demos": Demos of this seed, "team": Team, "returns": {demos: [50 returns]}}."""
     N = task.n_agents
-    team = Team(DECENTRALIZED, [seed], N, obs_dim, task.action_dim, hidden)
+    team = Team(DECENTRALIZED, [seed], N, obs_dim, task.action_dim, hidden, task.action_low, task.action_high)
     demos = Demos.empty(1, task.horizon, N, obs_dim, task.action_dim)
     env = make_env(task, 1)
     returns, fits = {}, 0

@@ -62,7 +62,8 @@ class Context:
             self.expert = self.demonstrator
 
     def new_team(self, kind: str) -> Team:
-        return Team(kind, self.seeds, self.task.n_agents, self.obs_dim, self.task.action_dim, self.hidden)
+        return Team(kind, self.seeds, self.task.n_agents, self.obs_dim, self.task.action_dim, self.hidden,
+                    self.task.action_low, self.task.action_high)
 
     def train_seeds(self, episodes: range) -> torch.Tensor:
         """Initial-state seeds [S, len(episodes)] of the given demonstration episodes of every training seed."""

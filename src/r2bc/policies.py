@@ -69,11 +69,17 @@ class Team:
     """The learned policies of S training seeds for a task of N agents (see the module docstring)."""
 
     def __init__(self, kind: str, seeds: list[int], n_agents: int, obs_dim: int, action_dim: int,
-                 hidden: tuple[int, ...] = (64, 64)):
+                 hidden: tuple[int, ...] = (64, 64), action_low: tuple | None = None, action_high: tuple | None = None):
         if kind not in (DECENTRALIZED, JOINT):
             raise ValueError(f"unknown team kind {kind!r}; expected {DECENTRALIZED!r} or {JOINT!r}")
         self.kind, self.seeds = kind, list(seeds)
         self.S, self.N, self.O, self.A = len(seeds), n_agents, obs_dim, action_dim
+        # the networks act in the unit box (tanh); actions leave it scaled to the task's bounds per element
+        self.action_low = tuple(action_low) if action_low is not None else (-1.0,) * action_dim
+        self.action_high = tuple(action_high) if action_high is not None else (1.0,) * action_dim
+        low, high = torch.tensor(self.action_low), torch.tensor(self.action_high)
+        self._unit = bool((low == -1).all() and (high == 1).all())
+        self._mid, self._half = (high + low) / 2, (high - low) / 2
         if kind == DECENTRALIZED:
             init = [_model_seed(s, agent) for s in seeds for agent in range(n_agents)]
             self.net = EnsembleMLP(init, obs_dim, action_dim, hidden)
@@ -102,12 +108,19 @@ class Team:
             return y.reshape(S, self.N, M, -1).permute(0, 2, 1, 3)
         return y.reshape(S, M, self.N, -1)
 
+    def to_unit(self, action: torch.Tensor) -> torch.Tensor:
+        """Actions [..., A] in the task's units -> the networks' unit box (what the fit trains on)."""
+        return action if self._unit else (action - self._mid) / self._half
+
+    def from_unit(self, u: torch.Tensor) -> torch.Tensor:
+        return u if self._unit else self._mid + self._half * u
+
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
-        """obs [S, M, N, O] -> actions [S, M, N, A]."""
+        """obs [S, M, N, O] -> actions [S, M, N, A], within the task's bounds."""
         if obs.shape[0] != self.S:
             raise ValueError(f"obs has {obs.shape[0]} seed groups, the team has {self.S}")
-        return self.from_models(self.net(self.to_models(obs)), self.S)
+        return self.from_unit(self.from_models(self.net(self.to_models(obs)), self.S))
 
     __call__ = act
 
@@ -144,7 +157,8 @@ def save_policy(path: Path, team: Team, task, method: str | None = None, **extra
     the training seeds, the network sizes and the r2bc version (plus any ``extra`` fields)."""
     torch.save({"schema": POLICY_SCHEMA, "r2bc_version": __version__, "task": task.name, "method": method,
                 "kind": team.kind, "seeds": team.seeds, "n_agents": team.N, "obs_dim": team.O,
-                "action_dim": team.A, "action_low": task.action_low, "action_high": task.action_high,
+                "action_dim": team.A, "action_low": list(team.action_low), "action_high": list(team.action_high),
+                "action_units": list(task.action_units),
                 "hidden": list(team.net.sizes[1:-1]), **extra, "team": team.state_dict()}, path)
 
 
@@ -160,6 +174,6 @@ def load_policy(path: Path) -> tuple[Team, dict]:
     if not isinstance(saved, dict) or saved.get("schema") != POLICY_SCHEMA:
         raise ValueError(f"{path} is not an r2bc policy file (expected schema {POLICY_SCHEMA!r})")
     team = Team(saved["kind"], saved["seeds"], saved["n_agents"], saved["obs_dim"], saved["action_dim"],
-                tuple(saved["hidden"]))
+                tuple(saved["hidden"]), saved.get("action_low"), saved.get("action_high"))
     team.load_state_dict(saved["team"])
     return team, {k: v for k, v in saved.items() if k != "team"}

@@ -58,11 +58,15 @@ class Task:
     """Scenario kwargs passed to ``vmas.make_env`` (n_agents is added for scenarios that take it)."""
     horizon: int = HORIZON
     action_dim: int = 2
-    """Every task here takes VMAS's holonomic 2-D force."""
-    action_low: float = -1.0
-    action_high: float = 1.0
-    """Bounds of every action element (VMAS's u_range of 1 for these tasks); the rollout clamps to them."""
-    action_units: str = "force (VMAS units, x then y)"
+    action_low: tuple = (-1.0, -1.0)
+    action_high: tuple = (1.0, 1.0)
+    """Bounds of each action element, in ``action_units``. The rollout clamps to them, the random baseline draws
+    within them, the policies' and the experts' tanh outputs are scaled to them, and demonstrations are fit in
+    the unit box they map to (``to_unit``), so that no dimension dominates the loss by its units."""
+    action_units: tuple = ("force x (VMAS units)", "force y (VMAS units)")
+    controls: str = "holonomic"
+    """How a person's stick maps to the action: holonomic (the stick is the force in screen directions, up is
+    +y) or forward-turn (stick up is forward velocity, stick left is turning left)."""
     dt: float = CONTROL_PERIOD
     """Seconds of simulated time per step: the control period of a live session."""
     success: Callable = _success_on_done
@@ -73,8 +77,38 @@ class Task:
     has_heuristic: bool = False
     """Whether VMAS ships a ``HeuristicPolicy`` for the scenario."""
 
+    def __post_init__(self):
+        for name in ("action_low", "action_high", "action_units"):
+            if len(getattr(self, name)) != self.action_dim:
+                raise ValueError(f"task {self.name}: {name} has {len(getattr(self, name))} entries, action_dim is "
+                                 f"{self.action_dim}")
+        if any(lo >= hi for lo, hi in zip(self.action_low, self.action_high)):
+            raise ValueError(f"task {self.name}: every action_low must be below its action_high")
+
+    @property
+    def unit_bounds(self) -> bool:
+        """Every action element is bounded by [-1, 1]: scaling to and from the unit box is the identity."""
+        return all(lo == -1.0 for lo in self.action_low) and all(hi == 1.0 for hi in self.action_high)
+
     def clamp(self, action: torch.Tensor) -> torch.Tensor:
-        return action.clamp(self.action_low, self.action_high)
+        if self.unit_bounds:
+            return action.clamp(-1.0, 1.0)
+        low, high = torch.tensor(self.action_low), torch.tensor(self.action_high)
+        return torch.maximum(torch.minimum(action, high), low)
+
+    def from_unit(self, u: torch.Tensor) -> torch.Tensor:
+        """[-1, 1] per element (a tanh output, a stick) -> the task's action units."""
+        if self.unit_bounds:
+            return u
+        low, high = torch.tensor(self.action_low), torch.tensor(self.action_high)
+        return (high + low) / 2 + (high - low) / 2 * u
+
+    def to_unit(self, action: torch.Tensor) -> torch.Tensor:
+        """The task's action units -> [-1, 1] per element; the inverse of ``from_unit``."""
+        if self.unit_bounds:
+            return action
+        low, high = torch.tensor(self.action_low), torch.tensor(self.action_high)
+        return (action - (high + low) / 2) / ((high - low) / 2)
 
     @property
     def episode_seconds(self) -> float:

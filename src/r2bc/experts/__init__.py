@@ -20,7 +20,7 @@ CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 
 
 class Expert(nn.Module):
-    """A MAPPO actor with its mean action: obs [..., O] -> tanh(loc) [..., A].
+    """A MAPPO actor with its mean action: obs [..., O] -> tanh(loc) [..., A], scaled to the task's bounds.
 
     One network shared by every agent (BenchMARL's share_policy_params), each agent acting on its own local
     observation — the paper's decentralized oracle. Deterministic: it returns the mean of its TanhNormal.
@@ -29,8 +29,16 @@ class Expert(nn.Module):
 
     can_relabel = True
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden: list[int], info: Optional[dict] = None):
+    def __init__(self, obs_dim: int, action_dim: int, hidden: list[int], info: Optional[dict] = None,
+                 action_low: Optional[tuple] = None, action_high: Optional[tuple] = None):
         super().__init__()
+        # BenchMARL's TanhNormal maps tanh(loc) from [-1, 1] onto the action spec's bounds the same way
+        self.action_low = tuple(action_low) if action_low is not None else (-1.0,) * action_dim
+        self.action_high = tuple(action_high) if action_high is not None else (1.0,) * action_dim
+        low, high = torch.tensor(self.action_low), torch.tensor(self.action_high)
+        self._unit = bool((low == -1).all() and (high == 1).all())
+        self.register_buffer("_mid", (high + low) / 2, persistent=False)
+        self.register_buffer("_half", (high - low) / 2, persistent=False)
         layers: list[nn.Module] = []
         width = obs_dim
         for h in hidden:
@@ -43,7 +51,8 @@ class Expert(nn.Module):
 
     @torch.no_grad()
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.net(obs)[..., : self.action_dim])
+        u = torch.tanh(self.net(obs)[..., : self.action_dim])
+        return u if self._unit else self._mid + self._half * u
 
     def save(self, path: Path, task: Task) -> None:
         path = Path(path)
@@ -54,6 +63,8 @@ class Expert(nn.Module):
             "obs_dim": self.obs_dim,
             "action_dim": self.action_dim,
             "hidden": self.hidden,
+            "action_low": list(self.action_low),
+            "action_high": list(self.action_high),
             "state_dict": self.net.state_dict(),
             "info": self.info,
         }
@@ -89,7 +100,8 @@ def load_expert(task: Task, path: Optional[Path] = None, obs_dim: Optional[int] 
         raise ValueError(
             f"expert {path} outputs actions of size {payload['action_dim']}, but task {task.name!r} takes {task.action_dim}"
         )
-    expert = Expert(payload["obs_dim"], payload["action_dim"], payload["hidden"], payload.get("info"))
+    expert = Expert(payload["obs_dim"], payload["action_dim"], payload["hidden"], payload.get("info"),
+                    payload.get("action_low", task.action_low), payload.get("action_high", task.action_high))
     expert.net.load_state_dict(payload["state_dict"])
     expert.eval()
     return expert

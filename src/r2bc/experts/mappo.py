@@ -131,8 +131,8 @@ def _pretrain_on_heuristic(task: Task, hidden, gain: float = 1.0, steps: int = 3
     perturb = torch.stack([0.3 * torch.randn(shape, generator=noise) for _ in range(task.horizon)], dim=2)
     seeds = torch.tensor([[episode_seed(99, 0, e) for e in range(episodes)]])
     batch = collect(task, seeds, Roles(heuristic, perturb=perturb, relabel=True))
-    x, y = batch.obs[batch.keep], batch.label[batch.keep].clamp(-0.97, 0.97)
-    expert = Expert(x.shape[-1], task.action_dim, list(hidden))
+    x, y = batch.obs[batch.keep], task.to_unit(batch.label[batch.keep]).clamp(-0.97, 0.97)
+    expert = Expert(x.shape[-1], task.action_dim, list(hidden), action_low=task.action_low, action_high=task.action_high)
     opt = torch.optim.Adam(expert.net.parameters(), lr=1e-3)
     g = torch.Generator().manual_seed(1)
     for _ in range(steps):
@@ -172,7 +172,7 @@ def export_actor(experiment, task: Task, hidden) -> Expert:
     params = mlp.params.flatten_keys(".")  # keys "<layer index>.weight" / "<layer index>.bias"
     layer_ids = sorted({int(k.split(".")[0]) for k in params.keys()})
     obs_dim = params[f"{layer_ids[0]}.weight"].shape[-1]
-    expert = Expert(obs_dim, task.action_dim, list(hidden))
+    expert = Expert(obs_dim, task.action_dim, list(hidden), action_low=task.action_low, action_high=task.action_high)
     linears = [m for m in expert.net if isinstance(m, nn.Linear)]
     if len(linears) != len(layer_ids):
         raise ValueError(f"actor has {len(layer_ids)} linear layers, expected {len(linears)} for hidden={hidden}")

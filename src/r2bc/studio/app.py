@@ -54,7 +54,7 @@ async def serve(session: Session, options, host: str = "127.0.0.1", port: int = 
             demonstrator = spec.build(session.task, expert)
             studio.demonstrator_name = demonstrator.name
             driver = asyncio.create_task(drive(server.ws_url, server.origin, server.token, demonstrator,
-                                               session.task.n_agents))
+                                               session.task))
         await studio.done.wait()
     finally:
         if driver is not None:

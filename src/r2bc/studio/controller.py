@@ -173,6 +173,7 @@ class Studio:
     def hello(self) -> dict:
         s = self.session
         return {"type": "hello", "task": self.task.name, "mode": s.config.mode, "n_agents": self.task.n_agents,
+                "controls_layout": self.task.controls, "action_units": list(self.task.action_units),
                 "dt": self.task.dt, "horizon": self.task.horizon, "speed": self.options.speed,
                 "agents": [{"name": agent_colour(i)[0], "color": agent_colour(i)[1]}
                                               for i in range(self.task.n_agents)],
@@ -261,10 +262,10 @@ class Studio:
                 self.selected_robot = msg["robot"]
             if msg["actions"]:
                 robot = self.intervention["robot"] if self.intervention else self.selected_robot
-                self.person.set_input(robot, torch.tensor(msg["actions"][0]))
-        else:
+                self.person.set_input(robot, self.task.from_unit(torch.tensor(msg["actions"][0])))
+        else:  # sticks arrive in the unit box; the robots take the task's units
             for agent, action in zip(plan.drives, msg["actions"]):
-                self.person.set_input(agent, torch.tensor(action, dtype=torch.float32))
+                self.person.set_input(agent, self.task.from_unit(torch.tensor(action, dtype=torch.float32)))
         self._input_event.set()
 
     def _pause(self, reason: str) -> None:
@@ -379,7 +380,8 @@ class Studio:
     def _job_base(self) -> dict:
         s = self.session
         return {"task": self.task.name, "seed": s.config.seed, "n_agents": self.task.n_agents,
-                "obs_dim": s.obs_dim, "action_dim": self.task.action_dim, "hidden": list(s.config.hidden)}
+                "obs_dim": s.obs_dim, "action_dim": self.task.action_dim, "hidden": list(s.config.hidden),
+                "action_low": self.task.action_low, "action_high": self.task.action_high}
 
     def _maybe_refit(self) -> None:
         if self._refit_future is not None or self._pending_results:

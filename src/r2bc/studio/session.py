@@ -224,7 +224,7 @@ class Session:
 
     def _new_team(self) -> Team:
         return Team(DECENTRALIZED, [self.config.seed], self.task.n_agents, self.obs_dim, self.task.action_dim,
-                    self.config.hidden)
+                    self.config.hidden, self.task.action_low, self.task.action_high)
 
     def episode_path(self, index: int) -> Path:
         return self.folder / "episodes" / f"episode_{index:05d}.parquet"

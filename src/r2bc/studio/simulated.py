@@ -19,7 +19,7 @@ from r2bc.demonstrators import Demonstrator
 from r2bc.studio.server import COOKIE
 
 
-async def drive(ws_url: str, origin: str, token: str, demonstrator: Demonstrator, n_agents: int,
+async def drive(ws_url: str, origin: str, token: str, demonstrator: Demonstrator, task,
                 stop: asyncio.Event | None = None) -> int:
     """Teach until ``stop`` is set or the studio says it is done; returns the number of inputs sent."""
     seq, attempt, plan = 0, None, None
@@ -28,9 +28,10 @@ async def drive(ws_url: str, origin: str, token: str, demonstrator: Demonstrator
 
         async def answer(obs: list, tick: int) -> None:
             nonlocal seq
-            drives = torch.zeros(1, 1, n_agents, dtype=torch.bool)
+            drives = torch.zeros(1, 1, task.n_agents, dtype=torch.bool)
             drives[0, 0, list(plan["drives"])] = True
             actions = demonstrator.act(torch.tensor(obs, dtype=torch.float32)[None, None], drives)[0, 0]
+            actions = task.to_unit(actions)  # the page sends sticks in the unit box
             seq += 1
             await ws.send(json.dumps({"type": "input", "seq": seq, "tick": tick, "attempt": attempt,
                                       "sent": time.monotonic() * 1000,

@@ -36,7 +36,7 @@ def _team(job: dict):
     from r2bc.policies import DECENTRALIZED, Team
 
     team = Team(DECENTRALIZED, [job["seed"]], job["n_agents"], job["obs_dim"], job["action_dim"],
-                tuple(job["hidden"]))
+                tuple(job["hidden"]), job.get("action_low"), job.get("action_high"))
     team.load_state_dict(job["team"])
     return team
 

@@ -122,7 +122,9 @@ function onCard(card) {
 function controlsFor(plan) {
   if (!S.hello || !S.controls) return "";
   if (plan.kind === "watch") return "Select a robot with Tab or the d-pad; hold RB or Shift to drive it.";
-  if (plan.drives.length === 1) return "Left stick, WASD or the arrow keys: push the robot (up is up on the screen).";
+  if (plan.drives.length === 1) return S.hello.controls_layout === "forward-turn" ?
+    "Left stick, WASD or the arrow keys: up drives forward, left and right turn." :
+    "Left stick, WASD or the arrow keys: push the robot (up is up on the screen).";
   const names = (k) => k.every((c) => c.startsWith("Arrow")) ? "the arrow keys" : k.map((c) => c.replace("Key", "")).join("");
   return plan.drives.map((i) => {
     const st = S.controls.sticks[i] || [0, 0, 1], keys = S.controls.keys[i] || [];
@@ -374,8 +376,14 @@ function readButtons(list) {
   });
 }
 
+function toAction([x, y]) {
+  // holonomic tasks: the stick is the force in screen directions (up is +y); differential-drive robots:
+  // stick up is forward velocity, stick left is turning left (positive angular velocity). The server scales
+  // these unit values to the robot's limits.
+  return S.hello && S.hello.controls_layout === "forward-turn" ? [y, -x] : [x, y];
+}
 function currentActions(list) {
-  // the stick is the force in screen directions: gamepad y points down, the world's y up
+  // gamepad y points down, the world's y up
   const pad0 = list[0];
   const stick = (pad, xa, ya) => pad ? deadzone([pad.axes[xa] || 0, -(pad.axes[ya] || 0)]) : [0, 0];
   const any = (...vs) => vs.find((v) => v[0] !== 0 || v[1] !== 0) || [0, 0];
@@ -383,11 +391,11 @@ function currentActions(list) {
   if (!plan) return [];
   if (plan.kind === "watch" || plan.drives.length === 1) {
     const clusters = S.controls ? S.controls.keys : [];
-    return [any(stick(pad0, 0, 1), touch.v, ...clusters.map(fromKeys))];
+    return [toAction(any(stick(pad0, 0, 1), touch.v, ...clusters.map(fromKeys)))];
   }
   return plan.drives.map((i, n) => {
     const [p, xa, ya] = S.controls.sticks[i] || [0, 0, 1];
-    return any(stick(list[p], xa, ya), fromKeys(S.controls.keys[i] || []), n === 0 ? touch.v : [0, 0]);
+    return toAction(any(stick(list[p], xa, ya), fromKeys(S.controls.keys[i] || []), n === 0 ? touch.v : [0, 0]));
   });
 }
 
