@@ -4,12 +4,15 @@ import torch
 from r2bc.evaluate import evaluate, random_return
 from r2bc.experts import Expert, expert_card, load_expert
 from r2bc.run import RunConfig, run_experiment
+from r2bc.experts import expert_path
 from r2bc.tasks import TASKS, get_task
+
+SHIPPED = [n for n in TASKS if expert_path(get_task(n)).exists()]
 
 from conftest import obs_dim
 
 
-@pytest.mark.parametrize("name", list(TASKS))
+@pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_expert_beats_random_by_a_clear_margin(name):
     task = get_task(name)
     expert = load_expert(task, obs_dim=obs_dim(task))

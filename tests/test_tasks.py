@@ -3,12 +3,12 @@ import torch
 
 from r2bc.collect import collect, random_actor
 from r2bc.evaluate import eval_seeds, evaluate
-from r2bc.tasks import TASKS, get_task, make_env, reset_episodes
+from r2bc.tasks import PAPER_TASKS, TASKS, get_task, make_env, reset_episodes
 
 
 def test_paper_agent_counts_and_horizon():
-    assert {n: t.n_agents for n, t in TASKS.items()} == {"navigation": 3, "balance": 3, "buzz_wire": 2, "transport": 3}
-    assert all(t.horizon == 100 for t in TASKS.values())
+    assert {n: TASKS[n].n_agents for n in PAPER_TASKS} == {"navigation": 3, "balance": 3, "buzz_wire": 2, "transport": 3}
+    assert all(TASKS[n].horizon == 100 for n in PAPER_TASKS)
 
 
 def test_unknown_task_is_refused():

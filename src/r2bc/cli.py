@@ -18,6 +18,9 @@ from pathlib import Path
 
 from r2bc.methods import METHODS
 
+TASK_HELP = ("navigation, balance, buzz_wire, transport (the paper's simulated tasks), robot_navigation or "
+             "block_pushing (differential-drive robots, r2bc/robot)")
+
 
 def _expert_train(args) -> None:
     from r2bc.experts.mappo import MappoSettings, train_expert
@@ -38,12 +41,17 @@ def _expert_eval(args) -> None:
     from r2bc.report import expert_table
     from r2bc.tasks import TASKS, get_task, observation_size
 
+    from r2bc.experts import expert_path
+
     names = list(TASKS) if args.task == "all" else [args.task]
     if args.checkpoint and len(names) > 1:
         raise ValueError("--checkpoint scores one checkpoint: give its --task too")
     rows = []
     for name in names:
         task = get_task(name)
+        if args.task == "all" and not expert_path(task).exists():
+            print(f"{name}: no shipped expert; train one with `r2bc expert train --task {name}`", file=sys.stderr)
+            continue
         expert = load_expert(task, args.checkpoint if args.checkpoint else None, obs_dim=observation_size(task))
         rows.append(expert_table(task, expert))
     from r2bc.report import format_expert_rows
@@ -126,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command")
 
     train = sub.add_parser("train", help="run methods on a task and write a run folder")
-    train.add_argument("--task", default="navigation", help="navigation, balance, buzz_wire or transport")
+    train.add_argument("--task", default="navigation", help=TASK_HELP)
     train.add_argument("--method", nargs="+", default=["r2bc", "jbc", "dec_jbc"],
                        help="one or more of: " + "; ".join(f"{m.name} ({m.description})" for m in METHODS.values()))
     train.add_argument("--budget", type=int, default=None,
@@ -144,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=_train)
 
     teach = sub.add_parser("teach", help="the teaching studio: teach the team in the browser, one robot at a time")
-    teach.add_argument("--task", default="navigation", help="navigation, balance, buzz_wire or transport")
+    teach.add_argument("--task", default="navigation", help=TASK_HELP)
     teach.add_argument("--session", default=None, help="session folder (default sessions/<task>-<mode>); "
                                                        "rerun the same command to resume it")
     teach.add_argument("--mode", default="round-robin",

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import random
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Optional
 
 import numpy as np
 import torch
@@ -76,6 +76,10 @@ class Task:
     """buzz_wire has exactly 2 agents and takes no n_agents kwarg."""
     has_heuristic: bool = False
     """Whether VMAS ships a ``HeuristicPolicy`` for the scenario."""
+    make_scenario: Optional[Callable] = None
+    """() -> a VMAS BaseScenario instance, for r2bc's own scenarios (the robot tasks); None: VMAS's named one."""
+    robot: Optional[str] = None
+    """The robot profile a robot task is built for (r2bc.robot.profiles)."""
 
     def __post_init__(self):
         for name in ("action_low", "action_high", "action_units"):
@@ -166,6 +170,28 @@ TASKS: dict[str, Task] = {
 }
 
 
+def _robot_tasks() -> list[Task]:
+    """The robot tasks (paper section VI), built for the shipped HeRo profile and arena (r2bc.robot)."""
+    from r2bc.robot.profiles import ARENA, HERO
+    from r2bc.robot.scenarios import BlockPushing, RobotNavigation, action_bounds
+
+    low, high = action_bounds(HERO, ARENA)
+    units = (f"forward velocity (VMAS units/s; 1 unit = {ARENA.metres_per_unit} m)", "angular velocity (rad/s)")
+    common = dict(n_agents=3, action_low=low, action_high=high, action_units=units, controls="forward-turn",
+                  robot=HERO.name)
+    return [
+        Task("robot_navigation", "robot_navigation", horizon=300, make_scenario=RobotNavigation,
+             kwargs=dict(collisions=True, agents_with_same_goal=1, split_goals=False, observe_all_goals=False,
+                         shared_rew=False), **common),
+        Task("block_pushing", "block_pushing", horizon=300, make_scenario=BlockPushing, **common),
+    ]
+
+
+TASKS.update({task.name: task for task in _robot_tasks()})
+PAPER_TASKS = ("navigation", "balance", "buzz_wire", "transport")
+"""The paper's four simulated tasks (section V); the others are the robot tasks (section VI)."""
+
+
 def get_task(name: str) -> Task:
     """The task called ``name``, or a clear error listing the known ones."""
     if name not in TASKS:
@@ -183,7 +209,7 @@ def make_env(task: Task, num_envs: int, device: str = "cpu") -> Environment:
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     return vmas.make_env(
-        task.scenario,
+        task.make_scenario() if task.make_scenario is not None else task.scenario,
         num_envs=num_envs,
         device=device,
         continuous_actions=True,
