@@ -46,25 +46,29 @@ def test_expert_of_the_wrong_size_is_refused(tmp_path, nav):
         load_expert(nav, tmp_path / "junk.pt")
 
 
-def test_exported_actor_acts_like_benchmarl_policy(nav, tmp_path):
-    """The plain-torch expert gives BenchMARL's deterministic MAPPO action exactly."""
+@pytest.mark.parametrize("name", ["navigation", "robot_navigation"])
+def test_exported_actor_acts_like_benchmarl_policy(name, tmp_path):
+    """The plain-torch expert gives BenchMARL's deterministic MAPPO action exactly, also where the actions are
+    bounded otherwise than [-1, 1] (the robots' velocities)."""
     pytest.importorskip("benchmarl")
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from r2bc.experts.mappo import MappoSettings, build_experiment, export_actor
 
+    task = get_task(name)
     settings = MappoSettings(frames=6000, hidden=(32, 32))
-    experiment = build_experiment(nav, settings, tmp_path, callbacks=[])
+    experiment = build_experiment(task, settings, tmp_path, callbacks=[])
     policy = experiment.group_policies["agents"]
     with torch.no_grad():
         for p in policy.parameters():
             p.mul_(3.0)  # push the Gaussian's mean into tanh's curved part
-    obs = torch.randn(7, 3, 18)
+    O = obs_dim(task)
+    obs = torch.randn(7, 3, O)
     td = TensorDict({"agents": TensorDict({"observation": obs}, batch_size=[7, 3])}, batch_size=[7])
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         expected = policy(td)["agents", "action"]
-    torch.testing.assert_close(export_actor(experiment, nav, settings.hidden)(obs), expected)
+    torch.testing.assert_close(export_actor(experiment, task, settings.hidden)(obs), expected)
 
 
 def test_expert_loaded_into_benchmarl_actor_exports_back_unchanged(nav, tmp_path):

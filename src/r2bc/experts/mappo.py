@@ -24,6 +24,7 @@ from torch import nn
 
 from benchmarl.algorithms import MappoConfig
 from benchmarl.environments import VmasTask
+from benchmarl.environments.vmas.common import VmasClass
 from benchmarl.experiment import Callback, Experiment, ExperimentConfig
 from benchmarl.models.mlp import MlpConfig
 
@@ -109,7 +110,28 @@ class Validate(Callback):
             write_card(task, self.out, settings, self.best)
 
 
+class _OwnScenario(VmasClass):
+    """A BenchMARL VMAS task for one of r2bc's own scenarios (the robot tasks): VMAS and TorchRL's VmasEnv take
+    a scenario instance where BenchMARL's enum passes a name."""
+
+    def get_env_fun(self, num_envs, continuous_actions, seed, device):
+        import copy
+
+        from torchrl.envs.libs.vmas import VmasEnv
+
+        config = copy.deepcopy(self.config)
+        make_scenario = get_task(self.name).make_scenario
+        return lambda: VmasEnv(scenario=make_scenario(), num_envs=num_envs, continuous_actions=continuous_actions,
+                               seed=seed, device=device, categorical_actions=True, clamp_actions=True, **config)
+
+    @staticmethod
+    def env_name() -> str:
+        return "vmas"
+
+
 def _task_config(task: Task):
+    if task.make_scenario is not None:
+        return _OwnScenario(task.name, {**task.scenario_kwargs(), "max_steps": task.horizon})
     bm_task = VmasTask[task.scenario.upper()].get_from_yaml()
     bm_task.config.update(task.scenario_kwargs())
     bm_task.config["max_steps"] = task.horizon
