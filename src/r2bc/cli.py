@@ -108,6 +108,12 @@ def _teach(args) -> None:
     run_teach(args)
 
 
+def _export(args) -> None:
+    from r2bc.robot.export import run_export
+
+    run_export(args)
+
+
 def _eval(args) -> None:
     from r2bc.studio.app import run_eval
 
@@ -179,6 +185,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demonstrator_args(teach, "person", "person (default: you, at the page), or expert / heuristic: a "
                                             "simulated person that drives through the page's own messages")
     teach.set_defaults(func=_teach)
+
+    export = sub.add_parser("export", help="a run's or a session's policies as plain arrays for robots (numpy runtime)")
+    export.add_argument("source", help="a run folder's method folder (runs/x/r2bc), a session folder or a policy.pt")
+    export.add_argument("--out", required=True, help="folder to write (robot_<i>.npz or joint.npz, contract.json)")
+    export.add_argument("--seed-index", type=int, default=0, help="which training seed of a multi-seed run")
+    export.add_argument("--onnx", action="store_true", help="also write ONNX files (the onnx extra)")
+    export.set_defaults(func=_export)
 
     evaluate = sub.add_parser("eval", help="score a session's policies (or a policy.pt) on the 50 evaluation episodes")
     evaluate.add_argument("target", help="a session folder or a policy file")
