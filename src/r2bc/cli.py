@@ -114,6 +114,12 @@ def _export(args) -> None:
     run_export(args)
 
 
+def _deploy(args) -> None:
+    from r2bc.robot.deploy import run_deploy
+
+    run_deploy(args)
+
+
 def _eval(args) -> None:
     from r2bc.studio.app import run_eval
 
@@ -192,6 +198,32 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--seed-index", type=int, default=0, help="which training seed of a multi-seed run")
     export.add_argument("--onnx", action="store_true", help="also write ONNX files (the onnx extra)")
     export.set_defaults(func=_export)
+
+    deploy = sub.add_parser("deploy", help="run exported policies on robots (rosbridge) or the simulated arena")
+    deploy.add_argument("folder", help="a folder r2bc export wrote")
+    deploy.add_argument("--link", default="sim", choices=["sim", "rosbridge"])
+    deploy.add_argument("--steps", type=int, default=None, help="control periods (default: the task's horizon)")
+    deploy.add_argument("--interventions", type=int, default=0,
+                        help="takeovers the scripted supervisor may make (the paper: 0, 1 or 2)")
+    deploy.add_argument("--intervention-seconds", type=float, default=3.0)
+    deploy.add_argument("--expert", default=None, help="the supervisor drives with this expert (default: shipped)")
+    deploy.add_argument("--log", default=None, help="Parquet log (default FOLDER/deployment.parquet)")
+    deploy.add_argument("--seed", type=int, default=0, help="sim: the initial configuration")
+    deploy.add_argument("--realtime", action="store_true", help="sim: keep to the control period in wall time")
+    group = deploy.add_argument_group("sim-to-real perturbations (--link sim)")
+    group.add_argument("--actuation-noise", type=float, default=0.0, help="relative std of executed velocities")
+    group.add_argument("--actuation-lag", type=int, default=0, help="control periods of command lag")
+    group.add_argument("--tracking-noise", type=float, default=0.0, help="std of tracked positions (m)")
+    group.add_argument("--dropped-frames", type=float, default=0.0, help="probability a pose is not updated")
+    group.add_argument("--box-drag", type=float, default=None, help="the box's drag (VMAS default 0.25)")
+    group = deploy.add_argument_group("rosbridge (--link rosbridge)")
+    group.add_argument("--url", default="ws://localhost:9090", help="the rosbridge server")
+    group.add_argument("--robot-ids", nargs="+", default=["1", "2", "3"], help="ids in the profile's topic names")
+    group.add_argument("--profile", default=None, help="robot profile: hero or a JSON file")
+    group.add_argument("--goals", nargs="+", type=float, default=None,
+                       help="goal positions in metres: x1 y1 x2 y2 ... (navigation), or the box's goal x y")
+    group.add_argument("--box-topic", default=None, help="block pushing: the box's pose topic")
+    deploy.set_defaults(func=_deploy)
 
     evaluate = sub.add_parser("eval", help="score a session's policies (or a policy.pt) on the 50 evaluation episodes")
     evaluate.add_argument("target", help="a session folder or a policy file")

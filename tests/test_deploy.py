@@ -1,0 +1,148 @@
+"""Deployment: the safety filter, the sim link, and the rosbridge link against a fake rosbridge server."""
+
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from r2bc.policies import DECENTRALIZED, Team, save_policy
+from r2bc.robot.deploy import Supervisor, deploy
+from r2bc.robot.export import export
+from r2bc.robot.links import LinkLost, Perturbations, RosbridgeLink, SimLink
+from r2bc.robot.profiles import HERO
+from r2bc.robot.runtime import load
+from r2bc.robot.safety import SafetyFilter
+from r2bc.tasks import get_task, observation_size
+
+pytest.importorskip("websockets")
+from fake_rosbridge import FakeRosbridge  # noqa: E402
+
+NAV = get_task("robot_navigation")
+IDS = ["1", "2", "3"]
+
+
+@pytest.fixture(scope="module")
+def controller(tmp_path_factory):
+    """Untrained policies that drive hard (weights scaled up): the filter has work to do."""
+    folder = tmp_path_factory.mktemp("policy")
+    team = Team(DECENTRALIZED, [0], 3, observation_size(NAV), 2, (16, 16), NAV.action_low, NAV.action_high)
+    with torch.no_grad():
+        for w in team.net.weights:
+            w.mul_(3.0)
+    save_policy(folder / "policy.pt", team, NAV, method="r2bc")
+    return load(export(folder / "policy.pt", folder / "exported"))
+
+
+def test_the_safety_filter_clips_limits_acceleration_and_stops_on_stale_poses():
+    f = SafetyFilter(HERO, 3, 0.1)
+    fresh = np.zeros(3)
+    out = f.filter(np.array([[1.0, 10.0], [-1.0, -10.0], [np.nan, 0.0]]), fresh)
+    assert np.allclose(out[:2], [[0.05, 0.8], [-0.05, -0.8]])  # acceleration limit: 0.5 m/s^2, 8 rad/s^2 x 0.1 s
+    assert out[2].tolist() == [0.0, 0.0] and "non-finite command set to zero" in f.reasons
+    for _ in range(10):
+        out = f.filter(np.array([[1.0, 10.0]] * 3), fresh)
+    assert np.allclose(out, [[0.15, 2.0]] * 3)  # the profile's limits, never more
+    out = f.filter(np.array([[0.1, 1.0]] * 3), np.array([0.0, 0.7, 0.0]))
+    assert (out == 0).all() and "every robot stopped" in f.reasons[0]
+
+
+def test_a_simulated_deployment_logs_every_tick_and_the_supervisor_keeps_its_budget(controller, tmp_path):
+    import pandas as pd
+
+    link = SimLink(NAV, seed=3, perturbations=Perturbations(actuation_noise=0.1, actuation_lag=1, tracking_noise=0.005,
+                                                             dropped_frames=0.1, seed=1))
+    drive = lambda obs: np.tile([[0.2, 0.0]], (3, 1)).astype(np.float32)  # full ahead
+    supervisor = Supervisor(budget=2, seconds=1.0, drive=drive, stuck_below=10.0)  # everyone looks stuck
+    result = deploy(controller, link, NAV, 80, supervisor, log=tmp_path / "deploy.parquet")
+    assert result["ticks"] == 80 and len(result["interventions"]) == 2
+    assert all(i["end"] - i["start"] == 10 for i in result["interventions"])  # 1 s each
+    log = pd.read_parquet(tmp_path / "deploy.parquet")
+    assert len(log) == 80 * 3 and (log.source == "intervention").sum() == 20 and log.kept.sum() == 20
+    commands = np.stack(log.command.to_numpy())
+    assert (np.abs(commands[:, 0]) <= HERO.max_linear + 1e-9).all() and (np.abs(commands[:, 1]) <= HERO.max_angular + 1e-9).all()
+    assert (link.sent[-1] == 0).all()  # stopped at the end
+    assert np.isfinite(result["returns"])
+
+
+def _rosbridge(controller, faults, ticks=30):
+    sim = SimLink(NAV, seed=5)
+    server = FakeRosbridge(sim, HERO, IDS)
+    goals = sim.read().goals
+    link = RosbridgeLink(server.url, IDS, HERO, goals=goals, throttle_ms=0)
+    deadline = time.monotonic() + 5
+    while not np.isfinite(link.read().ages).all():  # the first poses arrive
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    start = time.monotonic()
+    error = None
+    try:
+        deploy(controller, link, NAV, ticks, realtime=True, on_tick=lambda t, r, c: faults(t, server, link))
+    except BaseException as exc:  # noqa: B902 - the test inspects what ended the run
+        error = exc
+    time.sleep(0.3)
+    twists = server.twists(since=start)
+    server.close()
+    link.close()
+    return twists, error
+
+
+def test_rosbridge_one_twist_per_robot_per_period_within_limits_and_zeros_at_the_end(controller):
+    twists, error = _rosbridge(controller, lambda t, s, l: None, ticks=30)
+    assert error is None
+    for topic, got in twists.items():
+        assert topic.startswith("/hero_") and topic.endswith("/velocity_controller/cmd_vel")
+        assert len(got) == 31  # 30 periods, then the stop
+        gaps = np.diff([g[0] for g in got[:30]])
+        assert 0.07 < np.median(gaps) < 0.13
+        assert all(abs(v) <= HERO.max_linear + 1e-9 and abs(w) <= HERO.max_angular + 1e-9 for _, v, w in got)
+        assert got[-1][1:] == (0.0, 0.0)
+
+
+class Boom(RuntimeError):
+    pass
+
+
+def test_rosbridge_zeros_on_an_exception(controller):
+    def fault(t, server, link):
+        if t == 10:
+            raise Boom("a bug in the loop")
+
+    twists, error = _rosbridge(controller, fault)
+    assert isinstance(error, Boom)
+    for got in twists.values():
+        assert len(got) == 12 and got[-1][1:] == (0.0, 0.0)
+
+
+def test_rosbridge_zeros_on_ctrl_c(controller):
+    def fault(t, server, link):
+        if t == 8:
+            raise KeyboardInterrupt
+
+    twists, error = _rosbridge(controller, fault)
+    assert isinstance(error, KeyboardInterrupt)
+    assert all(got[-1][1:] == (0.0, 0.0) for got in twists.values())
+
+
+def test_rosbridge_zeros_when_poses_go_stale(controller):
+    def fault(t, server, link):
+        if t == 5:
+            server.pause_poses = True
+
+    twists, error = _rosbridge(controller, fault, ticks=25)
+    assert error is None
+    for got in twists.values():
+        assert all((v, w) == (0.0, 0.0) for _, v, w in got[14:])  # 0.5 s after the last pose: stopped
+
+
+def test_rosbridge_zeros_after_the_link_drops(controller):
+    def fault(t, server, link):
+        if t == 10:
+            server.drop()
+            time.sleep(0.2)
+
+    twists, error = _rosbridge(controller, fault)
+    assert isinstance(error, LinkLost)
+    for got in twists.values():
+        assert got[-1][1:] == (0.0, 0.0)  # sent again over a new connection once the server answered
+        assert len(got) <= 13
