@@ -259,6 +259,9 @@ function draw() {
       ctx.beginPath(); ctx.arc(0, 0, r, 0, 2 * Math.PI);
       if (g.agent !== undefined) {
         ctx.fillStyle = g.color; ctx.fill();
+        if (S.hello && S.hello.controls_layout === "forward-turn") {  // a differential-drive robot: its heading
+          ctx.beginPath(); ctx.moveTo(0, 0); ctx.lineTo(r * 1.6, 0); ctx.lineWidth = 3; ctx.strokeStyle = "#1d1d1f"; ctx.stroke();
+        }
         if (controlled.has(g.agent)) {  // the robot you drive: a thick ring, a pulsing halo and "you"
           const pulse = 4 + 3 * Math.sin(performance.now() / 180);
           ctx.lineWidth = 4; ctx.strokeStyle = "#1d1d1f"; ctx.stroke();
