@@ -112,3 +112,15 @@ def test_robot_tasks_run_in_the_batched_rollout(name):
     episodes = collect(task, torch.arange(4).view(2, 2), random_actor(task, torch.Generator().manual_seed(1)))
     assert episodes.obs.shape[2] == task.horizon and (episodes.action[..., 0].abs() <= task.action_high[0] + 1e-6).all()
     assert torch.isfinite(episodes.returns).all()
+
+
+@pytest.mark.parametrize("name", ROBOT_TASKS)
+def test_the_scripted_controllers_beat_random(name):
+    """r2bc's scripted controllers for the robot tasks (the start MAPPO's experts were trained from)."""
+    from r2bc.evaluate import evaluate, random_return
+    from r2bc.experts.heuristic import heuristic_actor
+
+    task = get_task(name)
+    episodes = evaluate(task, heuristic_actor(task))
+    assert episodes.returns.mean() > random_return(task)[0] + 0.5
+    assert episodes.success.float().mean() > 0.1

@@ -16,7 +16,12 @@ from r2bc.tasks import Task
 
 
 def heuristic_actor(task: Task) -> Optional[Actor]:
-    """obs [..., N, O] -> the heuristic's actions [..., N, A], or None where VMAS has no heuristic."""
+    """obs [..., N, O] -> the heuristic's actions [..., N, A], or None where VMAS has no heuristic (the robot
+    tasks use r2bc's own scripted controllers, r2bc.robot.heuristics)."""
+    if task.robot is not None:
+        from r2bc.robot.heuristics import robot_heuristic
+
+        return robot_heuristic(task)
     if not task.has_heuristic:
         return None
     module = importlib.import_module(f"vmas.scenarios.{task.scenario}")

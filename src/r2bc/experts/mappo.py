@@ -149,8 +149,11 @@ def _pretrain_on_heuristic(task: Task, hidden, gain: float = 1.0, steps: int = 3
     heuristic.policy = lambda o: (gain * vmas_heuristic(o)).clamp(-1, 1)
     noise = torch.Generator().manual_seed(0)
     shape = (1, episodes, task.n_agents, task.action_dim)
-    # drawn step by step, in the order the shipped transport expert's clone drew them
+    # drawn step by step, in the order the shipped transport expert's clone drew them; scaled to each action
+    # element's half-range (1 for the paper's tasks)
+    half = (torch.tensor(task.action_high) - torch.tensor(task.action_low)) / 2
     perturb = torch.stack([0.3 * torch.randn(shape, generator=noise) for _ in range(task.horizon)], dim=2)
+    perturb = perturb if task.unit_bounds else perturb * half
     seeds = torch.tensor([[episode_seed(99, 0, e) for e in range(episodes)]])
     batch = collect(task, seeds, Roles(heuristic, perturb=perturb, relabel=True))
     x, y = batch.obs[batch.keep], task.to_unit(batch.label[batch.keep]).clamp(-0.97, 0.97)
