@@ -200,3 +200,24 @@ def test_a_simulated_person_gives_the_same_demonstrations_live_and_batched(tmp_p
     _assert_same_demonstrations(session, tmp_path / "run")
     record = session.episodes[0]["record"]
     assert record["demonstrator"] == "simulated person (expert)"
+
+
+def test_the_studio_teaches_robots_with_forward_turn_sticks(tmp_path):
+    """On a differential-drive task the page sends sticks in the unit box and the server scales them to the
+    robot's velocities: the simulated person through the websocket still gives r2bc train's demonstrations."""
+    from r2bc.run import RunConfig, run_experiment
+    from r2bc.studio.app import serve
+
+    session = Session(tmp_path / "session", SessionConfig(task="robot_navigation", demonstrator=DemonstratorSpec("expert"),
+                                                          hidden=(16, 16)))
+    asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=3), port=0))
+    run_experiment(RunConfig(task="robot_navigation", methods=("r2bc",), budget=3, seeds=1, eval_every=3,
+                             hidden=(16, 16)), tmp_path / "run", progress=False)
+    from r2bc.buffer import Demos
+
+    trained = Demos.from_state_dict(torch.load(tmp_path / "run" / "r2bc" / "state.pt", weights_only=True)["buffer"])
+    taught = session.buffer()
+    assert torch.equal(taught.keep, trained.keep)
+    # the unit-box round trip (x / half * half) may move a velocity by one float32 step
+    torch.testing.assert_close(taught.label[trained.keep], trained.label[trained.keep], atol=1e-6, rtol=0)
+    torch.testing.assert_close(taught.obs[trained.keep], trained.obs[trained.keep], atol=1e-4, rtol=0)

@@ -34,12 +34,15 @@ class Profile:
 
 PROFILES = {
     "quick": Profile(seeds=2, budgets={"navigation": (12, 6), "balance": (12, 6), "buzz_wire": (8, 4),
-                                       "transport": (12, 6)}),
+                                       "transport": (12, 6), "robot_navigation": (6, 3), "block_pushing": (6, 3)}),
     # Past the paper's crossing points (R2BC overtakes JBC after 96, 144 and 54 demonstrations on navigation,
     # balance and buzz wire) so that each curve can level off; transport's curves were still rising at 144.
     "full": Profile(seeds=10, budgets={"navigation": (144, 24), "balance": (216, 36), "buzz_wire": (96, 16),
-                                      "transport": (288, 48)}),
+                                      "transport": (288, 48), "robot_navigation": (240, 48),
+                                      "block_pushing": (240, 48)}),
 }
+#: What a sweep runs unless ``--task`` says otherwise: the paper's simulated study (section V).
+DEFAULT_TASKS = ("navigation", "balance", "buzz_wire", "transport")
 
 
 def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True) -> pd.DataFrame:
@@ -49,7 +52,10 @@ def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     timing = {}
-    for task in tasks or profile.budgets:
+    for task in tasks or DEFAULT_TASKS:
+        if task not in profile.budgets:
+            raise ValueError(f"profile {profile_name!r} has no budget for task {task!r}; it has "
+                             f"{', '.join(profile.budgets)}")
         budget, every = profile.budgets[task]
         SECONDS.clear()
         start = time.perf_counter()
