@@ -146,3 +146,31 @@ def test_rosbridge_zeros_after_the_link_drops(controller):
     for got in twists.values():
         assert got[-1][1:] == (0.0, 0.0)  # sent again over a new connection once the server answered
         assert len(got) <= 13
+
+
+def test_the_supervisor_takes_over_the_pusher_that_is_not_pushing():
+    from r2bc.robot.links import Reading
+
+    def reading(t):  # robot 0 spins far from the box; robots 1 and 2 push the box toward the goal
+        box = np.array([0.1 * t, 0.0])
+        pos = np.array([[-0.8, 0.8], box + [-0.12, 0.02], box + [-0.12, -0.02]])
+        return Reading(pos=pos, rot=np.full(3, 0.5 * t), vel=np.zeros((3, 2)), ages=np.zeros(3), box_pos=box,
+                       box_rot=0.0, box_vel=np.zeros(2), goal=np.array([1.0, 0.0]))
+
+    supervisor = Supervisor(budget=1, seconds=3.0, window=3.0)
+    history = [reading(t * 0.1) for t in range(31)]
+    assert supervisor.decide(31, 0.1, history, get_task("block_pushing")) == 0
+
+
+def test_a_deployment_through_the_sim_link_replays_the_evaluation_episode(tmp_path):
+    """No perturbations, a policy within the robots' limits: deploying through the sim link (tracked poses ->
+    observation builder -> numpy runtime -> safety filter -> link) gives the return that r2bc's batched
+    evaluation gives on the same episode."""
+    from r2bc.evaluate import eval_seeds, evaluate
+
+    team = Team(DECENTRALIZED, [0], 3, observation_size(NAV), 2, (16, 16), NAV.action_low, NAV.action_high)
+    save_policy(tmp_path / "policy.pt", team, NAV, method="r2bc")
+    plain = load(export(tmp_path / "policy.pt", tmp_path / "exported"))
+    ours = evaluate(NAV, team.act).returns[0, :2]
+    deployed = [deploy(plain, SimLink(NAV, int(seed)), NAV, NAV.horizon)["returns"] for seed in eval_seeds()[:2]]
+    assert np.allclose(deployed, ours.numpy(), rtol=1e-4, atol=1e-5)

@@ -112,3 +112,66 @@ def test_a_person_teaches_in_the_browser(tmp_path):
     assert episodes == [(0, [0], True), (1, [1], True), (2, [2], True), (3, [0], False), (3, [0], True)]
     assert [r["version"] for r in manifest if r["event"] == "refit"] == [1]
     assert shot.stat().st_size > 10_000
+
+
+def test_a_supervisor_watches_a_deployment_and_takes_over_a_robot_in_the_browser(tmp_path):
+    """r2bc deploy --studio: the arena live, the Teach view gone, d-pad right selects robot 2, RB held with the
+    stick forward takes it over for its seconds; the log records it; the run ends with the robots stopped."""
+    import pandas as pd
+
+    from r2bc.policies import DECENTRALIZED, Team, save_policy
+    from r2bc.robot.deploy import read_log
+    from r2bc.robot.export import export
+    from r2bc.tasks import get_task, observation_size
+
+    task = get_task("robot_navigation")
+    team = Team(DECENTRALIZED, [0], 3, observation_size(task), 2, (16, 16), task.action_low, task.action_high)
+    save_policy(tmp_path / "policy.pt", team, task, method="r2bc")
+    folder = export(tmp_path / "policy.pt", tmp_path / "exported")
+    proc = subprocess.Popen([sys.executable, "-m", "r2bc.cli", "deploy", str(folder), "--studio", "--port", "0",
+                             "--runs", "1", "--steps", "80", "--interventions", "1", "--intervention-seconds", "2",
+                             "--tracking-noise", "0.002"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        url = None
+        while url is None:
+            line = proc.stdout.readline()
+            assert line, "r2bc deploy exited before printing its URL"
+            found = re.search(r"open (http://\S+)", line)
+            url = found.group(1) if found else None
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
+            context = browser.new_context(viewport={"width": 1200, "height": 860})
+            context.add_init_script(GAMEPAD)
+            page = context.new_page()
+            page.goto(url)
+            _wait_card(page, "Deployment 1")
+            assert page.is_hidden('#views button[data-view="teach"]')
+            assert "start the robots" in page.inner_text("#card-sub")
+            page.evaluate("window.__press(15)")  # d-pad right: robot 2
+            page.evaluate("window.__press(0)")  # A
+            page.wait_for_function("document.querySelector('#card').classList.contains('hidden')", timeout=15_000)
+            page.evaluate("window.__pad.axes = [0, -1, 0, 0]; "  # stick forward, RB held
+                          "window.__pad.buttons[5] = {pressed: true, touched: true, value: 1}")
+            page.wait_for_function("document.querySelector('#budget').innerText.includes('driving')", timeout=20_000)
+            assert "robot 2 (orange)" in page.inner_text("#budget") and "0 of 1" in page.inner_text("#budget")
+            time.sleep(0.5)
+            shot = Path(os.environ.get("R2BC_DEPLOY_SCREENSHOT", tmp_path / "deploy.png"))
+            page.screenshot(path=str(shot))
+            _wait_card(page, "Done: 1 deployments", timeout=30)
+            browser.close()
+        assert proc.wait(timeout=30) == 0
+        out = proc.stdout.read()
+        assert "deployment 1: 80 ticks (the run's steps are done); 1 takeovers" in out, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    log_path = folder / "deployments" / "deployment_00000.parquet"
+    log = pd.read_parquet(log_path)
+    taken = log[log.source == "intervention"]
+    takeover = read_log(log_path, task)[1]["interventions"]
+    assert set(taken.agent) == {1} and len(takeover) == 1, takeover
+    # 2 s at 10 Hz, robot 2 only; on a machine so loaded that the page's input went stale, the deadman ends it
+    assert len(taken) == 20 or takeover[0]["ended"].startswith("no input"), takeover
+    assert (taken.action.map(lambda a: a[0]) > 0).all()  # driven forward

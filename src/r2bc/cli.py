@@ -188,6 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     teach.add_argument("--intervention-seconds", type=float, default=3.0, help="... each at most this long")
     teach.add_argument("--keep-interventions", action="store_true",
                        help="intervened steps join that robot's buffer (flagged as interventions)")
+    teach.add_argument("--import-deployment", nargs="+", default=None, metavar="LOG",
+                       help="r2bc deploy logs (DIR/deployments/deployment_NNNNN.parquet) whose takeovers become "
+                            "demonstrations of the robots taken over, then teach on")
     _add_demonstrator_args(teach, "person", "person (default: you, at the page), or expert / heuristic: a "
                                             "simulated person that drives through the page's own messages")
     teach.set_defaults(func=_teach)
@@ -203,12 +206,22 @@ def build_parser() -> argparse.ArgumentParser:
     deploy.add_argument("folder", help="a folder r2bc export wrote")
     deploy.add_argument("--link", default="sim", choices=["sim", "rosbridge"])
     deploy.add_argument("--steps", type=int, default=None, help="control periods (default: the task's horizon)")
-    deploy.add_argument("--interventions", type=int, default=0,
-                        help="takeovers the scripted supervisor may make (the paper: 0, 1 or 2)")
+    deploy.add_argument("--interventions", type=int, default=None,
+                        help="takeovers the supervisor may make (the paper: 0, 1 or 2; default 0, or 2 with "
+                             "--studio)")
     deploy.add_argument("--intervention-seconds", type=float, default=3.0)
-    deploy.add_argument("--expert", default=None, help="the supervisor drives with this expert (default: shipped)")
-    deploy.add_argument("--log", default=None, help="Parquet log (default FOLDER/deployment.parquet)")
-    deploy.add_argument("--seed", type=int, default=0, help="sim: the initial configuration")
+    deploy.add_argument("--expert", default=None,
+                        help="without --studio the scripted supervisor drives with this expert (default: shipped)")
+    deploy.add_argument("--log", default=None,
+                        help="Parquet log (default FOLDER/deployments/deployment_NNNNN.parquet, the next free)")
+    deploy.add_argument("--seed", type=int, default=0, help="sim: the initial configuration (--studio: of run 1)")
+    group = deploy.add_argument_group("the studio's page (--studio): watch the arena live, take over a robot")
+    group.add_argument("--studio", action="store_true",
+                       help="serve the page; the person at it is the supervisor (RB / Shift held: take over)")
+    group.add_argument("--runs", type=int, default=None, help="stop after this many deployments (default: Ctrl-C)")
+    group.add_argument("--host", default="127.0.0.1")
+    group.add_argument("--port", type=int, default=8765)
+    group.add_argument("--open", action="store_true", help="open the page in the default browser")
     deploy.add_argument("--realtime", action="store_true", help="sim: keep to the control period in wall time")
     group = deploy.add_argument_group("sim-to-real perturbations (--link sim)")
     group.add_argument("--actuation-noise", type=float, default=0.0, help="relative std of executed velocities")

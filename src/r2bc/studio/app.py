@@ -79,6 +79,10 @@ def run_teach(args) -> None:
     session = open_session(folder, config)
     if session.demos:
         print(f"resuming {folder}: {session.demos} demonstrations, policies v{session.version}")
+    for log in args.import_deployment or []:
+        entry = session.import_deployment(Path(log))
+        print(f"imported {log}: {entry['takeovers']} takeovers, {sum(entry['kept_steps_per_robot'])} steps "
+              f"(per robot {entry['kept_steps_per_robot']}) join the buffers from the next refit on")
     speed = 0.0 if args.speed == "max" else float(args.speed)
     if speed < 0:
         raise ValueError(f"speed must be > 0 (or max), got {args.speed}")

@@ -187,8 +187,9 @@ class Studio:
                 "refit": self._refit_state(), "watched": s.watched,
                 "scores": [{"version": v, "demos": r["demos"], "normalized_score": r["normalized_score"]}
                            for v, r in sorted(s.scores.items())],
-                "episodes": [{"kind": "demonstration", "index": ep["record"]["index"], "agents": ep["record"]["agents"],
-                              "return": ep["record"]["return"]} for ep in s.episodes][-200:]}
+                "episodes": ([{"kind": "demonstration", "index": ep["record"]["index"], "agents": ep["record"]["agents"],
+                               "return": ep["record"]["return"]} for ep in s.episodes][-200:]
+                             + self._deployments)}
 
     def _refit_state(self) -> str:
         if self._refit_future is not None:
@@ -548,13 +549,32 @@ class Studio:
         self.held = False
 
     # ---- replay -----------------------------------------------------------------------------------------
+    @property
+    def _deployments(self) -> list[dict]:
+        """Imported deployments, for the Replay list."""
+        out = []
+        for i, path in enumerate(self.session.deployments()):
+            meta = storage.episode_record(path)
+            out.append({"kind": "deployment", "index": i, "return": meta.get("returns") or 0.0,
+                        "agents": sorted({it["robot"] for it in meta.get("interventions", [])})})
+        return out
+
     async def _replay(self, client: int, kind: str, index: int) -> None:
         """Re-simulate a recorded episode from its initial state and executed actions (the physics are
-        deterministic), and send its frames to the page that asked."""
-        path = self.session.episode_path(index) if kind == "demonstration" else self.session.watch_path(index)
+        deterministic), and send its frames to the page that asked; a deployment plays its logged poses."""
         send = self.clients.get(client)
         if send is None:
             return
+        if kind == "deployment":
+            from r2bc.robot.studio import replay_message
+
+            logs = self.session.deployments()
+            if not 0 <= index < len(logs):
+                await send({"type": "error", "message": f"no imported deployment {index}"})
+                return
+            await send(replay_message(logs[index], self.task, index))
+            return
+        path = self.session.episode_path(index) if kind == "demonstration" else self.session.watch_path(index)
         if not path.exists():
             await send({"type": "error", "message": f"no recorded {kind} episode {index}"})
             return

@@ -14,6 +14,7 @@ import math
 MAX_MESSAGE_BYTES = 4096
 COMMANDS = {"start", "discard", "pause", "visibility", "select", "input", "mapping", "view", "replay", "ping"}
 VIEWS = ("teach", "watch", "replay")
+REPLAYS = ("demonstration", "watch", "deployment")
 
 
 class BadMessage(ValueError):
@@ -88,8 +89,8 @@ def parse(text: str | bytes, n_agents: int, action_dim: int = 2) -> tuple[dict, 
             raise BadMessage(f"view must be one of {', '.join(VIEWS)}")
         out["view"] = msg["view"]
     elif kind == "replay":
-        if msg.get("kind") not in ("demonstration", "watch"):
-            raise BadMessage("replay needs kind: demonstration or watch")
+        if msg.get("kind") not in REPLAYS:
+            raise BadMessage(f"replay needs kind: {', '.join(REPLAYS)}")
         out["kind"] = msg["kind"]
         out["index"] = _integer(msg.get("index"), "index")
     elif kind == "mapping":

@@ -7,6 +7,8 @@ server only shows it and feeds it input. Folder layout (every file written atomi
     manifest.jsonl                   append-only: one line per finished or discarded episode, refit and score
     episodes/episode_00012.parquet   each kept demonstration episode (r2bc.studio.storage), written at its end
     watch/watch_00003.parquet        each watch-and-intervene episode, with its interventions
+    deployments/deployment_00000.parquet  deployment logs imported (r2bc teach --import-deployment): their
+                                     takeovers are demonstrations, in every refit from the next one on
     policies/policy_v0004.pt         the policies after each refit (r2bc.policies.save_policy)
     reference.json                   random and expert returns on the 50 evaluation episodes (the score's 0, 1)
     meta/info.json                   what the episode files hold
@@ -340,11 +342,60 @@ class Session:
                                           "ended": time.time(), "steps": steps})
 
     def buffer(self, demos: Optional[int] = None) -> Demos:
-        """The first ``demos`` demonstrations (default: all) as every agent's buffer (Demos of one seed)."""
+        """The first ``demos`` demonstrations (default: all) as every agent's buffer (Demos of one seed), with
+        the takeovers of imported deployments (and of watch episodes with ``keep_interventions``)."""
         episodes = self.episodes[: self.demos if demos is None else demos]
         if self.config.keep_interventions:
             episodes = episodes + self._kept_interventions()
-        return storage.to_demos(episodes, self.task, self.obs_dim)
+        return storage.to_demos(episodes + self._deployment_takeovers(), self.task, self.obs_dim)
+
+    def deployment_path(self, index: int) -> Path:
+        return self.folder / "deployments" / f"deployment_{index:05d}.parquet"
+
+    def deployments(self) -> list[Path]:
+        return sorted((self.folder / "deployments").glob("deployment_*.parquet"))
+
+    def import_deployment(self, log: Path) -> dict:
+        """Copy an ``r2bc deploy`` log into the session: the supervisor's takeovers (executed actions in the
+        states the robots were in) become demonstrations of the robots taken over."""
+        from r2bc.robot.deploy import DEPLOYMENT_FORMAT
+
+        log = Path(log)
+        if not log.is_file():
+            raise FileNotFoundError(f"no deployment log {log}")
+        meta = storage.episode_record(log)
+        if meta.get("format") != DEPLOYMENT_FORMAT:
+            raise ValueError(f"{log} is not an r2bc deployment log (format {meta.get('format')!r})")
+        if meta.get("task") != self.task.name:
+            raise ValueError(f"{log} is a deployment of {meta.get('task')}, session {self.folder} teaches "
+                             f"{self.task.name}")
+        episode = storage.read_episode(log, self.task)
+        if episode["obs"].shape[-1] != self.obs_dim:
+            raise ValueError(f"{log} holds observations of size {episode['obs'].shape[-1]}, the session's are "
+                             f"{self.obs_dim}")
+        path = self.deployment_path(len(self.deployments()))
+        path.parent.mkdir(exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_bytes(log.read_bytes())
+        os.replace(tmp, path)
+        kept = episode["kept"]
+        entry = {"event": "deployment", "file": str(path.relative_to(self.folder)), "source": str(log),
+                 "takeovers": len(meta.get("interventions", [])), "steps": int(kept.shape[0]),
+                 "kept_steps_per_robot": kept.sum(0).tolist(), "time": time.time()}
+        _append_line(self.manifest_path, entry)
+        return entry
+
+    def _deployment_takeovers(self) -> list[dict]:
+        """Imported deployments as episodes of at most the task's horizon (a deployment may run longer), those
+        with a takeover only."""
+        out, T = [], self.task.horizon
+        for path in self.deployments():
+            ep = storage.read_episode(path, self.task)
+            for start in range(0, ep["kept"].shape[0], T):
+                piece = {k: v[start : start + T] for k, v in ep.items() if k in ("obs", "label", "kept")}
+                if piece["kept"].any():
+                    out.append(piece)
+        return out
 
     def _kept_interventions(self) -> list[dict]:
         out = []

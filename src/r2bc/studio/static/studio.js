@@ -32,7 +32,8 @@ function setConnection(ok) {
   const el = $("connection");
   el.textContent = ok ? "connected" : "offline: reconnecting…";
   el.className = ok ? "good" : "bad";
-  if (!ok) showCard("The studio is not reachable", "It may have been stopped: rerun r2bc teach with the same session to resume.");
+  if (!ok) showCard("The studio is not reachable", deploying() ? "r2bc deploy has stopped (every robot was sent zeros)." :
+    "It may have been stopped: rerun r2bc teach with the same session to resume.");
 }
 
 function onMessage(msg) {
@@ -40,6 +41,7 @@ function onMessage(msg) {
     case "hello":
       S.hello = msg; S.controls = msg.controls; S.period = 1000 * msg.dt / (msg.speed > 0 ? msg.speed : 1);
       $("task").textContent = `${msg.task} · ${msg.mode} · ${msg.session}`;
+      if (msg.mode === "deploy") deployLayout();
       progress(msg); buildHelp(); break;
     case "card": onCard(msg); progress(msg); break;
     case "episode_start":
@@ -53,10 +55,18 @@ function onMessage(msg) {
       S.prev = S.cur; S.cur = msg.poses; S.curAt = performance.now(); S.tick = msg.tick; S.obs = msg.obs;
       S.timeLeft = msg.time_left; S.lidar = msg.lidar || null; S.intervention = msg.intervention || null;
       measure(msg.applied_seq);
-      if (S.intervention) showBudget(S.intervention);
+      if (S.intervention) {
+        showBudget(S.intervention);
+        setHTML("controlled", S.intervention.active ? agentLabel(S.intervention.robot) + " (taken over)" :
+          "nobody (take over with RB / Shift)");
+      }
       break;
     case "episode_end":
       progress(msg);
+      if (deploying()) {
+        S.lastEnd = `Last deployment: ${msg.reason}; cumulative reward ${msg.return.toFixed(2)}; logged.`;
+        toast(S.lastEnd); break;
+      }
       S.lastEnd = msg.kept ? `Last episode saved (return ${msg.return.toFixed(2)}${msg.success ? ", goal reached" : ""}).` :
         `Last episode discarded: ${msg.reason}.`;
       toast(msg.kept ? `Saved: return ${msg.return.toFixed(2)}${msg.success ? ", success" : ""}` : msg.reason);
@@ -86,10 +96,21 @@ function agentLabel(i) {
   return `<span class="swatch" style="background:${a.color}"></span>robot ${i + 1} (${a.name})`;
 }
 
+// r2bc deploy --studio: the same page over exported policies driving robots; the person is the supervisor
+const deploying = () => S.hello && S.hello.mode === "deploy";
+function deployLayout() {
+  document.querySelector('#views button[data-view="teach"]').hidden = true;
+  const label = (id, text) => { $(id).previousElementSibling.textContent = text; };
+  label("round", "Deployment"); label("controlled", "You drive"); label("demos", "Logged runs");
+  label("version", "Weights"); label("refit", "Last run");
+  document.querySelector("#chart").parentElement.hidden = true;
+  $("replay-panel").querySelector("h2").textContent = "Logged deployments";
+}
+
 function progress(msg) {
   if (!S.hello || msg.demos === undefined) return;
-  $("demos").textContent = `${msg.demos} (${S.hello.mode})`;
-  $("version").textContent = `v${msg.policy_version}`;
+  $("demos").textContent = deploying() ? String(msg.demos) : `${msg.demos} (${S.hello.mode})`;
+  $("version").textContent = deploying() ? msg.policy_version : `v${msg.policy_version}`;
   $("refit").textContent = msg.refit;
   $("per-agent").innerHTML = msg.demos_per_agent.map((n, i) =>
     `<span>${agentLabel(i)}: ${n}</span>`).join("");
@@ -102,7 +123,8 @@ function onCard(card) {
   document.querySelectorAll("#views button").forEach((b) => b.classList.toggle("active", b.dataset.view === card.view));
   $("intervention-panel").hidden = card.view !== "watch";
   $("replay-panel").hidden = card.view !== "replay";
-  $("round").textContent = card.plan.kind === "watch" ? `watching (episode ${card.plan.index + 1})` : card.plan.round + 1;
+  $("round").textContent = deploying() ? `run ${card.plan.index + 1}` :
+    card.plan.kind === "watch" ? `watching (episode ${card.plan.index + 1})` : card.plan.round + 1;
   $("controlled").innerHTML = card.plan.drives.length ? card.plan.drives.map(agentLabel).join(", ") :
     (card.plan.kind === "watch" ? "nobody (take over with RB / Shift)" : "–");
   if (card.view === "replay" && !S.replay) {
@@ -110,7 +132,7 @@ function onCard(card) {
     return;
   }
   const last = S.lastEnd ? `<br><small>${S.lastEnd}</small>` : "";
-  const start = "Press A (or Space) to start" + last;
+  const start = (deploying() ? "Press A (or Space) to start the robots" : "Press A (or Space) to start") + last;
   if (card.phase === "ready") showCard(card.title, start, controlsFor(card.plan));
   else if (card.phase === "countdown") showCard(card.title, "Get ready…", controlsFor(card.plan), card.countdown);
   else if (card.phase === "waiting for refit") showCard(card.title, "The team is being refit on your demonstrations…");
@@ -161,7 +183,9 @@ function listEpisodes() {
   ol.innerHTML = "";
   S.episodes.forEach((ep) => {
     const li = document.createElement("li");
-    li.innerHTML = `demonstration ${ep.index + 1}: ${ep.agents.map((i) => agentLabel(i)).join(", ")} · return ${ep.return.toFixed(2)}`;
+    li.innerHTML = ep.kind === "deployment" ?
+      `deployment ${ep.index + 1}: ${ep.agents.length ? "took over " + ep.agents.map((i) => agentLabel(i)).join(", ") : "no takeover"} · reward ${ep.return.toFixed(2)}` :
+      `demonstration ${ep.index + 1}: ${ep.agents.map((i) => agentLabel(i)).join(", ")} · return ${ep.return.toFixed(2)}`;
     li.onclick = () => send({ type: "replay", kind: ep.kind, index: ep.index });
     ol.appendChild(li);
   });
@@ -307,7 +331,7 @@ function draw() {
 // replay: the server re-simulates a recorded episode and sends all its frames; the page plays them
 function startReplay(msg) {
   S.replay = { ...msg, startedAt: performance.now(), frame: 0 };
-  hideCard(); toast(`Replaying demonstration ${msg.index + 1}`);
+  hideCard(); toast(`Replaying ${msg.kind === "deployment" ? "deployment" : "demonstration"} ${msg.index + 1}`);
 }
 function replayPoses() {
   const r = S.replay, f = (performance.now() - r.startedAt) / (1000 * r.dt);
@@ -403,6 +427,10 @@ function currentActions(list) {
 }
 
 let lastSend = 0;
+function setHTML(id, html) {
+  const el = $(id);
+  if (el.innerHTML !== html) el.innerHTML = html;
+}
 function setText(id, text) {  // touch the DOM only when the text changes: no layout work on every frame
   const el = $(id);
   if (el.textContent !== text) el.textContent = text;

@@ -1,0 +1,399 @@
+"""Deployment in the studio's page: ``r2bc deploy DIR --studio``.
+
+The page that teaches (r2bc.studio) shows the arena live while exported policies drive the robots, and the
+person at it is the supervisor: select a robot (Tab / d-pad), hold RB (or Shift) to take it over with the
+stick, within the budget (``--interventions`` takeovers of ``--intervention-seconds`` each, enforced here, not
+by the page); releasing, running out of seconds or input older than the deadman time hands the robot back to
+its policy. Esc, a hidden or closed page stop every robot (zeros), since nobody is watching any more.
+
+The deployment loop is r2bc.robot.deploy's, run in a thread (it keeps the control period with its own
+deadline schedule); the page is served by the studio's server (same token, cookie and Origin checks). What the
+page draws is what the tracker reports (``show_reading``): on the sim link, the perturbed poses. Each run is
+logged to ``DIR/deployments/deployment_NNNNN.parquet``; the Replay view plays any of them from their logged
+poses (a real deployment cannot be re-simulated), and ``r2bc teach --import-deployment`` makes a log's
+takeovers demonstrations of a session.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import logging
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+
+from r2bc.robot.deploy import StopSignal, deploy, next_log, read_log
+from r2bc.robot.links import Reading
+from r2bc.studio.controller import DEFAULT_CONTROLS
+from r2bc.studio.live import agent_colour, geometry, poses
+from r2bc.tasks import make_env, reset_episodes
+
+log = logging.getLogger("r2bc.deploy")
+VIEW = [-1.25, 1.25, -1.25, 1.25]
+
+
+def show_reading(env, reading: Reading, metres_per_unit: float) -> list[list[float]]:
+    """Put a reading (metres) into a display env's entities and return their poses for the page: the robots,
+    their goals (navigation), the box and its goal (block pushing); everything else stays as the env has it."""
+    tensor = lambda a: torch.tensor(np.asarray(a, dtype=np.float32) / metres_per_unit)[None]
+    for i, agent in enumerate(env.world.agents):
+        agent.set_pos(tensor(reading.pos[i]), batch_index=None)
+        agent.set_rot(torch.tensor([[float(reading.rot[i])]]), batch_index=None)
+        if reading.goals is not None and getattr(agent, "goal", None) is not None:
+            agent.goal.set_pos(tensor(reading.goals[i]), batch_index=None)
+    if reading.box_pos is not None:
+        box = env.scenario.packages[0]
+        box.set_pos(tensor(reading.box_pos), batch_index=None)
+        box.set_rot(torch.tensor([[float(reading.box_rot)]]), batch_index=None)
+        box.goal.set_pos(tensor(reading.goal), batch_index=None)
+    return poses(env)
+
+
+class PageSupervisor:
+    """The person at the page as deployment's supervisor (the interface of r2bc.robot.deploy.Supervisor).
+
+    The page's input (hold, selected robot, stick in the unit box) arrives on the event loop; ``decide`` runs
+    on the deployment thread; a lock keeps them apart. One takeover at a time, at most ``budget`` of at most
+    ``seconds`` each; a new one needs the hold released first."""
+
+    def __init__(self, budget: int, seconds: float, task, deadman: float = 0.3, clock: Callable = time.monotonic):
+        self.budget, self.seconds, self.task, self.deadman, self.clock = budget, seconds, task, deadman, clock
+        self.active: Optional[dict] = None
+        self.used: list[dict] = []
+        self._lock = threading.Lock()
+        self._held, self._selected, self._released = False, 0, True
+        self._action = np.zeros(task.action_dim)
+        self._input_at = -math.inf
+        self.seq, self.applied_seq, self.sent = -1, -1, 0.0
+
+    def set_input(self, hold: bool, robot: Optional[int], action: Optional[list], seq: int, sent: float) -> None:
+        with self._lock:
+            self._held = hold
+            self._released = self._released or not hold
+            if robot is not None and self.active is None:
+                self._selected = robot
+            if action is not None:
+                unit = torch.tensor(action, dtype=torch.float32)
+                self._action = self.task.from_unit(unit).numpy().astype(np.float64)
+            self._input_at = self.clock()
+            self.seq, self.sent = seq, sent
+
+    def select(self, robot: int) -> None:
+        with self._lock:
+            if self.active is None:
+                self._selected = robot
+
+    def decide(self, tick: int, period: float, history: list, task) -> Optional[int]:
+        with self._lock:
+            self.applied_seq = self.seq
+            stale = self.clock() - self._input_at > self.deadman
+            if self.active is not None:
+                ticks = tick - self.active["start"]
+                why = ("released" if not self._held else f"no input for {self.deadman:.1f} s" if stale else
+                       "its seconds ran out" if ticks >= round(self.seconds / period) else None)
+                if why is None:
+                    return self.active["robot"]
+                self._end(tick, why)
+            if self._held and self._released and not stale and len(self.used) < self.budget:
+                self.active = {"id": len(self.used), "robot": self._selected, "start": tick, "by": "person"}
+                self._released = False
+                return self._selected
+            return None
+
+    def _end(self, tick: int, why: str) -> None:
+        self.active.update(end=tick, ended=why)
+        self.used.append(self.active)
+        self.active = None
+
+    def drive(self, obs: np.ndarray) -> np.ndarray:
+        """Every robot's row is the person's stick (deploy takes the supervised robot's)."""
+        with self._lock:
+            return np.tile(self._action, (len(obs), 1))
+
+    @property
+    def left(self) -> int:
+        return self.budget - len(self.used) - (self.active is not None)
+
+    def status(self, period: float, tick: int) -> dict:
+        """What the page's budget panel shows."""
+        with self._lock:
+            active = self.active
+            seconds_left = None
+            if active is not None:
+                seconds_left = round(max(0.0, self.seconds - (tick + 1 - active["start"]) * period), 2)
+            return {"active": active is not None, "selected": self._selected,
+                    "robot": active["robot"] if active else None, "seconds_left": seconds_left,
+                    "left": self.left, "of": self.budget}
+
+
+class DeploymentStudio:
+    """What r2bc.studio.server serves for a deployment: the studio's page protocol over deployment runs."""
+
+    def __init__(self, controller, task, make_link: Callable[[int], object], folder: Path, steps: int,
+                 budget: int, seconds: float, seed: int = 0, link_name: str = "sim", runs: Optional[int] = None,
+                 deadman: float = 0.3, countdown: float = 3.0):
+        from r2bc.robot.profiles import ARENA
+
+        self.controller, self.task, self.make_link = controller, task, make_link
+        self.folder = Path(folder)
+        self.logs = self.folder / "deployments"
+        self.steps, self.budget, self.seconds, self.seed = steps, budget, seconds, seed
+        self.link_name, self.runs, self.deadman, self.countdown = link_name, runs, deadman, countdown
+        self.mpu = ARENA.metres_per_unit
+        self.clients: dict[int, Callable] = {}
+        self.hidden: set[int] = set()
+        self.phase, self.view = "ready", "watch"
+        self.attempt, self.tick = 0, 0
+        self.supervisor: Optional[PageSupervisor] = None
+        self.stop_signal: Optional[StopSignal] = None
+        self.last: Optional[dict] = None
+        self.done = asyncio.Event()
+        self._wake = asyncio.Event()
+        self._episode_start: Optional[dict] = None
+        self._main: Optional[asyncio.Task] = None
+        self._loop: Optional[asyncio.AbstractEventLoop] = None
+        self.controls = dict(DEFAULT_CONTROLS)
+        hashes = "".join(sorted(controller.contract["sha256"].values()))
+        self.weights_id = hashlib.sha256(hashes.encode()).hexdigest()[:8]
+        """Names the exported weights on the page (the contract's hashes, shortened)."""
+
+    # ---- lifecycle --------------------------------------------------------------------------------------
+    async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._main = asyncio.create_task(self._run())
+
+    async def close(self) -> None:
+        if self.stop_signal is not None:
+            self.stop_signal.stop("the studio was closed")
+        if self._main is not None:
+            self._main.cancel()
+            try:
+                await self._main
+            except (asyncio.CancelledError, Exception):
+                pass
+
+    def _logs(self) -> list[Path]:
+        return sorted(self.logs.glob("deployment_*.parquet"))
+
+    # ---- clients ----------------------------------------------------------------------------------------
+    async def connect(self, client: int, send) -> None:
+        self.clients[client] = send
+        await send(self.hello())
+        await send(self.card())
+        if self._episode_start is not None:
+            await send(self._episode_start)
+
+    async def disconnect(self, client: int) -> None:
+        self.clients.pop(client, None)
+        self.hidden.discard(client)
+        if not self.clients:
+            self._stop("the supervisor's page was closed")
+
+    async def broadcast(self, msg: dict) -> None:
+        for send in list(self.clients.values()):
+            try:
+                await send(msg)
+            except Exception:
+                pass
+
+    def hello(self) -> dict:
+        c = self.controller.contract
+        return {"type": "hello", "task": self.task.name, "mode": "deploy", "n_agents": self.task.n_agents,
+                "controls_layout": self.task.controls, "action_units": list(self.task.action_units),
+                "dt": self.task.dt, "horizon": self.steps, "speed": 1.0, "controls": self.controls,
+                "agents": [{"name": agent_colour(i)[0], "color": agent_colour(i)[1]} for i in range(self.task.n_agents)],
+                "interventions": self.budget, "intervention_seconds": self.seconds, "deadman": self.deadman,
+                "session": f"{c.get('method', '?')} policies from {self.folder} via the {self.link_name} link",
+                **self._progress()}
+
+    def _progress(self) -> dict:
+        from r2bc.studio.storage import episode_record
+
+        episodes = []
+        for i, path in enumerate(self._logs()):
+            meta = episode_record(path)
+            episodes.append({"kind": "deployment", "index": i, "return": meta.get("returns") or 0.0,
+                             "agents": sorted({it["robot"] for it in meta.get("interventions", [])})})
+        per_robot = [0] * self.task.n_agents
+        if self.last is not None:
+            for it in self.last["interventions"]:
+                per_robot[it["robot"]] += 1
+        return {"demos": len(episodes), "demos_per_agent": per_robot,
+                "policy_version": self.weights_id,
+                "refit": self.last["ended"] if self.last else "not started", "scores": [], "watched": 0,
+                "episodes": episodes[-200:]}
+
+    def card(self) -> dict:
+        n = len(self._logs())
+        if self.phase == "done":
+            title = f"Done: {n} deployments logged in {self.logs}"
+        else:
+            title = (f"Deployment {n + 1}: the policies drive the robots. Hold RB (or Shift) to take over the "
+                     f"selected robot ({self.budget} × {self.seconds:g} s); Esc stops every robot")
+        plan = {"kind": "watch", "index": n, "round": 0, "drives": [], "seed": self.seed + n, "policy_version": 0}
+        return {"type": "card", "phase": self.phase, "title": title, "plan": plan, "view": self.view,
+                "pause_reason": None, **self._progress()}
+
+    # ---- messages ---------------------------------------------------------------------------------------
+    async def handle(self, client: int, msg: dict) -> None:
+        kind = msg["type"]
+        if kind == "input":
+            if self.supervisor is not None and msg.get("attempt", self.attempt) == self.attempt:
+                self.supervisor.set_input(msg["hold"], msg.get("robot"), msg["actions"][0] if msg["actions"] else None,
+                                          msg["seq"], msg["sent"])
+        elif kind == "start":
+            if self.phase == "ready":
+                self._wake.set()
+        elif kind in ("pause", "discard"):
+            self._stop("stopped by the supervisor (Esc)")
+        elif kind == "visibility":
+            if msg["hidden"]:
+                self.hidden.add(client)
+                if self.hidden >= set(self.clients):
+                    self._stop("the supervisor's page is hidden")
+            else:
+                self.hidden.discard(client)
+        elif kind == "select":
+            if self.supervisor is not None:
+                self.supervisor.select(msg["robot"])
+        elif kind == "view":
+            if self.phase == "ready" and msg["view"] in ("watch", "replay"):
+                self.view = msg["view"]
+                await self.broadcast(self.card())
+        elif kind == "replay":
+            await self._replay(client, msg["kind"], msg["index"])
+        elif kind == "mapping":
+            self.controls = {**self.controls, **msg["mapping"]}
+            await self.broadcast({"type": "controls", "controls": self.controls})
+        elif kind == "ping":
+            send = self.clients.get(client)
+            if send:
+                await send({"type": "pong"})
+
+    def _stop(self, reason: str) -> None:
+        if self.stop_signal is not None and self.phase in ("running", "countdown"):
+            log.warning("deployment stopped: %s", reason)
+            self.stop_signal.stop(reason)
+
+    # ---- runs -------------------------------------------------------------------------------------------
+    async def _run(self) -> None:
+        while self.runs is None or len(self._logs()) < self.runs:
+            self.phase = "ready"
+            self._wake.clear()
+            await self.broadcast(self.card())
+            await self._wake.wait()
+            self.stop_signal = StopSignal()
+            self.phase = "countdown"
+            end = time.monotonic() + self.countdown
+            while time.monotonic() < end and not self.stop_signal.is_set():
+                await self.broadcast({**self.card(), "countdown": round(end - time.monotonic(), 1)})
+                await asyncio.sleep(min(0.5, max(0.0, end - time.monotonic())))
+            if self.stop_signal.is_set():
+                continue
+            await self._deploy_once()
+        self.phase = "done"
+        await self.broadcast(self.card())
+        self.done.set()
+
+    async def _deploy_once(self) -> None:
+        n = len(self._logs())
+        seed = self.seed + n
+        self.attempt += 1
+        link = self.make_link(seed)
+        display = make_env(self.task, 1)
+        reset_episodes(display, [seed])
+        self.supervisor = supervisor = PageSupervisor(self.budget, self.seconds, self.task, self.deadman)
+        first = show_reading(display, link.read(), self.mpu)
+        self._episode_start = {"type": "episode_start", "attempt": self.attempt, "plan": self.card()["plan"],
+                               "geometry": geometry(display, self.task), "poses": first, "obs": [], "tick": 0,
+                               "view": VIEW}
+        self.phase = "running"
+        await self.broadcast(self._episode_start)
+        await self.broadcast(self.card())
+        attempt, loop, period = self.attempt, self._loop, self.task.dt
+
+        def on_tick(tick: int, reading: Reading, row: dict) -> None:  # the deployment thread
+            msg = {"type": "state", "attempt": attempt, "tick": tick + 1, "poses": show_reading(display, reading, self.mpu),
+                   "time_left": round((self.steps - tick - 1) * period, 2), "applied_seq": supervisor.applied_seq,
+                   "applied_sent": supervisor.sent, "finished": tick + 1 >= self.steps,
+                   "command": np.round(row["command"], 3).tolist(), "intervention": supervisor.status(period, tick)}
+            loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self.broadcast(msg)))
+
+        path = next_log(self.logs)
+        record = {"seed": seed, "link": self.link_name, "supervisor": "person at the studio page",
+                  "budget": {"interventions": self.budget, "seconds": self.seconds},
+                  "weights": self.controller.contract["sha256"], "started": time.time()}
+        try:
+            result = await asyncio.to_thread(deploy, self.controller, link, self.task, self.steps, supervisor,
+                                             realtime=True, log=path, on_tick=on_tick, stop=self.stop_signal,
+                                             record=record)
+        except Exception as exc:  # the robots were sent zeros by deploy's finally; say why on the page
+            log.exception("the deployment failed")
+            result = {"ticks": 0, "interventions": supervisor.used, "ended": f"{type(exc).__name__}: {exc}",
+                      "returns": None}
+            await self.broadcast({"type": "error", "message": f"deployment failed: {exc}; every robot was stopped"})
+        finally:
+            if self.link_name == "sim":
+                link.close()
+            self._episode_start, self.supervisor = None, None
+        self.last = result
+        print(f"deployment {n + 1}: {result['ticks']} ticks ({result['ended']}); {len(result['interventions'])} "
+              f"takeovers" + (f"; cumulative reward {result['returns']:.3f}" if result["returns"] is not None else "")
+              + f"; log {path}", flush=True)
+        await self.broadcast({"type": "episode_end", "kept": True, "return": result["returns"] or 0.0,
+                              "success": False, "steps": result["ticks"], "reason": result["ended"],
+                              **self._progress()})
+
+    # ---- replay -----------------------------------------------------------------------------------------
+    async def _replay(self, client: int, kind: str, index: int) -> None:
+        send = self.clients.get(client)
+        logs = self._logs()
+        if send is None:
+            return
+        if kind != "deployment" or not 0 <= index < len(logs):
+            await send({"type": "error", "message": f"no deployment {index} in {self.logs}"})
+            return
+        await send(replay_message(logs[index], self.task, index))
+
+
+def replay_message(path: Path, task, index: int) -> dict:
+    """A deployment log as the page's replay: the frames drawn from its logged poses, not re-simulated."""
+    from r2bc.robot.profiles import ARENA
+
+    readings, meta = read_log(path, task)
+    display = make_env(task, 1)
+    reset_episodes(display, [int(meta.get("seed", 0))])
+    geo = geometry(display, task)
+    frames = [show_reading(display, r, ARENA.metres_per_unit) for r in readings]
+    robots = sorted({it["robot"] for it in meta.get("interventions", [])})
+    record = {**meta, "agents": robots}
+    return {"type": "replay", "kind": "deployment", "index": index, "record": record, "geometry": geo,
+            "frames": frames, "dt": task.dt, "view": VIEW}
+
+
+async def serve_deployment(studio: DeploymentStudio, host: str = "127.0.0.1", port: int = 8765,
+                           open_browser: bool = False, on_ready=None) -> None:
+    """Serve the page until the runs are done or Ctrl-C."""
+    from r2bc.studio.server import StudioServer
+
+    server = StudioServer(studio, host=host, port=port)
+    await server.start()
+    try:
+        await studio.start()
+        print(f"r2bc deploy: {studio.task.name} via the {studio.link_name} link; open {server.url}", flush=True)
+        if open_browser:
+            import webbrowser
+
+            webbrowser.open(server.url)
+        if on_ready is not None:
+            on_ready(server)
+        await studio.done.wait()
+    finally:
+        await studio.close()
+        await server.stop()
