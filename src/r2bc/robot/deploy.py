@@ -4,11 +4,14 @@ Each tick: read the poses from the link, build every robot's observation with r2
 the simulator used in training), act with the numpy runtime, let the supervisor take over a robot within its
 budget (the paper: 0, 1 or 2 takeovers of 3 s, of a robot that looks stuck, the others on their policies),
 pass the commands through the safety filter, send them, and log the tick. Whatever ends the run — its end, an
-exception, a lost link, Ctrl-C — the robots are sent zeros.
+exception, a lost link, Ctrl-C, a stop from the studio's page — the robots are sent zeros.
 
-The log (``deployment.parquet``) uses the demonstrations' columns (r2bc.studio.storage: observation, action,
-label, policy_action, kept, source, ...) plus time, pose and the filtered command, so a deployment can be read
-like a session and its interventions used as demonstrations (kept = the supervisor's steps).
+The supervisor is scripted (``Supervisor``: the most stuck robot, driven by the expert) or the person at the
+studio's page (``r2bc deploy --studio``, r2bc.robot.studio). The log (``DIR/deployments/deployment_NNNNN.parquet``)
+uses the demonstrations' columns (r2bc.studio.storage: observation, action, label, policy_action, kept, source,
+...) plus time, pose, goals or box and the filtered command, so a deployment can be read like a session, replayed
+from its poses, and its takeovers used as demonstrations (kept = the supervisor's steps;
+``r2bc teach --import-deployment``).
 """
 
 from __future__ import annotations
