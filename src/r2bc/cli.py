@@ -128,10 +128,15 @@ def _eval(args) -> None:
 
 def _sweep(args) -> None:
     from r2bc.report import write_report
-    from r2bc.sweep import run_sweep
+    from r2bc.sweep import SweepFailed, run_sweep
 
     out = Path(args.out or f"results/{args.profile}")
-    run_sweep(args.profile, out, tasks=args.task, progress=not args.quiet)
+    try:
+        run_sweep(args.profile, out, tasks=args.task, progress=not args.quiet, engine=args.engine,
+                  address=args.address)
+    except SweepFailed as exc:
+        print(f"r2bc sweep: {exc}", file=sys.stderr)
+        raise SystemExit(1) from None
     print(f"report: {write_report(out, command=' '.join(['r2bc', 'sweep', '--profile', args.profile]))}")
 
 
@@ -248,6 +253,12 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--task", nargs="+", default=None, help="only these tasks")
     sweep.add_argument("--out", default=None, help="folder (default results/<profile>)")
     sweep.add_argument("--quiet", action="store_true")
+    sweep.add_argument("--engine", default="local", choices=["local", "ray"],
+                       help="local: one unit after another; ray: units (task x method) as Ray tasks on every core "
+                            "(the ray extra)")
+    sweep.add_argument("--address", default=None,
+                       help="ray: join this cluster (e.g. ray://head:10001 or auto); the --out folder must be on a "
+                            "filesystem every node sees")
     sweep.set_defaults(func=_sweep)
     report = sub.add_parser("report", help="figures and the reproduction report of a sweep folder")
     report.add_argument("--results", required=True, help="a sweep folder with results.csv")

@@ -194,8 +194,9 @@ def _load_state(path: Path) -> Optional[dict]:
         raise ValueError(f"{path} is corrupt ({exc.__class__.__name__}); move it away to restart that method") from None
 
 
-def run_experiment(config: RunConfig, folder: Path, progress: bool = True) -> pd.DataFrame:
-    """Run (or resume) every method of ``config`` and return the long results table."""
+def prepare_run(config: RunConfig, folder: Path):
+    """Open (or check) the run folder and measure its reference: (task, expert, demonstrator, reference).
+    Idempotent: every unit of a distributed sweep calls it, after the driver did once."""
     folder = Path(folder)
     task = get_task(config.task)
     obs_dim = observation_size(task)
@@ -215,22 +216,52 @@ def run_experiment(config: RunConfig, folder: Path, progress: bool = True) -> pd
             _REFERENCES[key] = reference(task, expert)
         ref = _REFERENCES[key]
         _save_json(ref_file, asdict(ref))
+    return task, expert, demonstrator, ref
 
-    seeds = list(range(config.seeds))
-    ctx = Context(task, demonstrator, seeds, obs_dim, budget=config.budget, k=config.k, hidden=config.hidden,
-                  fit_settings=config.fit, expert=ExpertDemonstrator(expert))
+
+def _context(config: RunConfig, task, expert, demonstrator) -> Context:
+    ctx = Context(task, demonstrator, list(range(config.seeds)), observation_size(task), budget=config.budget,
+                  k=config.k, hidden=config.hidden, fit_settings=config.fit, expert=ExpertDemonstrator(expert))
     if config.demos is not None:
-        ctx.cache["joint_demos"] = recorded_joint_demos(Path(config.demos), task, config.budget, len(seeds))
-    all_rows = []
+        ctx.cache["joint_demos"] = recorded_joint_demos(Path(config.demos), task, config.budget, config.seeds)
+    return ctx
+
+
+def run_experiment(config: RunConfig, folder: Path, progress: bool = True) -> pd.DataFrame:
+    """Run (or resume) every method of ``config`` and return the long results table."""
+    folder = Path(folder)
+    task, expert, demonstrator, ref = prepare_run(config, folder)
+    ctx = _context(config, task, expert, demonstrator)  # JBC and decentralized JBC share its joint demonstrations
     for name in config.methods:
-        all_rows += _run_method(ctx, config, name, folder / name, ref, progress)
-    results = pd.DataFrame(all_rows, columns=RESULT_COLUMNS)
-    _atomic_write(folder / "results.csv", lambda p: results.to_csv(p, index=False))
+        _run_method(ctx, config, name, folder / name, ref, progress)
+    results = collect_results(config, folder)
     if progress:
         print(f"\n{task.name}: normalized score, 0 = random ({ref.random_return:.3f}), "
               f"1 = expert ({ref.expert_return:.3f}), demonstrator: {demonstrator.name}")
         print(format_table(results))
         print("\n" + conclusion(results, folder))
+    return results
+
+
+def run_one_method(config: RunConfig, folder: Path, name: str) -> list[dict]:
+    """One method of ``config`` alone (a unit of a distributed sweep): the rows it gives are those it gives
+    beside the others (every method draws from its own seeded streams; tests/test_run.py checks it)."""
+    task, expert, demonstrator, ref = prepare_run(config, folder)
+    return _run_method(_context(config, task, expert, demonstrator), config, name, Path(folder) / name, ref, False)
+
+
+def method_done(folder: Path, name: str) -> bool:
+    """The method's rows are final (written at its end, after its policy and buffers)."""
+    return (Path(folder) / name / "results.csv").exists()
+
+
+def collect_results(config: RunConfig, folder: Path) -> pd.DataFrame:
+    """The run's table from its methods' finished rows, in the config's method order; written to results.csv."""
+    folder = Path(folder)
+    parts = [pd.read_csv(folder / name / "results.csv") for name in config.methods if method_done(folder, name)]
+    results = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=RESULT_COLUMNS)
+    results = results[RESULT_COLUMNS]
+    _atomic_write(folder / "results.csv", lambda p: results.to_csv(p, index=False))
     return results
 
 
@@ -290,6 +321,8 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
     bar.close()
     _atomic_write(out / "policy.pt", lambda p: save_policy(p, team, ctx.task, method=name))
     _save_torch(out / "buffers.pt", _agent_buffers(ctx, state))
+    rows = pd.DataFrame(state["rows"], columns=RESULT_COLUMNS)
+    _atomic_write(out / "results.csv", lambda p: rows.to_csv(p, index=False))
     return state["rows"]
 
 

@@ -2,23 +2,33 @@
 
     r2bc sweep --profile quick     a few minutes: every task and method, 2 seeds, short budgets
     r2bc sweep --profile full      the paper's protocol: 10 seeds, 50 evaluation episodes, long budgets
+    r2bc sweep --engine ray        the same units of work as Ray tasks: every core here, or a cluster
     r2bc report --results DIR      figures and the claim-by-claim reproduction report from a sweep folder
 
 Each task is one run folder (r2bc.run), so a killed sweep resumes where it stopped; within a task the training
-seeds share every VMAS batch and every fit, and JBC and decentralized JBC share their demonstrations.
+seeds share every VMAS batch and every fit. The unit of work is one method on one task with all its training
+seeds (they share batches, and a method's rows are the same alone as beside the others): the local engine runs
+the units one after another (JBC and decentralized JBC then share their demonstrations), the Ray engine as
+Ray tasks, as many at once as there are CPUs, and both give the same rows. Finished units are skipped on a
+rerun; an unfinished one resumes from its checkpoint. A unit that fails is retried once, then recorded in
+``failures.json`` with its error, and the sweep ends with an error naming it after every other unit is done.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
+import traceback
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import pandas as pd
+from tqdm import tqdm
 
 from r2bc.methods import METHODS
-from r2bc.run import RunConfig, run_experiment
+from r2bc.run import RunConfig, collect_results, method_done, prepare_run, run_experiment, run_one_method
 from r2bc.timing import SECONDS
 
 ALL_METHODS = tuple(METHODS)
@@ -45,30 +55,128 @@ PROFILES = {
 DEFAULT_TASKS = ("navigation", "balance", "buzz_wire", "transport")
 
 
-def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True) -> pd.DataFrame:
+ENGINES = ("local", "ray")
+
+
+def sweep_configs(profile_name: str, tasks=None) -> dict[str, RunConfig]:
+    """task -> its run's config under ``profile_name``."""
     if profile_name not in PROFILES:
         raise ValueError(f"unknown profile {profile_name!r}; expected one of {', '.join(PROFILES)}")
     profile = PROFILES[profile_name]
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    timing = {}
+    configs = {}
     for task in tasks or DEFAULT_TASKS:
         if task not in profile.budgets:
             raise ValueError(f"profile {profile_name!r} has no budget for task {task!r}; it has "
                              f"{', '.join(profile.budgets)}")
         budget, every = profile.budgets[task]
-        SECONDS.clear()
-        start = time.perf_counter()
-        config = RunConfig(task=task, methods=profile.methods, budget=budget, seeds=profile.seeds, eval_every=every)
-        run_experiment(config, folder / task, progress=progress)
-        timing[task] = {"wall_seconds": round(time.perf_counter() - start, 1),
-                        **{k: round(v, 1) for k, v in SECONDS.items()}}
-        timing[task]["collection"] = round(timing[task].pop("collection and fitting", 0.0)
-                                           - timing[task].get("fitting", 0.0), 1)
+        configs[task] = RunConfig(task=task, methods=profile.methods, budget=budget, seeds=profile.seeds,
+                                  eval_every=every)
+    return configs
+
+
+def _phases(start: float) -> dict:
+    """Wall seconds since ``start`` and the collection / fitting / evaluation split of r2bc.timing."""
+    out = {"wall_seconds": round(time.perf_counter() - start, 1), **{k: round(v, 1) for k, v in SECONDS.items()}}
+    out["collection"] = round(out.pop("collection and fitting", 0.0) - out.get("fitting", 0.0), 1)
+    return out
+
+
+def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True, engine: str = "local",
+              address: Optional[str] = None) -> pd.DataFrame:
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(ENGINES)}")
+    configs = sweep_configs(profile_name, tasks)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    if engine == "local":
+        timing = {}
+        for task, config in configs.items():
+            SECONDS.clear()
+            task_start = time.perf_counter()
+            run_experiment(config, folder / task, progress=progress)
+            timing[task] = _phases(task_start)
+        failures, cpus = [], 1
+    else:
+        timing, failures, cpus = _run_on_ray(configs, folder, progress, address)
+    timing["sweep"] = {"engine": engine, "cpus": cpus, "tasks": list(configs),
+                       "wall_seconds": round(time.perf_counter() - start, 1)}
     # the sweep's table holds every task run into this folder so far, not only this call's
+    profile = PROFILES[profile_name]
     done = [folder / t / "results.csv" for t in profile.budgets if (folder / t / "results.csv").exists()]
     results = pd.concat([pd.read_csv(f) for f in done], ignore_index=True)
     results.to_csv(folder / "results.csv", index=False)
     previous = json.loads((folder / "timing.json").read_text()) if (folder / "timing.json").exists() else {}
     (folder / "timing.json").write_text(json.dumps({**previous, **timing}, indent=2) + "\n")
+    if failures:
+        raise SweepFailed(f"{len(failures)} unit(s) failed after a retry: "
+                           + "; ".join(f"{f['task']} {f['method']}: {f['error']}" for f in failures)
+                           + f" (details in {folder / 'failures.json'}; rerun the sweep to retry them)")
     return results
+
+
+class SweepFailed(RuntimeError):
+    """Some units failed (after a retry); the others are done and saved."""
+
+
+def _unit(config_json: dict, folder: str, method: str) -> dict:
+    """One unit in a Ray worker: one method on one task, all its seeds. Returns its rows and its time."""
+    from r2bc.cli import set_threads
+
+    set_threads()  # one torch thread, as the local engine: the same numbers
+    SECONDS.clear()
+    start = time.perf_counter()
+    rows = run_one_method(RunConfig.from_json(config_json), Path(folder), method)
+    return {"rows": rows, "timing": _phases(start), "node": os.uname().nodename}
+
+
+def _run_on_ray(configs: dict[str, RunConfig], folder: Path, progress: bool, address: Optional[str]):
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("the ray engine needs Ray: pip install -c constraints.txt -e '.[ray]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:  # a local Ray on every core of this machine
+            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False,
+                     runtime_env={"env_vars": {"R2BC_THREADS": os.environ.get("R2BC_THREADS", "1")}})
+    cpus = int(ray.cluster_resources().get("CPU", 0))
+    try:
+        units = []
+        for task, config in configs.items():
+            prepare_run(config, folder / task)  # the folder and its reference, once, before the units race for them
+            units += [(task, m) for m in config.methods]
+        todo = [(t, m) for t, m in units if not method_done(folder / t, m)]
+        remote = ray.remote(num_cpus=1, max_retries=1, retry_exceptions=True)(_unit)
+        pending = {remote.remote(configs[t].to_json(), str((folder / t).resolve()), m): (t, m) for t, m in todo}
+        bar = tqdm(total=len(units), initial=len(units) - len(todo), desc=f"sweep on Ray ({cpus} CPUs)",
+                   unit="unit", disable=not progress)
+        timing: dict = {t: {"units": {}} for t in configs}
+        failures = []
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            task, method = pending.pop(ready[0])
+            try:
+                result = ray.get(ready[0])
+                timing[task]["units"][method] = {**result["timing"], "node": result["node"]}
+                bar.set_postfix_str(f"{task} {method} {result['timing']['wall_seconds']:.0f} s")
+            except Exception as exc:  # retried once by Ray already: record it, never drop it
+                cause = getattr(exc, "cause", None) or exc
+                failures.append({"task": task, "method": method, "error": f"{type(cause).__name__}: {cause}",
+                                 "traceback": "".join(traceback.format_exception(exc))[-4000:]})
+                tqdm.write(f"unit {task} {method} failed: {type(cause).__name__}: {cause}")
+            bar.update(1)
+        bar.close()
+        (folder / "failures.json").write_text(json.dumps(failures, indent=2) + "\n")
+        for task, config in configs.items():
+            collect_results(config, folder / task)
+            done = timing[task]["units"].values()
+            for phase in ("collection", "fitting", "evaluation"):
+                timing[task][phase] = round(sum(u.get(phase, 0.0) for u in done), 1)
+            timing[task]["core_seconds"] = round(sum(u["wall_seconds"] for u in done), 1)
+        return timing, failures, cpus
+    finally:
+        if started_here:
+            ray.shutdown()
