@@ -19,10 +19,58 @@ from pathlib import Path
 from r2bc.methods import METHODS
 
 TASK_HELP = ("navigation, balance, buzz_wire, transport (the paper's simulated tasks), robot_navigation or "
-             "block_pushing (differential-drive robots, r2bc/robot)")
+             "block_pushing (differential-drive robots, r2bc/robot), vmas:<scenario> (any VMAS scenario, with "
+             "--agents, --horizon, --scenario-arg), or a task file (.json)")
+
+
+def _add_task_args(parser, default=None, many: bool = False, required: bool = False, help: str = TASK_HELP):
+    parser.add_argument("--task", default=default, nargs="+" if many else None, required=required, help=help)
+    group = parser.add_argument_group("any VMAS scenario (--task vmas:<scenario>)")
+    group.add_argument("--agents", type=int, default=None, help="agents (default: the scenario's own)")
+    group.add_argument("--horizon", type=int, default=None, help="steps per episode (default 100)")
+    group.add_argument("--scenario-arg", action="append", default=[], metavar="KEY=VALUE",
+                       help="a scenario kwarg (repeat for more): numbers, true/false or text")
+    group.add_argument("--success", default=None,
+                       help="done (default: VMAS's done()) or attr:<scenario attribute giving a bool per env>")
+
+
+def _resolve_task(name: str, args) -> str:
+    """--task plus --agents / --horizon / --scenario-arg -> the task's canonical name (what run folders store)."""
+    from r2bc.tasks import _parse_vmas_name, _value, get_task, task_from_file, vmas_task_name
+
+    extra = args.agents is not None or args.horizon is not None or args.scenario_arg or args.success
+    if name.endswith(".json"):
+        if not Path(name).is_file():
+            raise FileNotFoundError(f"no task file {name}")
+        name = task_from_file(name)
+    if not name.startswith("vmas:"):
+        if extra:
+            raise ValueError(f"--agents, --horizon, --scenario-arg and --success are for vmas:<scenario> tasks; "
+                             f"{name} is a named task with its own settings")
+        return get_task(name).name
+    scenario, settings = _parse_vmas_name(name)
+    for item in args.scenario_arg:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--scenario-arg {item!r} is not KEY=VALUE")
+        settings[key] = _value(value)
+    agents = args.agents if args.agents is not None else settings.pop("agents", None)
+    horizon = args.horizon if args.horizon is not None else settings.pop("horizon", None)
+    success = args.success or settings.pop("success", None)
+    canonical = vmas_task_name(scenario, agents, horizon, settings, success)
+    get_task(canonical)  # probe it now: a bad scenario, kwarg or agent count is a one-line error here
+    return canonical
+
+
+def _resolve_tasks(args) -> None:
+    if isinstance(args.task, list):
+        args.task = [_resolve_task(t, args) for t in args.task]
+    elif args.task is not None and args.task != "all":
+        args.task = _resolve_task(args.task, args)
 
 
 def _expert_train(args) -> None:
+    _resolve_tasks(args)
     from r2bc.experts.mappo import MappoSettings, train_expert
     from r2bc.tasks import get_task
 
@@ -37,6 +85,7 @@ def _expert_train(args) -> None:
 
 
 def _expert_eval(args) -> None:
+    _resolve_tasks(args)
     from r2bc.experts import load_expert
     from r2bc.report import expert_table
     from r2bc.tasks import TASKS, get_task, observation_size
@@ -52,8 +101,9 @@ def _expert_eval(args) -> None:
         if args.task == "all" and not expert_path(task).exists():
             print(f"{name}: no shipped expert; train one with `r2bc expert train --task {name}`", file=sys.stderr)
             continue
-        expert = load_expert(task, args.checkpoint if args.checkpoint else None, obs_dim=observation_size(task))
-        rows.append(expert_table(task, expert))
+        checkpoint = Path(args.checkpoint) if args.checkpoint else expert_path(task)
+        expert = load_expert(task, checkpoint, obs_dim=observation_size(task))
+        rows.append(expert_table(task, expert, checkpoint))
     from r2bc.report import format_expert_rows
 
     print(format_expert_rows(rows))
@@ -82,6 +132,7 @@ def _add_demonstrator_args(parser, default: str, kinds: str) -> None:
 
 
 def _train(args) -> None:
+    _resolve_tasks(args)
     from r2bc.run import RunConfig, run_experiment
 
     budget, task, expert = args.budget, args.task, args.expert
@@ -100,6 +151,7 @@ def _train(args) -> None:
 
 
 def _teach(args) -> None:
+    _resolve_tasks(args)
     try:
         from r2bc.studio.app import run_teach
     except ImportError as exc:
@@ -127,6 +179,7 @@ def _eval(args) -> None:
 
 
 def _sweep(args) -> None:
+    _resolve_tasks(args)
     from r2bc.report import write_report
     from r2bc.sweep import SweepFailed, run_sweep
 
@@ -151,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command")
 
     train = sub.add_parser("train", help="run methods on a task and write a run folder")
-    train.add_argument("--task", default="navigation", help=TASK_HELP)
+    _add_task_args(train, "navigation")
     train.add_argument("--method", nargs="+", default=["r2bc", "jbc", "dec_jbc"],
                        help="one or more of: " + "; ".join(f"{m.name} ({m.description})" for m in METHODS.values()))
     train.add_argument("--budget", type=int, default=None,
@@ -169,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=_train)
 
     teach = sub.add_parser("teach", help="the teaching studio: teach the team in the browser, one robot at a time")
-    teach.add_argument("--task", default="navigation", help=TASK_HELP)
+    _add_task_args(teach, "navigation")
     teach.add_argument("--session", default=None, help="session folder (default sessions/<task>-<mode>); "
                                                        "rerun the same command to resume it")
     teach.add_argument("--mode", default="round-robin",
@@ -250,7 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sweep = sub.add_parser("sweep", help="tasks x methods x seeds x budgets (the paper's study), then the report")
     sweep.add_argument("--profile", default="quick", help="quick (a few minutes) or full (the paper's protocol)")
-    sweep.add_argument("--task", nargs="+", default=None, help="only these tasks")
+    _add_task_args(sweep, many=True, help="only these tasks (default: the paper's four); " + TASK_HELP)
     sweep.add_argument("--out", default=None, help="folder (default results/<profile>)")
     sweep.add_argument("--quiet", action="store_true")
     sweep.add_argument("--engine", default="local", choices=["local", "ray"],
@@ -267,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     expert = sub.add_parser("expert", help="synthetic experts (MAPPO)")
     expert_sub = expert.add_subparsers(dest="expert_command", required=True)
     et = expert_sub.add_parser("train", help="train a MAPPO expert with BenchMARL")
-    et.add_argument("--task", required=True)
+    _add_task_args(et, required=True)
     et.add_argument("--frames", type=int, default=1_200_000)
     et.add_argument("--lr", type=float, default=3e-4)
     et.add_argument("--entropy-coef", type=float, default=0.0)
@@ -287,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="exploration scale when starting from a clone or a checkpoint")
     et.set_defaults(func=_expert_train)
     ee = expert_sub.add_parser("eval", help="expert vs random vs heuristic on the 50 evaluation episodes")
-    ee.add_argument("--task", default="all")
+    _add_task_args(ee, "all", help="all (every named task with an expert) or one task; " + TASK_HELP)
     ee.add_argument("--checkpoint", default=None)
     ee.set_defaults(func=_expert_eval)
     return parser

@@ -9,12 +9,18 @@ from r2bc.stats import final_rows, point_column
 from r2bc.tasks import Task
 
 
-def expert_table(task: Task, expert: Expert) -> dict:
-    """One row: mean return and success rate of the expert, random actions and the heuristic."""
+def expert_table(task: Task, expert: Expert, checkpoint=None) -> dict:
+    """One row: mean return and success rate of the expert, random actions, standing still (a trivial policy:
+    where it is near the expert, the normalized score cannot tell good policies from doing nothing) and the
+    heuristic. ``checkpoint``: the expert's file, whose card says how it was trained."""
+    import torch
+
     ep = evaluate(task, expert)
     rand_ret, rand_succ = random_return(task)
+    still = evaluate(task, lambda obs: torch.zeros(*obs.shape[:-1], task.action_dim))
     row = {"task": task.name, "expert": ep.returns.mean().item(), "expert_std": ep.returns.std().item(),
            "expert_success": ep.success.float().mean().item(), "random": rand_ret, "random_success": rand_succ,
+           "still": still.returns.mean().item(), "still_success": still.success.float().mean().item(),
            "heuristic": None, "heuristic_success": None, "train_minutes": None}
     heuristic = heuristic_actor(task)
     if heuristic is not None:
@@ -25,7 +31,7 @@ def expert_table(task: Task, expert: Expert) -> dict:
             row["heuristic_note"] = f"needs {exc.name}"
     # a training that continued from an earlier one's best checkpoint carries that one's card: the time behind
     # the shipped checkpoint is each stage's time to its best; the time spent includes what came after
-    stage, to_best, spent, frames = expert_card(task), 0.0, 0.0, 0
+    stage, to_best, spent, frames = expert_card(task, checkpoint), 0.0, 0.0, 0
     while isinstance(stage, dict):
         to_best += stage.get("train_seconds_to_best") or 0.0
         spent += stage.get("train_seconds_total") or 0.0
@@ -37,9 +43,10 @@ def expert_table(task: Task, expert: Expert) -> dict:
 
 def format_expert_rows(rows: list[dict]) -> str:
     """A Markdown table of ``expert_table`` rows."""
-    lines = ["| task | expert return | expert success | random return | random success | heuristic return "
-             "| heuristic success | MAPPO frames to best | MAPPO minutes to best (spent) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| task | expert return | expert success | random return | random success | standing still "
+             "(return, normalized) | heuristic return | heuristic success | MAPPO frames to best "
+             "| MAPPO minutes to best (spent) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["heuristic"] is None:
             h, hs = (r.get("heuristic_note", "none in VMAS"), "–")
@@ -47,8 +54,10 @@ def format_expert_rows(rows: list[dict]) -> str:
             h, hs = f"{r['heuristic']:.3f}", f"{r['heuristic_success']:.0%}"
         minutes = f"{r['train_minutes']:.1f} ({r['train_minutes_spent']:.1f})" if r["train_minutes"] else "–"
         frames = f"{r['frames_to_best'] / 1e6:.2f}M" if r["frames_to_best"] else "–"
+        still = (r["still"] - r["random"]) / (r["expert"] - r["random"]) if r["expert"] != r["random"] else float("nan")
         lines.append(f"| {r['task']} | {r['expert']:.3f} ± {r['expert_std']:.3f} | {r['expert_success']:.0%} | "
-                     f"{r['random']:.3f} | {r['random_success']:.0%} | {h} | {hs} | {frames} | {minutes} |")
+                     f"{r['random']:.3f} | {r['random_success']:.0%} | {r['still']:.3f}, {still:.2f} | {h} | {hs} | "
+                     f"{frames} | {minutes} |")
     return "\n".join(lines)
 
 

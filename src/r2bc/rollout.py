@@ -206,7 +206,8 @@ class Rollout:
         rec["driven"].append(driven)
         rec["alive"].append(self.alive.clone())
         obs_list, rews, dones, _ = self.env.step([action[:, i] for i in range(N)])
-        team_reward = torch.where(self.alive, torch.stack(rews, dim=1).mean(1), 0.0)
+        # some scenarios (wheel) give each agent's reward as [B, 1]: flatten to [B] before the team mean
+        team_reward = torch.where(self.alive, torch.stack([r.reshape(-1) for r in rews], dim=1).mean(1), 0.0)
         rec["reward"].append(team_reward)
         self.success |= self.alive & self.task.success(self.env.scenario)
         self.alive &= ~dones

@@ -121,7 +121,9 @@ class RunConfig:
         return plan
 
     def default_name(self) -> str:
-        return f"{self.task}-{'+'.join(self.methods)}-b{self.budget}-s{self.seeds}"
+        from r2bc.experts import task_slug
+
+        return f"{task_slug(get_task(self.task))}-{'+'.join(self.methods)}-b{self.budget}-s{self.seeds}"
 
     def to_json(self) -> dict:
         d = asdict(self)

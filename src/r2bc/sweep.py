@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from r2bc.methods import METHODS
 from r2bc.run import RunConfig, collect_results, method_done, prepare_run, run_experiment, run_one_method
+from r2bc.tasks import get_task
 from r2bc.timing import SECONDS
 
 ALL_METHODS = tuple(METHODS)
@@ -65,13 +66,24 @@ def sweep_configs(profile_name: str, tasks=None) -> dict[str, RunConfig]:
     profile = PROFILES[profile_name]
     configs = {}
     for task in tasks or DEFAULT_TASKS:
-        if task not in profile.budgets:
+        if task in profile.budgets:
+            budget, every = profile.budgets[task]
+        elif task.startswith("vmas:"):  # any VMAS scenario: whole rounds, as many per agent as the profile's navigation
+            n = get_task(task).n_agents
+            budget, every = (n * b // 3 for b in profile.budgets["navigation"])
+        else:
             raise ValueError(f"profile {profile_name!r} has no budget for task {task!r}; it has "
-                             f"{', '.join(profile.budgets)}")
-        budget, every = profile.budgets[task]
+                             f"{', '.join(profile.budgets)} (and vmas:<scenario> tasks)")
         configs[task] = RunConfig(task=task, methods=profile.methods, budget=budget, seeds=profile.seeds,
                                   eval_every=every)
     return configs
+
+
+def task_folder(folder: Path, task: str) -> Path:
+    """A task's run folder in a sweep folder (its name, made safe for a file system)."""
+    from r2bc.experts import task_slug
+
+    return Path(folder) / task_slug(get_task(task))
 
 
 def _phases(start: float) -> dict:
@@ -94,7 +106,7 @@ def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True
         for task, config in configs.items():
             SECONDS.clear()
             task_start = time.perf_counter()
-            run_experiment(config, folder / task, progress=progress)
+            run_experiment(config, task_folder(folder, task), progress=progress)
             timing[task] = _phases(task_start)
         failures, cpus = [], 1
     else:
@@ -102,8 +114,7 @@ def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True
     timing["sweep"] = {"engine": engine, "cpus": cpus, "tasks": list(configs),
                        "wall_seconds": round(time.perf_counter() - start, 1)}
     # the sweep's table holds every task run into this folder so far, not only this call's
-    profile = PROFILES[profile_name]
-    done = [folder / t / "results.csv" for t in profile.budgets if (folder / t / "results.csv").exists()]
+    done = sorted(folder.glob("*/results.csv"))
     results = pd.concat([pd.read_csv(f) for f in done], ignore_index=True)
     results.to_csv(folder / "results.csv", index=False)
     previous = json.loads((folder / "timing.json").read_text()) if (folder / "timing.json").exists() else {}
@@ -146,11 +157,12 @@ def _run_on_ray(configs: dict[str, RunConfig], folder: Path, progress: bool, add
     try:
         units = []
         for task, config in configs.items():
-            prepare_run(config, folder / task)  # the folder and its reference, once, before the units race for them
+            prepare_run(config, task_folder(folder, task))  # the folder and its reference, once, before the units race for them
             units += [(task, m) for m in config.methods]
-        todo = [(t, m) for t, m in units if not method_done(folder / t, m)]
+        todo = [(t, m) for t, m in units if not method_done(task_folder(folder, t), m)]
         remote = ray.remote(num_cpus=1, max_retries=1, retry_exceptions=True)(_unit)
-        pending = {remote.remote(configs[t].to_json(), str((folder / t).resolve()), m): (t, m) for t, m in todo}
+        pending = {remote.remote(configs[t].to_json(), str(task_folder(folder, t).resolve()), m): (t, m)
+                   for t, m in todo}
         bar = tqdm(total=len(units), initial=len(units) - len(todo), desc=f"sweep on Ray ({cpus} CPUs)",
                    unit="unit", disable=not progress)
         timing: dict = {t: {"units": {}} for t in configs}
@@ -171,7 +183,7 @@ def _run_on_ray(configs: dict[str, RunConfig], folder: Path, progress: bool, add
         bar.close()
         (folder / "failures.json").write_text(json.dumps(failures, indent=2) + "\n")
         for task, config in configs.items():
-            collect_results(config, folder / task)
+            collect_results(config, task_folder(folder, task))
             done = timing[task]["units"].values()
             for phase in ("collection", "fitting", "evaluation"):
                 timing[task][phase] = round(sum(u.get(phase, 0.0) for u in done), 1)

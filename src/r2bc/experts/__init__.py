@@ -7,6 +7,7 @@ The shipped checkpoints live in ``r2bc/experts/checkpoints/<task>.pt`` with a ``
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Optional
 
@@ -73,8 +74,23 @@ class Expert(nn.Module):
         tmp.replace(path)
 
 
+#: Where ``r2bc expert train`` writes, and every command looks, for the expert of a task r2bc ships none for
+#: (a ``vmas:`` task): relative to the working directory.
+LOCAL_EXPERTS = Path("experts")
+
+
+def task_slug(task: Task) -> str:
+    """A file name for a task's name (``vmas:dispersion[agents=4]`` -> ``vmas_dispersion_agents=4``)."""
+    return re.sub(r"[^A-Za-z0-9_.=-]+", "_", task.name).strip("_")
+
+
 def expert_path(task: Task) -> Path:
-    return CHECKPOINT_DIR / f"{task.name}.pt"
+    """The shipped checkpoint of a named task; for any other task, ``experts/<task>.pt`` here."""
+    from r2bc.tasks import TASKS
+
+    if task.name in TASKS:
+        return CHECKPOINT_DIR / f"{task.name}.pt"
+    return LOCAL_EXPERTS / f"{task_slug(task)}.pt"
 
 
 def load_expert(task: Task, path: Optional[Path] = None, obs_dim: Optional[int] = None) -> Expert:
@@ -85,7 +101,8 @@ def load_expert(task: Task, path: Optional[Path] = None, obs_dim: Optional[int] 
     """
     path = Path(path) if path is not None else expert_path(task)
     if not path.exists():
-        raise FileNotFoundError(f"no expert checkpoint at {path}; train one with `r2bc expert train --task {task.name}`")
+        raise FileNotFoundError(f"no expert for {task.name} at {path}: train one with `r2bc expert train --task "
+                                f"'{task.name}'` (it writes {expert_path(task)}), or give --expert PATH")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # a truncated or foreign file
@@ -107,7 +124,7 @@ def load_expert(task: Task, path: Optional[Path] = None, obs_dim: Optional[int] 
     return expert
 
 
-def expert_card(task: Task) -> dict:
-    """The JSON card shipped beside a task's expert (training settings and measured returns)."""
-    card = CHECKPOINT_DIR / f"{task.name}.json"
+def expert_card(task: Task, path: Optional[Path] = None) -> dict:
+    """The JSON card beside an expert checkpoint (default: the task's; training settings and measured returns)."""
+    card = Path(path if path is not None else expert_path(task)).with_suffix(".json")
     return json.loads(card.read_text()) if card.exists() else {}

@@ -111,8 +111,9 @@ class Validate(Callback):
 
 
 class _OwnScenario(VmasClass):
-    """A BenchMARL VMAS task for one of r2bc's own scenarios (the robot tasks): VMAS and TorchRL's VmasEnv take
-    a scenario instance where BenchMARL's enum passes a name."""
+    """A BenchMARL VMAS task for a task BenchMARL's enum has no config for: r2bc's own scenarios (the robot
+    tasks: VMAS and TorchRL's VmasEnv take a scenario instance) and ``vmas:<scenario>`` tasks (by name, with
+    exactly the task's kwargs)."""
 
     def get_env_fun(self, num_envs, continuous_actions, seed, device):
         import copy
@@ -120,8 +121,9 @@ class _OwnScenario(VmasClass):
         from torchrl.envs.libs.vmas import VmasEnv
 
         config = copy.deepcopy(self.config)
-        make_scenario = get_task(self.name).make_scenario
-        return lambda: VmasEnv(scenario=make_scenario(), num_envs=num_envs, continuous_actions=continuous_actions,
+        task = get_task(self.name)
+        scenario = task.make_scenario if task.make_scenario is not None else (lambda: task.scenario)
+        return lambda: VmasEnv(scenario=scenario(), num_envs=num_envs, continuous_actions=continuous_actions,
                                seed=seed, device=device, categorical_actions=True, clamp_actions=True, **config)
 
     @staticmethod
@@ -130,7 +132,7 @@ class _OwnScenario(VmasClass):
 
 
 def _task_config(task: Task):
-    if task.make_scenario is not None:
+    if task.make_scenario is not None or task.name.startswith("vmas:"):
         return _OwnScenario(task.name, {**task.scenario_kwargs(), "max_steps": task.horizon})
     bm_task = VmasTask[task.scenario.upper()].get_from_yaml()
     bm_task.config.update(task.scenario_kwargs())
@@ -247,7 +249,9 @@ def train_expert(
 ) -> dict:
     """Train MAPPO on ``task`` and write the best exported actor to ``out``; returns its card."""
     out = Path(out) if out is not None else expert_path(task)
-    work_dir = Path(work_dir) if work_dir is not None else Path("expert_runs") / task.name
+    from r2bc.experts import task_slug
+
+    work_dir = Path(work_dir) if work_dir is not None else Path("expert_runs") / task_slug(task)
     work_dir.mkdir(parents=True, exist_ok=True)
     restore_file = None
     if resume:

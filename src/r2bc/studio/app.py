@@ -71,7 +71,10 @@ def run_teach(args) -> None:
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
     spec = _demonstrator_spec(args)
-    folder = Path(args.session or f"sessions/{args.task}-{args.mode}")
+    from r2bc.experts import task_slug
+    from r2bc.tasks import get_task
+
+    folder = Path(args.session or f"sessions/{task_slug(get_task(args.task))}-{args.mode}")
     config = SessionConfig(task=args.task, mode=args.mode, seed=args.seed, k=args.k, hidden=tuple(args.hidden),
                            fit=FitSettings(), expert=args.expert, demonstrator=spec,
                            interventions=args.interventions, intervention_seconds=args.intervention_seconds,
