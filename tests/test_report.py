@@ -15,7 +15,8 @@ def _table(r2bc_shift=0.0):
                 for demos in (6, 12):
                     score = level * demos / 12 + rng.normal(0, 0.02)
                     rows.append({"task": task, "method": method, "seed": seed, "demos": demos, "labelled_steps": 100,
-                                 "return": score, "normalized_score": score, "success": 0.5, "train_loss": 0.01,
+                                 "return": score, "normalized_score": score, "success": 0.5,
+                                 "final_distance": 1.0 - score, "train_loss": 0.01,
                                  "test_loss": 0.05 if method == "jbc" else 0.02,
                                  "loss_gap": 0.04 if method == "jbc" else 0.01})
     return pd.DataFrame(rows)
@@ -33,8 +34,12 @@ def test_report_writes_figures_and_verdicts(tmp_path):
     report = write_report(tmp_path).read_text()
     for claim in ("C1", "C2", "C3", "C4", "C5", "C6"):
         assert f"| {claim}:" in report
-    for fig in ("scores.png", "loss_gap.png", "ablations.png"):
+    for fig in ("scores.png", "loss_gap.png", "ablations.png", "task_level.png"):
         assert (tmp_path / "figures" / fig).stat().st_size > 10_000
+    assert "| task | method | normalized score | success | final distance |" in report
+    import re
+
+    assert re.search(r"\| buzz_wire \| r2bc \| 0\.\d{3} ± 0\.\d{3} \| 0\.500 ± 0\.000 \| 0\.1\d{2} ± 0\.\d{3} \|", report)
 
 
 def test_sweep_collects_every_task_into_one_table(tmp_path, monkeypatch):

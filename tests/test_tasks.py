@@ -55,3 +55,20 @@ def test_probe_records_the_env_state_behind_each_observation(nav):
     assert episodes.probe.shape == (2, 2, nav.horizon, nav.n_agents, 2)
     alive = episodes.alive
     torch.testing.assert_close(episodes.probe[alive], episodes.obs[..., 0:2][alive])
+
+
+def test_the_final_distance_is_where_the_episode_ended():
+    """buzz wire: the ball's distance to its goal at the first done (a random policy collides early), frozen
+    after it; the probe reads the same distance before each step."""
+    from r2bc.tasks import goal_distance
+
+    task = get_task("buzz_wire")
+    distance = lambda env: goal_distance(env.scenario)
+    ep = collect(task, torch.arange(6).view(1, 6), random_actor(task, torch.Generator().manual_seed(0)),
+                 probe=distance)
+    ended = ep.alive.sum(-1) - 1  # the last step taken, whose result is the final state
+    assert (ended < task.horizon - 1).any()  # some episodes collided and stopped early
+    assert ep.final_distance.shape == (1, 6) and (ep.final_distance > 0).all()
+    # the distance before the last step is close to the one after it (one step of motion)
+    before_last = ep.probe[0, torch.arange(6), ended[0]]
+    assert torch.allclose(before_last, ep.final_distance[0], atol=0.05)

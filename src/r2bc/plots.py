@@ -75,33 +75,61 @@ def loss_gap_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
                    "Train–test loss gap vs demonstrations (lower is better; mean, shaded 99% CI)", out, methods)
 
 
-def ablation_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
-    """Bars at each task's final budget: normalized score with 99% CI error bars."""
-    final = final_rows(results)
-    summary = summarize(final)
+def _final_bars(results: pd.DataFrame, value: str, ylabel: str, title: str, ax, methods=None, legend=True) -> None:
+    """Bars at each task's final budget: ``value``'s mean with 99% CI error bars over seeds, per method."""
+    summary = summarize(final_rows(results), value)
     tasks = list(dict.fromkeys(results["task"]))
     methods = list(methods or dict.fromkeys(results["method"]))
     width = 0.8 / len(methods)
-    fig, ax = plt.subplots(figsize=(2.2 * len(tasks) + 2, 3.8))
     for j, method in enumerate(methods):
         label, color, _ = _style(method)
         xs, ys, es = [], [], []
         for i, task in enumerate(tasks):
             s = summary[(summary.task == task) & (summary.method == method)]
-            if not s.empty:
+            if not s.empty and s["mean"].notna().iloc[0]:
                 xs.append(i + (j - (len(methods) - 1) / 2) * width)
                 ys.append(s["mean"].iloc[0])
                 es.append(0 if s["ci"].isna().iloc[0] else s["ci"].iloc[0])
         ax.bar(xs, ys, width, yerr=es, color=color, label=label, capsize=2)
     ax.set_xticks(range(len(tasks)), [t.replace("_", " ") for t in tasks])
-    ax.set_ylabel("normalized score at the final budget")
+    ax.set_ylabel(ylabel)
     ax.axhline(0, color="black", lw=0.8)
     ax.grid(axis="y", alpha=0.3)
-    ax.set_title("Ablations at the final budget (error bars: 99% CI over seeds)")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False, fontsize=8)
+    ax.set_title(title, fontsize=10)
+    if legend:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False, fontsize=8)
+
+
+def _save(fig, out: Path) -> Path:
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
+
+
+def ablation_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
+    """Bars at each task's final budget: normalized score with 99% CI error bars."""
+    tasks = list(dict.fromkeys(results["task"]))
+    fig, ax = plt.subplots(figsize=(2.2 * len(tasks) + 2, 3.8))
+    _final_bars(results, "normalized_score", "normalized score at the final budget",
+                "Ablations at the final budget (error bars: 99% CI over seeds)", ax, methods)
+    return _save(fig, out)
+
+
+def task_level_figure(results: pd.DataFrame, out: Path, methods=None) -> Path:
+    """Success rate and final distance to the goal at each task's final budget: what still separates the
+    methods where the normalized score saturates (buzz wire)."""
+    tasks = list(dict.fromkeys(results["task"]))
+    has_distance = "final_distance" in results and results["final_distance"].notna().any()
+    fig, axes = plt.subplots(1 + has_distance, 1, figsize=(2.2 * len(tasks) + 2, 3.4 * (1 + has_distance)),
+                             squeeze=False)
+    _final_bars(results, "success", "success rate", "Success rate at the final budget (99% CI over seeds)",
+                axes[0][0], methods)
+    axes[0][0].set_ylim(0, 1.05)  # a rate: error bars from two seeds would otherwise fill the axis
+    if has_distance:
+        _final_bars(results, "final_distance", "final distance to goal (VMAS units)",
+                    "Final distance to the goal at the final budget (lower is better)", axes[1][0], methods,
+                    legend=False)
+    return _save(fig, out)

@@ -162,6 +162,23 @@ def check_claims(results) -> list[dict]:
     return claims
 
 
+def task_level_table(results) -> list[str]:
+    """Markdown rows: per task and method at the final budget, normalized score, success and final distance."""
+    from r2bc.stats import summarize
+
+    final = final_rows(results)
+    values = ["normalized_score", "success"] + (["final_distance"] if "final_distance" in final
+                                                 and final["final_distance"].notna().any() else [])
+    summaries = {v: summarize(final, v).set_index(["task", "method"]) for v in values}
+    cell = lambda r: "–" if r["mean"] != r["mean"] else (f"{r['mean']:.3f} ± {r['ci']:.3f}" if r["ci"] == r["ci"]
+                                                         else f"{r['mean']:.3f}")
+    lines = ["| task | method | " + " | ".join(v.replace("_", " ") for v in values) + " |",
+             "|---|---|" + "---|" * len(values)]
+    for key in summaries["success"].index:
+        lines.append(f"| {key[0]} | {key[1]} | " + " | ".join(cell(summaries[v].loc[key]) for v in values) + " |")
+    return lines
+
+
 def write_report(folder, command: str = "") -> Path:
     """Figures, tables and the claim-by-claim report for a sweep folder (its results.csv)."""
     import json
@@ -169,7 +186,7 @@ def write_report(folder, command: str = "") -> Path:
 
     import pandas as pd
 
-    from r2bc.plots import ablation_figure, loss_gap_figure, scores_figure
+    from r2bc.plots import ablation_figure, loss_gap_figure, scores_figure, task_level_figure
     from r2bc.run import format_table
     from r2bc.stats import compare_to_baselines
 
@@ -179,6 +196,7 @@ def write_report(folder, command: str = "") -> Path:
     scores_figure(results, figures / "scores.png")
     loss_gap_figure(results, figures / "loss_gap.png")
     ablation_figure(results, figures / "ablations.png")
+    task_level_figure(results, figures / "task_level.png")
     seeds = results.groupby(["task", "method", point_column(results)]).size().max()
     lines = [f"# R2BC reproduction report", "",
              f"Results: `{folder / 'results.csv'}` ({len(results)} rows, {seeds} training seeds, "
@@ -186,18 +204,28 @@ def write_report(folder, command: str = "") -> Path:
     timing_file = folder / "timing.json"
     if timing_file.exists():
         timing = json.loads(timing_file.read_text())
-        total = sum(t["wall_seconds"] for t in timing.values())
-        lines += [f"Wall time: {total / 60:.1f} min on this machine.", "", "| task | wall s | collection s | "
-                  "fitting s | evaluation s |", "|---|---|---|---|---|"]
-        lines += [f"| {k} | {v['wall_seconds']} | {v.get('collection', 0)} | {v.get('fitting', 0)} | "
-                  f"{v.get('evaluation', 0)} |" for k, v in timing.items()]
+        sweep = timing.pop("sweep", None)
+        if sweep is not None:
+            lines.append(f"The last `r2bc sweep` call ran {', '.join(sweep['tasks'])} on the {sweep['engine']} engine "
+                         f"({sweep['cpus']} CPU{'s' * (sweep['cpus'] > 1)}) in {sweep['wall_seconds'] / 60:.1f} min.")
+        else:
+            lines.append(f"Wall time: {sum(t.get('wall_seconds', 0) for t in timing.values()) / 60:.1f} min.")
+        lines += ["", "| task | wall s (local engine) | core s (ray engine) | collection s | fitting s | evaluation s |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {k} | {v.get('wall_seconds', '–')} | {v.get('core_seconds', '–')} | {v.get('collection', 0)} | "
+                  f"{v.get('fitting', 0)} | {v.get('evaluation', 0)} |" for k, v in timing.items()]
         lines.append("")
     lines += ["## Claims", "", "| claim | holds | evidence |", "|---|---|---|"]
     for c in check_claims(results):
         verdict = {True: "holds", False: "does not hold", None: "not tested"}[c["holds"]]
         lines.append(f"| {c['claim']}: {c['text']} | **{verdict}** | {c['evidence']} |")
     lines += ["", "## Figures", "", "![scores](figures/scores.png)", "", "![loss gap](figures/loss_gap.png)", "",
-              "![ablations](figures/ablations.png)", "", "## Normalized score (mean ± 99% CI over seeds)", ""]
+              "![ablations](figures/ablations.png)", "", "![task-level figures](figures/task_level.png)", "",
+              "## Task-level figures at the final budget", "",
+              "The normalized score saturates where any policy that does not fail lands near the expert (buzz "
+              "wire: random's collisions set its 0); success rate and the final distance to the goal (VMAS units; "
+              "r2bc.tasks.goal_distance) still separate the methods there. Mean ± 99% CI over seeds.", "",
+              *task_level_table(results), "", "## Normalized score (mean ± 99% CI over seeds)", ""]
     for task, group in results.groupby("task", sort=False):
         lines += [f"### {task}", "", "```", format_table(group), "```", ""]
     tests = compare_to_baselines(_final(results))

@@ -32,7 +32,7 @@ import torch
 from vmas.simulator.environment import Environment
 
 from r2bc.demonstrators import Demonstrator
-from r2bc.tasks import Task, reset_episodes
+from r2bc.tasks import Task, goal_distance, reset_episodes
 
 #: obs [..., N, O] -> actions [..., N, A]
 Actor = Callable[[torch.Tensor], torch.Tensor]
@@ -120,6 +120,8 @@ class Episodes:
     reward  [S, M, T]        team reward (mean over agents), zero after the first ``done``
     success [S, M]           the task's success condition held at some step up to the first ``done``
     probe   [S, M, T, ...]   what ``collect``'s ``probe`` read from the env before each step (None without one)
+    final_distance [S, M]    how far from its goal the task ended (r2bc.tasks.goal_distance, VMAS units, at the
+                             first ``done`` or the horizon); None for a task without goals
     """
 
     obs: torch.Tensor
@@ -131,6 +133,7 @@ class Episodes:
     reward: torch.Tensor
     success: torch.Tensor
     probe: Optional[torch.Tensor] = None
+    final_distance: Optional[torch.Tensor] = None
 
     def __post_init__(self):
         S, M, T, N, _ = self.obs.shape
@@ -176,6 +179,7 @@ class Rollout:
         self.t = 0
         self.alive = torch.ones(B, dtype=torch.bool)
         self.success = torch.zeros(B, dtype=torch.bool)
+        self.final_distance = goal_distance(env.scenario)
         self._rec: dict[str, list] = {k: [] for k in ("obs", "action", "label", "keep", "driven", "alive", "reward", "probe")}
 
     @property
@@ -210,6 +214,8 @@ class Rollout:
         team_reward = torch.where(self.alive, torch.stack([r.reshape(-1) for r in rews], dim=1).mean(1), 0.0)
         rec["reward"].append(team_reward)
         self.success |= self.alive & self.task.success(self.env.scenario)
+        if self.final_distance is not None:  # frozen at the first done, as everything else
+            self.final_distance = torch.where(self.alive, goal_distance(self.env.scenario), self.final_distance)
         self.alive &= ~dones
         self.obs = torch.stack(obs_list, dim=1)
         self.t += 1
@@ -233,4 +239,5 @@ class Rollout:
             raise ValueError("no step was recorded")
         return Episodes(obs=stacked("obs"), action=stacked("action"), label=stacked("label"), keep=stacked("keep"),
                         driven=stacked("driven"), alive=stacked("alive"), reward=stacked("reward"),
-                        success=self.success.reshape(S, M), probe=stacked("probe"))
+                        success=self.success.reshape(S, M), probe=stacked("probe"),
+                        final_distance=None if self.final_distance is None else self.final_distance.reshape(S, M))

@@ -7,7 +7,8 @@ Run folder layout (every file written atomically; every file says which r2bc ver
     <method>/policy.pt     the final policies with their task, shapes and version (r2bc.policies.save_policy)
     <method>/buffers.pt    the final per-agent demonstration buffers: {"seed{s}/agent{n}": {"obs", "label"}}
     results.csv            long format: task, method, seed, eval_point, demos, labelled_steps, return,
-                           normalized_score, success, train_loss, test_loss, loss_gap (RESULT_COLUMNS)
+                           normalized_score, success, final_distance, train_loss, test_loss, loss_gap
+                           (RESULT_COLUMNS; final_distance: r2bc.tasks.goal_distance at the end)
 Rerunning the same command on the folder continues where it stopped and ends with the results an
 uninterrupted run gives; a folder made with different settings, or by another r2bc version, is refused.
 
@@ -44,7 +45,7 @@ from r2bc.timing import timed
 RUN_SCHEMA = "r2bc-run/2"
 _REFERENCES: dict = {}
 RESULT_COLUMNS = ["task", "method", "seed", "eval_point", "demos", "labelled_steps", "return", "normalized_score",
-                  "success", "train_loss", "test_loss", "loss_gap"]
+                  "success", "final_distance", "train_loss", "test_loss", "loss_gap"]
 #: Methods that train on a fixed set of joint demonstrations, and so can train on a recorded session.
 OFFLINE_METHODS = ("jbc", "dec_jbc")
 #: Up to this many training seeds the table shows each seed's score beside the mean: a 99% interval from two
@@ -262,7 +263,7 @@ def collect_results(config: RunConfig, folder: Path) -> pd.DataFrame:
     folder = Path(folder)
     parts = [pd.read_csv(folder / name / "results.csv") for name in config.methods if method_done(folder, name)]
     results = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=RESULT_COLUMNS)
-    results = results[RESULT_COLUMNS]
+    results = results.reindex(columns=RESULT_COLUMNS)  # a method finished by r2bc < 0.3 has no final_distance
     _atomic_write(folder / "results.csv", lambda p: results.to_csv(p, index=False))
     return results
 
@@ -347,6 +348,8 @@ def _evaluate_rows(ctx: Context, name: str, team, state: dict, ref: Reference) -
                      "labelled_steps": int(labelled[i]), "return": ret,
                      "normalized_score": float(ref.normalize(ret)),
                      "success": episodes.success[i].float().mean().item(),
+                     "final_distance": (episodes.final_distance[i].mean().item()
+                                        if episodes.final_distance is not None else float("nan")),
                      "train_loss": train_loss[i].item(), "test_loss": test_loss[i].item(),
                      "loss_gap": (test_loss[i] - train_loss[i]).item()})
     return rows

@@ -46,6 +46,23 @@ def _buzz_wire_success(scenario) -> torch.Tensor:
     return torch.linalg.vector_norm(scenario.ball.state.pos - scenario.goal.state.pos, dim=-1) <= 0.01
 
 
+def goal_distance(scenario) -> Optional[torch.Tensor]:
+    """How far the task is from done [B] (VMAS units): the packages' (balance, transport, block pushing) or the
+    ball's (buzz wire) distance to their goal, else the agents' mean distance to their own goals (navigation);
+    None for a scenario with no goals. The normalized score saturates where a policy that does not fail lands
+    near the expert (buzz wire); this, with success, is what still separates methods there."""
+    norm = lambda a, b: torch.linalg.vector_norm(a.state.pos - b.state.pos, dim=-1)
+    packages = getattr(scenario, "packages", None) or ([scenario.package] if hasattr(scenario, "package") else [])
+    if packages and all(getattr(p, "goal", None) is not None for p in packages):
+        return torch.stack([norm(p, p.goal) for p in packages]).mean(0)
+    if getattr(scenario, "ball", None) is not None and getattr(scenario, "goal", None) is not None:
+        return norm(scenario.ball, scenario.goal)
+    agents = scenario.world.agents
+    if agents and all(getattr(a, "goal", None) is not None for a in agents):
+        return torch.stack([norm(a, a.goal) for a in agents]).mean(0)
+    return None
+
+
 @dataclass(frozen=True)
 class Task:
     """A VMAS scenario with the settings r2bc uses for it."""
