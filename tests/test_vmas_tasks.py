@@ -33,13 +33,15 @@ def test_rewards_given_as_b_by_1_are_counted():
     (["--task", "vmas:giveway"], "VMAS has no scenario 'giveway' (did you mean give_way"),
     (["--task", "vmas:dispersion", "--scenario-arg", "colour=red"], "takes no argument colour"),
     (["--task", "vmas:give_way", "--agents", "3"], "makes 2 agents, not 3; it takes no n_agents"),
-    (["--task", "navigation", "--agents", "4"], "are for vmas:<scenario> tasks"),
+    (["--task", "navigation", "--scenario-arg", "lidar_range=1"], "are for vmas:<scenario> tasks"),
+    (["--task", "buzz_wire", "--agents", "3"], "buzz_wire has a fixed team of 2 agents"),
+    (["--task", "navigation", "--agents", "6"], "no expert for navigation[agents=6] at experts/navigation_agents=6.pt"),
     (["--task", "vmas:dispersion", "--agents", "4"], "no expert for vmas:dispersion[agents=4] at experts/"),
 ])
 def test_bad_scenarios_arguments_and_missing_experts_are_one_line_errors(args, message, capsys, tmp_path,
                                                                           monkeypatch):
     monkeypatch.chdir(tmp_path)
-    assert main(["train", *args, "--budget", "4", "--seeds", "1", "--quiet"]) == 2
+    assert main(["train", *args, "--budget", "6", "--eval-every", "6", "--seeds", "1", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1, err
 
@@ -57,3 +59,12 @@ def test_a_scenario_no_named_task_uses_trains_an_expert_then_r2bc_and_jbc(tmp_pa
     assert done.returncode == 0, done.stderr[-2000:]
     assert "vmas:dispersion[agents=2,horizon=40]: normalized score" in done.stdout
     assert (tmp_path / "runs" / "vmas_dispersion_agents=2_horizon=40-r2bc+jbc-b4-s1" / "results.csv").exists()
+
+
+def test_a_named_task_with_another_team_size_keeps_its_settings():
+    six = get_task("navigation[agents=6]")
+    nav = get_task("navigation")
+    assert six.n_agents == 6 and six.kwargs == nav.kwargs and six.success is nav.success and six.has_heuristic
+    assert get_task("navigation[agents=3]") is nav  # the named task itself
+    episodes = collect(six, torch.arange(2).view(1, 2), random_actor(six, torch.Generator().manual_seed(0)))
+    assert episodes.obs.shape[3] == 6

@@ -38,15 +38,18 @@ def _resolve_task(name: str, args) -> str:
     """--task plus --agents / --horizon / --scenario-arg -> the task's canonical name (what run folders store)."""
     from r2bc.tasks import _parse_vmas_name, _value, get_task, task_from_file, vmas_task_name
 
-    extra = args.agents is not None or args.horizon is not None or args.scenario_arg or args.success
     if name.endswith(".json"):
         if not Path(name).is_file():
             raise FileNotFoundError(f"no task file {name}")
         name = task_from_file(name)
     if not name.startswith("vmas:"):
-        if extra:
-            raise ValueError(f"--agents, --horizon, --scenario-arg and --success are for vmas:<scenario> tasks; "
-                             f"{name} is a named task with its own settings")
+        if args.scenario_arg or args.success:
+            raise ValueError(f"--scenario-arg and --success are for vmas:<scenario> tasks; {name} is a named task "
+                             f"with its own settings (--agents and --horizon change its team size and horizon)")
+        if args.agents is not None or args.horizon is not None:
+            base = get_task(name.partition("[")[0])
+            name = (f"{base.name}[agents={args.agents if args.agents is not None else base.n_agents},"
+                    f"horizon={args.horizon if args.horizon is not None else base.horizon}]")
         return get_task(name).name
     scenario, settings = _parse_vmas_name(name)
     for item in args.scenario_arg:

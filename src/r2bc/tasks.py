@@ -348,12 +348,36 @@ def vmas_task(name: str) -> Task:
     return task
 
 
+def team_variant(name: str) -> Task:
+    """A named task with another team size or horizon: ``navigation[agents=6]``, ``balance[agents=4,horizon=150]``
+    (the N-scaling study). Everything else stays the named task's."""
+    import dataclasses
+
+    base, _, rest = name.partition("[")
+    settings = _parse_vmas_name(VMAS_PREFIX + "x[" + rest)[1] if rest else {}
+    task = TASKS[base]
+    if set(settings) - {"agents", "horizon"}:
+        raise ValueError(f"task {name!r}: a named task takes agents and horizon only; its scenario's other "
+                         f"settings are fixed (use vmas:{task.scenario} to set them)")
+    agents, horizon = int(settings.get("agents", task.n_agents)), int(settings.get("horizon", task.horizon))
+    if agents != task.n_agents and not task.passes_n_agents:
+        raise ValueError(f"{base} has a fixed team of {task.n_agents} agents")
+    if agents < 1 or horizon < 1:
+        raise ValueError(f"task {name!r}: agents and horizon must be >= 1")
+    canonical = base + "".join(f"[{','.join(parts)}]" for parts in [
+        [f"agents={agents}"] * (agents != task.n_agents) + [f"horizon={horizon}"] * (horizon != task.horizon)] if parts)
+    return dataclasses.replace(task, name=canonical, n_agents=agents, horizon=horizon) if canonical != base else task
+
+
 def get_task(name: str) -> Task:
-    """The task called ``name`` (a named task, ``vmas:<scenario>[...]``, or a task file), or a clear error."""
+    """The task called ``name`` (a named task, a named task with another team size ``navigation[agents=6]``,
+    ``vmas:<scenario>[...]``, or a task file), or a clear error."""
     if name in TASKS:
         return TASKS[name]
     if name.startswith(VMAS_PREFIX):
         return vmas_task(name)
+    if name.partition("[")[0] in TASKS and name.endswith("]"):
+        return team_variant(name)
     if name.endswith(".json") and os.path.isfile(name):
         return vmas_task(task_from_file(name))
     raise ValueError(f"unknown task {name!r}; expected one of {', '.join(TASKS)}, or {VMAS_TASK_HELP}")
