@@ -141,6 +141,22 @@ def _unit(config_json: dict, folder: str, method: str) -> dict:
     return {"rows": rows, "timing": _phases(start), "node": os.uname().nodename}
 
 
+#: Methods that refit after every round (or every DAgger/DART iteration): several times the cost of a method
+#: that fits once on its demonstrations.
+_REFITTING = ("r2bc", "central_r2bc", "dagger", "dart")
+
+
+def _expected_seconds(folder: Path, config: RunConfig, task: str, method: str) -> float:
+    """A unit's cost: its time in an earlier run into this folder's timing.json, else a rough guess from its
+    budget and whether it refits as it goes."""
+    timing = folder / "timing.json"
+    if timing.exists():
+        units = json.loads(timing.read_text()).get(task, {}).get("units", {})
+        if method in units:
+            return units[method]["wall_seconds"]
+    return config.budget * config.seeds * (3.0 if method in _REFITTING else 1.0)
+
+
 def _run_on_ray(configs: dict[str, RunConfig], folder: Path, progress: bool, address: Optional[str]):
     try:
         import ray
@@ -160,6 +176,8 @@ def _run_on_ray(configs: dict[str, RunConfig], folder: Path, progress: bool, add
             prepare_run(config, task_folder(folder, task))  # the folder and its reference, once, before the units race for them
             units += [(task, m) for m in config.methods]
         todo = [(t, m) for t, m in units if not method_done(task_folder(folder, t), m)]
+        # the longest first, so that the last unit to finish is a short one (longest processing time first)
+        todo.sort(key=lambda u: -_expected_seconds(folder, configs[u[0]], *u))
         remote = ray.remote(num_cpus=1, max_retries=1, retry_exceptions=True)(_unit)
         pending = {remote.remote(configs[t].to_json(), str(task_folder(folder, t).resolve()), m): (t, m)
                    for t, m in todo}
