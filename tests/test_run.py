@@ -70,7 +70,7 @@ def test_same_seed_same_results(small_run, tmp_path):
     b = run_experiment(RunConfig(**SMALL), tmp_path / "b", progress=False)
     pd.testing.assert_frame_equal(a, b)
     assert list(a.columns) == ["task", "method", "seed", "eval_point", "demos", "labelled_steps", "return",
-                               "normalized_score", "success", "train_loss", "test_loss", "loss_gap"]
+                               "normalized_score", "success", "final_distance", "train_loss", "test_loss", "loss_gap"]
     assert (a.test_loss > 0).all() and (a.train_loss > 0).all()
     assert sorted(set(a.demos)) == [6] and len(a) == 2 * 2
     # an R2BC episode labels one agent, a JBC episode all three
@@ -155,7 +155,7 @@ def test_bad_input_gets_one_line_errors(tmp_path, capsys):
         (["train", "--method", "dagger", "--stick-noise", "0.1"],
          "dagger needs a demonstrator that can label any state (can_relabel); simulated person (expert) cannot"),
         (["train", "--demonstrator", "robot"], "unknown demonstrator 'robot'"),
-        (["train", "--expert", "missing.pt"], "no expert checkpoint at missing.pt"),
+        (["train", "--expert", "missing.pt"], "no expert for navigation at missing.pt"),
         (["train", "--stick-noise", "nan"], "stick_noise must be a finite number >= 0, got nan"),
     ]
     for argv, message in cases:

@@ -40,6 +40,20 @@ LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking
                "--no-first-run", "--disable-sync", "--disable-quic"]
 
 
+def _serve(*args: str):
+    """Start ``r2bc <args>`` and read the page's URL from what it prints: (process, url)."""
+    proc = subprocess.Popen([sys.executable, "-m", "r2bc.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    while True:
+        line = proc.stdout.readline()
+        if not line:
+            proc.kill()
+            raise AssertionError(f"r2bc {args[0]} exited before printing its URL")
+        found = re.search(r"open (http://\S+)", line)
+        if found:
+            return proc, found.group(1)
+
+
 def _card(page) -> str:
     return page.inner_text("#card-title")
 
@@ -52,17 +66,9 @@ def _wait_card(page, text, timeout=60):
 
 def test_a_person_teaches_in_the_browser(tmp_path):
     folder = tmp_path / "alice"
-    proc = subprocess.Popen([sys.executable, "-m", "r2bc.cli", "teach", "--session", str(folder), "--port", "0",
-                             "--speed", "8", "--countdown", "1", "--hidden", "16", "16"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc, url = _serve("teach", "--session", str(folder), "--port", "0", "--speed", "8", "--countdown", "1",
+                       "--hidden", "16", "16")
     try:
-        url = None
-        while url is None:
-            line = proc.stdout.readline()
-            assert line, "r2bc teach exited before printing its URL"
-            found = re.search(r"open (http://\S+)", line)
-            url = found.group(1) if found else None
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
             context = browser.new_context(viewport={"width": 1200, "height": 860})
@@ -128,18 +134,9 @@ def test_a_supervisor_watches_a_deployment_and_takes_over_a_robot_in_the_browser
     team = Team(DECENTRALIZED, [0], 3, observation_size(task), 2, (16, 16), task.action_low, task.action_high)
     save_policy(tmp_path / "policy.pt", team, task, method="r2bc")
     folder = export(tmp_path / "policy.pt", tmp_path / "exported")
-    proc = subprocess.Popen([sys.executable, "-m", "r2bc.cli", "deploy", str(folder), "--studio", "--port", "0",
-                             "--runs", "1", "--steps", "80", "--interventions", "1", "--intervention-seconds", "2",
-                             "--tracking-noise", "0.002"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc, url = _serve("deploy", str(folder), "--studio", "--port", "0", "--runs", "1", "--steps", "80",
+                       "--interventions", "1", "--intervention-seconds", "2", "--tracking-noise", "0.002")
     try:
-        url = None
-        while url is None:
-            line = proc.stdout.readline()
-            assert line, "r2bc deploy exited before printing its URL"
-            found = re.search(r"open (http://\S+)", line)
-            url = found.group(1) if found else None
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
             context = browser.new_context(viewport={"width": 1200, "height": 860})

@@ -31,7 +31,8 @@ import torch
 from r2bc.robot.deploy import StopSignal, deploy, next_log, read_log
 from r2bc.robot.links import Reading
 from r2bc.studio.controller import DEFAULT_CONTROLS
-from r2bc.studio.live import agent_colour, geometry, poses
+from r2bc.studio.live import geometry, poses
+from r2bc.studio.pages import Pages, agents_on_page
 from r2bc.tasks import make_env, reset_episodes
 
 log = logging.getLogger("r2bc.deploy")
@@ -132,7 +133,7 @@ class PageSupervisor:
                     "left": self.left, "of": self.budget}
 
 
-class DeploymentStudio:
+class DeploymentStudio(Pages):
     """What r2bc.studio.server serves for a deployment: the studio's page protocol over deployment runs."""
 
     def __init__(self, controller, task, make_link: Callable[[int], object], folder: Path, steps: int,
@@ -140,14 +141,13 @@ class DeploymentStudio:
                  deadman: float = 0.3, countdown: float = 3.0):
         from r2bc.robot.profiles import ARENA
 
+        super().__init__()
         self.controller, self.task, self.make_link = controller, task, make_link
         self.folder = Path(folder)
         self.logs = self.folder / "deployments"
         self.steps, self.budget, self.seconds, self.seed = steps, budget, seconds, seed
         self.link_name, self.runs, self.deadman, self.countdown = link_name, runs, deadman, countdown
         self.mpu = ARENA.metres_per_unit
-        self.clients: dict[int, Callable] = {}
-        self.hidden: set[int] = set()
         self.phase, self.view = "ready", "watch"
         self.attempt, self.tick = 0, 0
         self.supervisor: Optional[PageSupervisor] = None
@@ -189,25 +189,15 @@ class DeploymentStudio:
         if self._episode_start is not None:
             await send(self._episode_start)
 
-    async def disconnect(self, client: int) -> None:
-        self.clients.pop(client, None)
-        self.hidden.discard(client)
-        if not self.clients:
-            self._stop("the supervisor's page was closed")
-
-    async def broadcast(self, msg: dict) -> None:
-        for send in list(self.clients.values()):
-            try:
-                await send(msg)
-            except Exception:
-                pass
+    def unwatched(self, why: str) -> None:
+        self._stop(f"the supervisor's page is {why}" if why == "hidden" else "the supervisor's page was closed")
 
     def hello(self) -> dict:
         c = self.controller.contract
         return {"type": "hello", "task": self.task.name, "mode": "deploy", "n_agents": self.task.n_agents,
                 "controls_layout": self.task.controls, "action_units": list(self.task.action_units),
                 "dt": self.task.dt, "horizon": self.steps, "speed": 1.0, "controls": self.controls,
-                "agents": [{"name": agent_colour(i)[0], "color": agent_colour(i)[1]} for i in range(self.task.n_agents)],
+                "agents": agents_on_page(self.task.n_agents),
                 "interventions": self.budget, "intervention_seconds": self.seconds, "deadman": self.deadman,
                 "session": f"{c.get('method', '?')} policies from {self.folder} via the {self.link_name} link",
                 **self._progress()}
@@ -253,12 +243,7 @@ class DeploymentStudio:
         elif kind in ("pause", "discard"):
             self._stop("stopped by the supervisor (Esc)")
         elif kind == "visibility":
-            if msg["hidden"]:
-                self.hidden.add(client)
-                if self.hidden >= set(self.clients):
-                    self._stop("the supervisor's page is hidden")
-            else:
-                self.hidden.discard(client)
+            self.visibility(client, msg["hidden"])
         elif kind == "select":
             if self.supervisor is not None:
                 self.supervisor.select(msg["robot"])
@@ -272,9 +257,7 @@ class DeploymentStudio:
             self.controls = {**self.controls, **msg["mapping"]}
             await self.broadcast({"type": "controls", "controls": self.controls})
         elif kind == "ping":
-            send = self.clients.get(client)
-            if send:
-                await send({"type": "pong"})
+            await self.pong(client)
 
     def _stop(self, reason: str) -> None:
         if self.stop_signal is not None and self.phase in ("running", "countdown"):

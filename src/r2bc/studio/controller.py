@@ -21,13 +21,14 @@ import time
 from concurrent.futures import Future
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Awaitable, Callable, Optional
+from typing import Optional
 
 import torch
 
 from r2bc.demonstrators import Person
 from r2bc.studio import worker as jobs
 from r2bc.studio.live import DEMONSTRATOR, INTERVENTION, LiveEpisode, agent_colour, geometry, lidar_rays, poses
+from r2bc.studio.pages import Pages, Send, agents_on_page
 from r2bc.studio.protocol import BadMessage
 from r2bc.studio.session import JOINT, ROUND_ROBIN, Plan, Session
 from r2bc.studio import storage
@@ -35,7 +36,6 @@ from r2bc.tasks import make_env
 
 log = logging.getLogger("r2bc.studio")
 
-Send = Callable[[dict], Awaitable[None]]
 
 DEFAULT_CONTROLS = {
     "deadzone": 0.1,
@@ -83,17 +83,16 @@ class Clock:
         await asyncio.sleep(max(0.0, delay))
 
 
-class Studio:
+class Studio(Pages):
     def __init__(self, session: Session, options: StudioOptions = StudioOptions(), refits=None, evaluations=None,
                  clock: Clock | None = None):
+        super().__init__()
         self.session, self.options = session, options
         self.task = session.task
         self.clock = clock or Clock()
         self.refits = refits if refits is not None else jobs.Worker()
         self.evaluations = evaluations if evaluations is not None else jobs.Worker()
         self.person = Person(self.task.n_agents, self.task.action_dim)
-        self.clients: dict[int, Send] = {}
-        self.hidden: set[int] = set()
         self.view = "teach"
         self.phase = "ready"
         self.plan: Plan = session.next_plan()
@@ -157,26 +156,15 @@ class Studio:
         if self.episode is not None:
             await send(self._episode_start_message())
 
-    async def disconnect(self, client: int) -> None:
-        self.clients.pop(client, None)
-        self.hidden.discard(client)
-        if not self.clients:
-            self._pause("the page was closed")
-
-    async def broadcast(self, msg: dict) -> None:
-        for send in list(self.clients.values()):
-            try:
-                await send(msg)
-            except Exception:  # a page that went away mid-send is dropped by its own handler
-                pass
+    def unwatched(self, why: str) -> None:
+        self._pause(f"the page is {why}" if why == "hidden" else "the page was closed")
 
     def hello(self) -> dict:
         s = self.session
         return {"type": "hello", "task": self.task.name, "mode": s.config.mode, "n_agents": self.task.n_agents,
                 "controls_layout": self.task.controls, "action_units": list(self.task.action_units),
                 "dt": self.task.dt, "horizon": self.task.horizon, "speed": self.options.speed,
-                "agents": [{"name": agent_colour(i)[0], "color": agent_colour(i)[1]}
-                                              for i in range(self.task.n_agents)],
+                "agents": agents_on_page(self.task.n_agents),
                 "controls": self.controls, "interventions": s.config.interventions,
                 "intervention_seconds": s.config.intervention_seconds, "deadman": self.options.deadman,
                 "session": str(s.folder), **self._progress()}
@@ -227,12 +215,7 @@ class Studio:
         elif kind == "pause":
             self._pause("paused (Start / Esc)")
         elif kind == "visibility":
-            if msg["hidden"]:
-                self.hidden.add(client)
-                if self.hidden >= set(self.clients):
-                    self._pause("the page is hidden")
-            else:
-                self.hidden.discard(client)
+            self.visibility(client, msg["hidden"])
         elif kind == "select":
             self.selected_robot = msg["robot"]
         elif kind == "view":
@@ -244,9 +227,7 @@ class Studio:
             self._save_controls()
             await self.broadcast({"type": "controls", "controls": self.controls})
         elif kind == "ping":
-            send = self.clients.get(client)
-            if send:
-                await send({"type": "pong"})
+            await self.pong(client)
 
     def _on_input(self, msg: dict) -> None:
         if msg.get("attempt", self.attempt) != self.attempt:
