@@ -156,7 +156,9 @@ def test_a_supervisor_watches_a_deployment_and_takes_over_a_robot_in_the_browser
             time.sleep(0.5)
             shot = Path(os.environ.get("R2BC_DEPLOY_SCREENSHOT", tmp_path / "deploy.png"))
             page.screenshot(path=str(shot))
-            _wait_card(page, "Done: 1 deployments", timeout=30)
+            # the last card, or (once the command has exited) the page saying the deployment has stopped
+            page.wait_for_function("['Done: 1 deployments', 'not reachable'].some(t => "
+                                   "document.querySelector('#card-title').innerText.includes(t))", timeout=30_000)
             browser.close()
         assert proc.wait(timeout=30) == 0
         out = proc.stdout.read()

@@ -377,6 +377,7 @@ async def serve_deployment(studio: DeploymentStudio, host: str = "127.0.0.1", po
         if on_ready is not None:
             on_ready(server)
         await studio.done.wait()
+        await asyncio.sleep(1.0)  # let the pages receive the last card before the server goes
     finally:
         await studio.close()
         await server.stop()
