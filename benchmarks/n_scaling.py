@@ -1,20 +1,23 @@
 """Teams of 2 to 8: R2BC, JBC and decentralized JBC as the team grows, with the expert or with simulated people.
 
-    python benchmarks/n_scaling.py [--tasks navigation balance] [--agents 2 3 4 6 8] [--per-agent 16]
-                                   [--seeds 5] [--people none mild strong] [--out results/n-scaling]
+    python benchmarks/n_scaling.py [--tasks navigation transport] [--agents 2 3 4 6 8] [--per-agent 24]
+                                   [--seeds 3] [--people none mild strong] [--jobs 2] [--out results/n-scaling]
 
 For each task and team size N (``navigation[agents=N]``: the named task's settings with N agents):
 1. An expert: the shipped one for the paper's N, else ``r2bc expert train --task T --agents N`` (MAPPO, the
-   frames ``--expert-frames`` gives; resumed if interrupted), whose card records how long it took.
+   frames ``--expert-frames`` gives, transport from a clone of VMAS's heuristic as its shipped expert was;
+   resumed if interrupted), whose card records how long it took. ``--experts-only`` stops after this step.
 2. ``r2bc train`` of R2BC, JBC and decentralized JBC to ``--per-agent`` demonstrations per agent (N x that many
-   episodes), evaluated every 2 per agent, for each demonstrator level of ``--people``: ``none`` (the expert),
+   episodes), evaluated every 2 rounds, for each demonstrator level of ``--people``: ``none`` (the expert),
    ``mild`` (0.1 s reaction delay, stick noise 0.05) and ``strong`` (0.25 s, 0.1, and in joint demonstrations
    attention on 2 sticks at a time, shifting every 2 s: one person cannot drive more agents well).
 3. ``summary.md``: normalized score at the fixed budget per agent against N, with the labelled agent-steps it
    took, and what a person's time costs to reach 0.8 of the expert (demonstration episodes x episode seconds);
-   ``n_scaling.png``: the score against N, one panel per task and demonstrator level.
+   ``n_scaling.png``: the score against N, one panel per task and demonstrator level; ``simulated_people.png``:
+   R2BC minus JBC against N, a line per demonstrator level.
 
-Every step is a run folder that resumes; rerun the same command after an interruption.
+The units of step 2 run ``--jobs`` at a time, the largest teams first. Every step is a run folder that resumes;
+rerun the same command after an interruption.
 """
 
 from __future__ import annotations
@@ -22,9 +25,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 import pandas as pd
@@ -35,7 +40,10 @@ PEOPLE = {
     "strong": ["--reaction-delay", "0.25", "--stick-noise", "0.1", "--attention", "2", "--attention-period", "2"],
 }
 METHODS = ("r2bc", "jbc", "dec_jbc")
-EXPERT_FRAMES = {"navigation": 600_000, "balance": 2_000_000, "transport": 2_400_000}
+EXPERT_FRAMES = {"navigation": 600_000, "balance": 2_000_000, "transport": 300_000}
+# How the shipped expert of each task was trained (its card's settings): transport's MAPPO from scratch stays
+# near 0, so its actor starts from a clone of VMAS's heuristic with the actions doubled, at a lower learning rate.
+EXPERT_ARGS = {"transport": ["--init-from-heuristic", "--heuristic-gain", "2", "--lr", "1e-4", "--init-std", "0.2"]}
 
 
 def r2bc(*args: str, cwd: Path) -> None:
@@ -58,47 +66,82 @@ def ensure_expert(task: str, n: int, frames: int, root: Path) -> dict:
 
     t = get_task(task_name(task, n))
     path = expert_path(t) if expert_path(t).is_absolute() else root / expert_path(t)
-    if not path.exists():
-        r2bc("expert", "train", "--task", task, "--agents", str(n), "--frames", str(frames), "--resume", cwd=root)
+    # The card is rewritten at every new best during training, so a card alone does not mean it finished.
+    shipped = expert_path(t).is_absolute()
+    if not path.exists() or (not shipped and (expert_card(t, path).get("trained_frames") or 0) < frames):
+        r2bc("expert", "train", "--task", task, "--agents", str(n), "--frames", str(frames), "--resume",
+             *EXPERT_ARGS.get(task, []), cwd=root)
     return expert_card(t, path)
+
+
+def train_unit(task: str, n: int, level: str, args, root: Path, out: Path) -> float:
+    """One task x N x demonstrator level: R2BC, JBC and decentralized JBC, evaluated every 2 rounds; its wall
+    seconds (0 when the folder was already complete)."""
+    run = out / "runs" / f"{task}-n{n}-{level}"
+    if (run / "results.csv").exists():
+        return 0.0
+    started = time.monotonic()
+    r2bc("train", "--task", task, "--agents", str(n), "--method", *METHODS, "--budget", str(args.per_agent * n),
+         "--eval-every", str(2 * n), "--seeds", str(args.seeds), "--hidden", *args.hidden, "--demonstrator", "expert",
+         *PEOPLE[level], "--out", str(run), "--quiet", cwd=root)
+    return time.monotonic() - started
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--tasks", nargs="+", default=["navigation", "balance"])
+    parser.add_argument("--tasks", nargs="+", default=["navigation", "transport"])
     parser.add_argument("--agents", nargs="+", type=int, default=[2, 3, 4, 6, 8])
-    parser.add_argument("--per-agent", type=int, default=16, help="demonstrations per agent at the fixed budget")
-    parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--people", nargs="+", default=["none", "strong"], choices=list(PEOPLE))
+    parser.add_argument("--per-agent", type=int, default=24,
+                        help="demonstrations per agent at the fixed budget")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--people", nargs="+", default=["none", "mild", "strong"], choices=list(PEOPLE))
     parser.add_argument("--expert-frames", nargs="+", default=[], metavar="TASK=FRAMES")
     parser.add_argument("--hidden", nargs="+", default=["64", "64"])
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                        help="training units run side by side (default: one per core)")
     parser.add_argument("--out", default="results/n-scaling")
+    parser.add_argument("--experts-only", action="store_true",
+                        help="train the missing experts and stop (e.g. one process per task, side by side)")
     args = parser.parse_args()
     frames = {**EXPERT_FRAMES, **{k: int(v) for k, v in (x.split("=") for x in args.expert_frames)}}
     root = Path.cwd()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    experts, tables = {}, []
-    for task in args.tasks:
+    experts = {}
+    for task in args.tasks:  # one after another: MAPPO uses both cores' worth of VMAS batching on its own
         for n in args.agents:
             card = ensure_expert(task, n, frames.get(task, 1_200_000), root)
             experts[f"{task} N={n}"] = {"train_minutes": round((card.get("train_seconds_total") or 0) / 60, 1),
                                         "frames": card.get("trained_frames"), "eval_return": card.get("eval_return"),
-                                        "random_return": card.get("random_return")}
-            for level in args.people:
-                run = out / "runs" / f"{task}-n{n}-{level}"
-                r2bc("train", "--task", task, "--agents", str(n), "--method", *METHODS,
-                     "--budget", str(args.per_agent * n), "--eval-every", str(2 * n), "--seeds", str(args.seeds),
-                     "--hidden", *args.hidden, "--demonstrator", "expert", *PEOPLE[level], "--out", str(run),
-                     "--quiet", cwd=root)
-                table = pd.read_csv(run / "results.csv")
-                tables.append(table.assign(base_task=task, agents=n, people=level))
-    results = pd.concat(tables, ignore_index=True)
+                                        "random_return": card.get("random_return"),
+                                        "started_from": "VMAS heuristic clone" if card.get("settings", {}).get(
+                                            "init_from_heuristic") else "scratch"}
+    if args.experts_only:
+        return
+    # The largest teams first, so that the last units to finish are short ones (both cores stay busy).
+    units = sorted(((t, n, lvl) for t in args.tasks for n in args.agents for lvl in args.people),
+                   key=lambda u: (-u[1], u[0] != "transport"))
+    timing_path = out / "timing.json"
+    timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        futures = {pool.submit(train_unit, *unit, args, root, out): unit for unit in units}
+        for i, future in enumerate(as_completed(futures), 1):
+            task, n, level = futures[future]
+            seconds = future.result()
+            key = f"{task}-n{n}-{level}"
+            if seconds:
+                timing[key] = round(seconds, 1)
+                timing_path.write_text(json.dumps(timing, indent=2) + "\n")
+            print(f"[{i}/{len(units)}] {key}: " + (f"{seconds / 60:.1f} min" if seconds else "already done"),
+                  flush=True)
+    results = pd.concat([pd.read_csv(out / "runs" / f"{t}-n{n}-{lvl}" / "results.csv").assign(
+        base_task=t, agents=n, people=lvl) for t, n, lvl in units], ignore_index=True)
     results.to_csv(out / "results.csv", index=False)
     (out / "experts.json").write_text(json.dumps(experts, indent=2) + "\n")
-    write_summary(results, experts, args, out, (time.monotonic() - started) / 60)
+    write_summary(results, experts, args, out, (time.monotonic() - started) / 60, timing)
     figure(results, out / "n_scaling.png", args.per_agent)
+    people_figure(results, out / "simulated_people.png", args.per_agent)
 
 
 def _at_budget(results: pd.DataFrame, per_agent: int) -> pd.DataFrame:
@@ -128,36 +171,67 @@ def _to_reach(results: pd.DataFrame, level_score: float = 0.8) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def write_summary(results, experts, args, out: Path, minutes: float) -> None:
+def _gaps(results: pd.DataFrame, per_agent: int) -> pd.DataFrame:
+    """R2BC minus JBC (and minus decentralized JBC) at the fixed budget, with one-tailed Welch p-values."""
+    from r2bc.stats import welch_greater
+
+    rows = []
+    for (task, n, level), g in results.groupby(["base_task", "agents", "people"]):
+        at = g[g.eval_point == per_agent * n]
+        r2 = at[at.method == "r2bc"].normalized_score
+        for other in ("jbc", "dec_jbc"):
+            o = at[at.method == other].normalized_score
+            _, p = welch_greater(r2, o)
+            rows.append({"task": task, "agents": n, "people": level, "versus": other, "gap": r2.mean() - o.mean(),
+                         "p": p})
+    return pd.DataFrame(rows)
+
+
+def write_summary(results, experts, args, out: Path, minutes: float, timing: dict) -> None:
     at = _at_budget(results, args.per_agent)
     reach = _to_reach(results)
+    gaps = _gaps(results, args.per_agent)
     lines = [f"# Teams of {', '.join(map(str, args.agents))}: R2BC, JBC and decentralized JBC", "",
-             f"Normalized score at {args.per_agent} demonstrations per agent (mean ± s.e. over {args.seeds} training "
-             "seeds), the labelled agent-steps behind it, and the demonstrations and person-minutes (episodes x "
-             "episode seconds) to reach 0.8 of the expert (– : not within the budget).", ""]
+             f"Normalized score at {args.per_agent} demonstrations per agent (N x {args.per_agent} episodes: the "
+             f"same person-time for every method; mean ± s.e. over {args.seeds} training seeds), the labelled "
+             "agent-steps behind it (an R2BC episode labels one agent, a JBC episode all N), and the demonstrations "
+             "and person-minutes (episodes x episode seconds) to reach 0.8 of the expert (– : not within the "
+             "budget). Demonstrators: " + "; ".join(f"{lvl} ({' '.join(PEOPLE[lvl]) or 'the expert itself'})"
+                                                      for lvl in args.people) + ".", ""]
     for (task, level), g in at.groupby(["task", "people"], sort=False):
         lines += [f"## {task}, demonstrator: {level}", "",
-                  "| N | method | score | labelled agent-steps | demos to 0.8 | person-minutes to 0.8 |",
-                  "|---|---|---|---|---|---|"]
+                  "| N | method | score | episodes | labelled agent-steps | demos to 0.8 | person-minutes to 0.8 |",
+                  "|---|---|---|---|---|---|---|"]
         for r in g.sort_values(["agents", "method"]).itertuples():
             hit = reach[(reach.task == task) & (reach.people == level) & (reach.agents == r.agents)
                         & (reach.method == r.method)].iloc[0]
-            to = (f"{int(hit.demos)} | {hit.person_minutes:.1f}" if hit.demos == hit.demos and hit.demos is not None
-                  else "– | –")
-            lines.append(f"| {r.agents} | {r.method} | {r.score:.3f} ± {r.se:.3f} | {r.labelled_steps:,.0f} | {to} |")
+            to = f"{int(hit.demos)} | {hit.person_minutes:.1f}" if pd.notna(hit.demos) else "– | –"
+            lines.append(f"| {r.agents} | {r.method} | {r.score:.3f} ± {r.se:.3f} | {r.demos:.0f} | "
+                         f"{r.labelled_steps:,.0f} | {to} |")
         lines.append("")
-    lines += ["## Experts", "", "| task | frames | training minutes | return | random |", "|---|---|---|---|---|"]
+    lines += ["## R2BC minus JBC and decentralized JBC at the fixed budget", "",
+              "Normalized-score difference; p: one-tailed Welch test that R2BC is higher.", "",
+              "| task | demonstrator | versus | " + " | ".join(f"N={n}" for n in args.agents) + " |",
+              "|---|---|---|" + "---|" * len(args.agents)]
+    for (task, level, versus), g in gaps.groupby(["task", "people", "versus"], sort=False):
+        cells = [f"{r.gap:+.3f} (p={r.p:.2f})" for r in g.sort_values("agents").itertuples()]
+        lines.append(f"| {task} | {level} | {versus} | " + " | ".join(cells) + " |")
+    lines += ["", "## Experts", "", "| task | started from | frames | training minutes | return | random |",
+              "|---|---|---|---|---|---|"]
     for k, e in experts.items():
-        lines.append(f"| {k} | {e['frames']} | {e['train_minutes']} | {e['eval_return']:.3f} | "
+        lines.append(f"| {k} | {e['started_from']} | {e['frames']} | {e['train_minutes']} | {e['eval_return']:.3f} | "
                      f"{e['random_return']:.3f} |")
+    unit_minutes = sum(timing.values()) / 60
     lines += ["", f"Made by `python benchmarks/n_scaling.py --tasks {' '.join(args.tasks)} --agents "
               f"{' '.join(map(str, args.agents))} --per-agent {args.per_agent} --seeds {args.seeds} --people "
-              f"{' '.join(args.people)}` in {minutes:.1f} min (expert training included where it ran)."]
+              f"{' '.join(args.people)}`: the training units took {unit_minutes:.0f} min of wall time summed over "
+              f"units ({args.jobs} side by side; per unit in timing.json); this invocation {minutes:.1f} min."]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
 def figure(results: pd.DataFrame, path: Path, per_agent: int) -> None:
+    """Normalized score at the fixed budget against N: a row per task, a column per demonstrator level."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -166,23 +240,57 @@ def figure(results: pd.DataFrame, path: Path, per_agent: int) -> None:
     from r2bc.plots import _style
 
     at = _at_budget(results, per_agent)
-    panels = list(at.groupby(["task", "people"], sort=False).groups)
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.6), squeeze=False)
-    for ax, (task, level) in zip(axes[0], panels):
-        g = at[(at.task == task) & (at.people == level)]
-        for method in METHODS:
-            s = g[g.method == method].sort_values("agents")
-            label, color, ls = _style(method)
-            ax.errorbar(s.agents, s.score, yerr=s.se.fillna(0), fmt=ls, marker="o", color=color, label=label,
-                        capsize=3)
-        ax.set_title(f"{task}, demonstrator: {level}", fontsize=10)
-        ax.set_xlabel("agents N")
-        ax.set_xticks(sorted(g.agents.unique()))
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel(f"normalized score at {per_agent} demos per agent")
+    tasks, levels = list(dict.fromkeys(at.task)), list(dict.fromkeys(at.people))
+    fig, axes = plt.subplots(len(tasks), len(levels), figsize=(3.8 * len(levels), 3.3 * len(tasks)), squeeze=False,
+                             sharey="row")
+    for row, task in enumerate(tasks):
+        for col, level in enumerate(levels):
+            ax, g = axes[row][col], at[(at.task == task) & (at.people == level)]
+            for method in METHODS:
+                s = g[g.method == method].sort_values("agents")
+                label, color, ls = _style(method)
+                ax.errorbar(s.agents, s.score, yerr=s.se.fillna(0), fmt=ls, marker="o", color=color, label=label,
+                            capsize=3)
+            ax.set_title(f"{task}, demonstrator: {level}", fontsize=10)
+            ax.set_xticks(sorted(g.agents.unique()))
+            ax.grid(alpha=0.3)
+            if row == len(tasks) - 1:
+                ax.set_xlabel("agents N")
+        axes[row][0].set_ylabel(f"normalized score at\n{per_agent} demos per agent")
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def people_figure(results: pd.DataFrame, path: Path, per_agent: int) -> None:
+    """R2BC minus JBC at the fixed budget against N, a line per demonstrator level: does R2BC get more from an
+    imperfect person than JBC, and more so as the team grows?"""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    at = _at_budget(results, per_agent)
+    tasks, levels = list(dict.fromkeys(at.task)), list(dict.fromkeys(at.people))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.4 * len(tasks), 3.5), squeeze=False)
+    shades = plt.cm.Reds([0.35 + 0.6 * i / max(1, len(levels) - 1) for i in range(len(levels))])
+    for ax, task in zip(axes[0], tasks):
+        for level, shade in zip(levels, shades):
+            g = at[(at.task == task) & (at.people == level)]
+            r2, jbc = (g[g.method == m].set_index("agents").sort_index() for m in ("r2bc", "jbc"))
+            ax.errorbar(r2.index, r2.score - jbc.score, yerr=(r2.se ** 2 + jbc.se ** 2) ** 0.5, marker="o",
+                        color=shade, label=f"demonstrator: {level}", capsize=3)
+        ax.axhline(0, color="k", lw=0.8)
+        ax.set_title(task, fontsize=10)
+        ax.set_xlabel("agents N")
+        ax.set_xticks(sorted(at.agents.unique()))
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(f"R2BC minus JBC, normalized score\nat {per_agent} demos per agent")
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
