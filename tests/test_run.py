@@ -157,7 +157,10 @@ def test_bad_input_gets_one_line_errors(tmp_path, capsys):
         (["train", "--demonstrator", "robot"], "unknown demonstrator 'robot'"),
         (["train", "--expert", "missing.pt"], "no expert for navigation at missing.pt"),
         (["train", "--stick-noise", "nan"], "stick_noise must be a finite number >= 0, got nan"),
+        (["train", "--device", "tpu"], "unknown device 'tpu': give cpu, cuda or cuda:<index>"),
     ]
+    if not torch.cuda.is_available():
+        cases.append((["train", "--device", "cuda"], "sees no CUDA GPU"))
     for argv, message in cases:
         assert main(argv + ["--out", str(tmp_path / "x")]) == 2
         err = capsys.readouterr().err.strip()

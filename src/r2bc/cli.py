@@ -75,7 +75,7 @@ def _resolve_tasks(args) -> None:
 def _expert_train(args) -> None:
     _resolve_tasks(args)
     from r2bc.experts.mappo import MappoSettings, train_expert
-    from r2bc.tasks import get_task
+    from r2bc.tasks import check_device, get_task
 
     task = get_task(args.task)
     settings = MappoSettings(frames=args.frames, lr=args.lr, seed=args.seed, entropy_coef=args.entropy_coef,
@@ -83,7 +83,8 @@ def _expert_train(args) -> None:
                              init_from_heuristic=args.init_from_heuristic, init_from=args.init_from,
                              init_std=args.init_std, heuristic_gain=args.heuristic_gain,
                              minibatch_size=args.minibatch_size)
-    card = train_expert(task, settings, out=args.out, work_dir=args.work_dir, resume=args.resume)
+    card = train_expert(task, settings, out=args.out, work_dir=args.work_dir, resume=args.resume,
+                        device=check_device(args.device))
     print(json.dumps(card, indent=2))
 
 
@@ -148,7 +149,7 @@ def _train(args) -> None:
         budget = budget or session_size(Path(args.demos))
     config = RunConfig(task=task, methods=args.method, budget=budget or 96, seeds=args.seeds,
                        eval_every=args.eval_every, k=args.k, hidden=tuple(args.hidden), expert=expert,
-                       demonstrator=_demonstrator_spec(args), demos=args.demos)
+                       demonstrator=_demonstrator_spec(args), demos=args.demos, device=args.device)
     out = Path(args.out) if args.out else Path("runs") / config.default_name()
     run_experiment(config, out, progress=not args.quiet)
 
@@ -189,7 +190,7 @@ def _sweep(args) -> None:
     out = Path(args.out or f"results/{args.profile}")
     try:
         run_sweep(args.profile, out, tasks=args.task, progress=not args.quiet, engine=args.engine,
-                  address=args.address)
+                  address=args.address, device=args.device)
     except SweepFailed as exc:
         print(f"r2bc sweep: {exc}", file=sys.stderr)
         raise SystemExit(1) from None
@@ -200,6 +201,10 @@ def _report(args) -> None:
     from r2bc.report import write_report
 
     print(f"report: {write_report(Path(args.results))}")
+
+
+DEVICE_HELP = ("where VMAS simulates the episodes and the fits train: cpu (default) or cuda[:index]; the policies "
+               "act and the buffers live on the CPU")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -218,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="MLP hidden sizes")
     train.add_argument("--out", default=None, help="run folder (default runs/<task>-<methods>-b<budget>-s<seeds>)")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
+    train.add_argument("--device", default="cpu", help=DEVICE_HELP)
     train.add_argument("--demos", default=None,
                        help="a joint studio session: train jbc / dec_jbc on its recorded demonstrations")
     _add_demonstrator_args(train, "expert", "expert (default) or heuristic (VMAS's); with any imperfection "
@@ -309,6 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_task_args(sweep, many=True, help="only these tasks (default: the paper's four); " + TASK_HELP)
     sweep.add_argument("--out", default=None, help="folder (default results/<profile>)")
     sweep.add_argument("--quiet", action="store_true")
+    sweep.add_argument("--device", default="cpu", help=DEVICE_HELP)
     sweep.add_argument("--engine", default="local", choices=["local", "ray"],
                        help="local: one unit after another; ray: units (task x method) as Ray tasks on every core "
                             "(the ray extra)")
@@ -334,6 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     et.add_argument("--out", default=None, help="checkpoint path (default: the packaged one)")
     et.add_argument("--work-dir", default=None, help="BenchMARL's folder (default expert_runs/<task>)")
     et.add_argument("--resume", action="store_true", help="continue from the latest BenchMARL checkpoint")
+    et.add_argument("--device", default="cpu", help="where BenchMARL collects and trains: cpu (default) or cuda")
     et.add_argument("--init-from-heuristic", action="store_true",
                     help="start the actor from a clone of VMAS's heuristic (transport)")
     et.add_argument("--heuristic-gain", type=float, default=1.0,

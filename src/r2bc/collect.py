@@ -26,6 +26,7 @@ def collect(
     roles: Union[Roles, Actor],
     env: Optional[Environment] = None,
     probe: Optional[Callable[[Environment], torch.Tensor]] = None,
+    device: str = "cpu",
 ) -> Episodes:
     """Run S*M episodes of ``task`` as one VMAS batch and record them.
 
@@ -36,6 +37,8 @@ def collect(
     env      an env of S*M episodes from ``make_env`` to reuse (building one costs more than resetting it).
     probe    env -> [S*M, ...]: something to record before each step that the observations do not show (e.g.
              the positions of every entity).
+    device   where VMAS simulates a new env (``cuda`` on a GPU); the policies, the recording and what comes
+             back stay on the CPU.
     """
     if seeds.dim() != 2:
         raise ValueError(f"seeds must be [S, M], got shape {tuple(seeds.shape)}")
@@ -43,7 +46,7 @@ def collect(
         roles = Roles(others=roles)
     S, M = seeds.shape
     N = task.n_agents
-    rollout = Rollout(task, env if env is not None else make_env(task, S * M), seeds.reshape(-1).tolist(), probe)
+    rollout = Rollout(task, env if env is not None else make_env(task, S * M, device), seeds.reshape(-1).tolist(), probe)
     roles.start(seeds)
     with torch.no_grad():
         while not rollout.finished:

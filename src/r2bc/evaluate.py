@@ -33,18 +33,19 @@ def eval_seeds(n: int = N_EVAL_EPISODES, namespace: int = EVAL_NAMESPACE) -> tor
 
 
 def evaluate(task: Task, actor: Actor, groups: int = 1, namespace: int = EVAL_NAMESPACE,
-             labeller: Demonstrator | None = None, probe=None) -> Episodes:
+             labeller: Demonstrator | None = None, probe=None, device: str = "cpu") -> Episodes:
     """Run ``actor`` on the 50 evaluation episodes for each of ``groups`` groups (e.g. training seeds) at once.
 
     actor: obs [groups, 50, N, O] -> actions [groups, 50, N, A]. ``labeller``: a demonstrator that labels
-    every visited state (for the loss gap) without driving. Returns the Episodes [groups, 50, ...].
+    every visited state (for the loss gap) without driving. ``device``: where VMAS simulates. Returns the
+    Episodes [groups, 50, ...].
     """
     seeds = eval_seeds(namespace=namespace).expand(groups, -1)
     roles = actor
     if labeller is not None:
         nobody = torch.zeros(groups, len(seeds[0]), task.n_agents, dtype=torch.bool)
         roles = Roles(labeller, drives=nobody, others=actor, relabel=True)
-    return collect(task, seeds, roles, probe=probe)
+    return collect(task, seeds, roles, probe=probe, device=device)
 
 
 @dataclass(frozen=True)
@@ -60,15 +61,16 @@ class Reference:
         return (returns - self.random_return) / (self.expert_return - self.random_return)
 
 
-def random_return(task: Task, namespace: int = EVAL_NAMESPACE, streams: int = RANDOM_STREAMS) -> tuple[float, float]:
+def random_return(task: Task, namespace: int = EVAL_NAMESPACE, streams: int = RANDOM_STREAMS,
+                  device: str = "cpu") -> tuple[float, float]:
     """Mean return and success rate of uniform random actions, averaged over ``streams`` action streams."""
     generator = torch.Generator().manual_seed(12345)
-    episodes = evaluate(task, random_actor(task, generator), groups=streams, namespace=namespace)
+    episodes = evaluate(task, random_actor(task, generator), groups=streams, namespace=namespace, device=device)
     return episodes.returns.mean().item(), episodes.success.float().mean().item()
 
 
-def reference(task: Task, expert: Actor, namespace: int = EVAL_NAMESPACE) -> Reference:
+def reference(task: Task, expert: Actor, namespace: int = EVAL_NAMESPACE, device: str = "cpu") -> Reference:
     """Measure the random policy and the expert on the evaluation episodes."""
-    rand_ret, rand_succ = random_return(task, namespace)
-    ep = evaluate(task, expert, namespace=namespace)
+    rand_ret, rand_succ = random_return(task, namespace, device=device)
+    ep = evaluate(task, expert, namespace=namespace, device=device)
     return Reference(rand_ret, ep.returns.mean().item(), rand_succ, ep.success.float().mean().item())

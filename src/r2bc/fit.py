@@ -115,16 +115,31 @@ def masked_mse(pred: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> torch.Te
     return (w * (pred - y) ** 2).sum((1, 2)) / w.sum((1, 2)).clamp(min=1.0)
 
 
-def fit(team: Team, demos: Demos, settings: FitSettings = FitSettings(), fit_index: int = 0) -> FitReport:
-    """Train every model of ``team`` on its buffer until its held-out loss plateaus (warm start)."""
-    train, val = model_data(team, demos, settings.holdout)
-    net = team.net
+def fit(team: Team, demos: Demos, settings: FitSettings = FitSettings(), fit_index: int = 0,
+        device: str = "cpu") -> FitReport:
+    """Train every model of ``team`` on its buffer until its held-out loss plateaus (warm start).
+
+    ``device``: where the training runs (``cuda`` on a GPU); the team's networks are back on the CPU after."""
+    train, val = (_to(d, device) for d in model_data(team, demos, settings.holdout))
+    net = team.net.to(device)
+    try:
+        return _fit(net, team, train, val, settings, fit_index, device)
+    finally:
+        team.net.to("cpu")
+
+
+def _to(data: ModelData, device: str) -> ModelData:
+    return ModelData(data.x.to(device), data.y.to(device), data.w.to(device), data.count.to(device))
+
+
+def _fit(net, team: Team, train: ModelData, val: ModelData, settings: FitSettings, fit_index: int,
+         device: str) -> FitReport:
     params = list(net.parameters())  # weights then biases, each [E, ...]
     n_layers = len(net.weights)
     E = net.n_models
     active = train.count > 0
-    model_seeds = torch.tensor(team.model_seeds, dtype=torch.long)[:, None]
-    j = torch.arange(settings.batch_size)[None, :]
+    model_seeds = torch.tensor(team.model_seeds, dtype=torch.long, device=device)[:, None]
+    j = torch.arange(settings.batch_size, device=device)[None, :]
     counts = train.count.clamp(min=1)[:, None]
 
     # Adam, written out so that each model is updated, and stopped, on its own. The active set changes only at
@@ -135,14 +150,14 @@ def fit(team: Team, demos: Demos, settings: FitSettings = FitSettings(), fit_ind
     m2 = [torch.zeros_like(p) for p in params]
     best = _val_loss(net, val)
     best_params = [p.detach().clone() for p in params]
-    bad_checks = torch.zeros(E, dtype=torch.long)
+    bad_checks = torch.zeros(E, dtype=torch.long, device=device)
     step = 0
     while step < settings.max_steps and active.any():
         ids = active.nonzero().squeeze(1)
         everyone = len(ids) == E
-        block = torch.arange(step, min(step + settings.check_every, settings.max_steps))
+        block = torch.arange(step, min(step + settings.check_every, settings.max_steps), device=device)
         # the block's minibatches at once: the same numbers as step by step (a hash of (model, fit, step, row))
-        u = hash_uniform(model_seeds[ids][None], torch.tensor(fit_index), block[:, None, None], j[None])
+        u = hash_uniform(model_seeds[ids][None], torch.tensor(fit_index, device=device), block[:, None, None], j[None])
         idx = (u * counts[ids][None]).long()  # [steps, active models, batch]
         rows = ids[None, :, None]
         xb, yb, wb = train.x[rows, idx], train.y[rows, idx], train.w[rows, idx]
@@ -181,7 +196,7 @@ def fit(team: Team, demos: Demos, settings: FitSettings = FitSettings(), fit_ind
     with torch.no_grad():  # every model ends on its best held-out weights
         for p, bp in zip(params, best_params):
             p.copy_(bp)
-    return FitReport(step, _val_loss(net, train), best)
+    return FitReport(step, _val_loss(net, train).cpu(), best.cpu())
 
 
 @torch.no_grad()

@@ -56,6 +56,8 @@ class Context:
     """Work shared between methods of one run (JBC and Dec-JBC use the same joint demonstrations)."""
     expert: Demonstrator | None = None
     """The synthetic expert that labels the evaluation episodes for the loss gap (default: the demonstrator)."""
+    device: str = "cpu"
+    """Where VMAS simulates and the fits train (``cuda`` on a GPU); policies act and buffers live on the CPU."""
 
     def __post_init__(self):
         if self.expert is None:
@@ -104,7 +106,7 @@ def start(ctx: Context) -> dict:
 
 def _refit(ctx: Context, state: dict, team: Team, buffer: Demos) -> dict:
     with timed("fitting"):
-        fit(team, buffer, ctx.fit_settings, fit_index=state["fits"])
+        fit(team, buffer, ctx.fit_settings, fit_index=state["fits"], device=ctx.device)
     return {**state, "fits": state["fits"] + 1, "buffer": buffer.state_dict()}
 
 
@@ -125,7 +127,7 @@ def _advance_r2bc(ctx: Context, state: dict, team: Team, target: int) -> dict:
     episodes = range(first * N, c * N)
     # act_each: bitwise the actions of a live session, which runs one episode at a time (Team.act_each)
     roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, len(episodes)), others=team.act_each)
-    batch = collect(ctx.task, ctx.train_seeds(episodes), roles)
+    batch = collect(ctx.task, ctx.train_seeds(episodes), roles, device=ctx.device)
     buffer = Demos.from_state_dict(state["buffer"]).add(batch)
     state = {**state, "round": c, "demos": c * N, "buffer": buffer.state_dict()}
     if (c - 1) % k == 0:
@@ -137,7 +139,7 @@ def _joint_demos(ctx: Context, n_episodes: int) -> Demos:
     """The demonstrator's joint demonstrations, episodes 0..n_episodes-1 of every seed (collected once per run)."""
     cached = ctx.cache.get("joint_demos")
     if cached is None or cached.n_episodes < n_episodes:
-        batch = collect(ctx.task, ctx.train_seeds(range(n_episodes)), Roles(ctx.demonstrator))
+        batch = collect(ctx.task, ctx.train_seeds(range(n_episodes)), Roles(ctx.demonstrator), device=ctx.device)
         S, T, N, A = len(ctx.seeds), ctx.task.horizon, ctx.task.n_agents, ctx.task.action_dim
         cached = ctx.cache["joint_demos"] = Demos.empty(S, T, N, ctx.obs_dim, A).add(batch)
     return cached.first(n_episodes)
@@ -181,7 +183,7 @@ def _offline(others: str):
         streams = seed_streams(11, ctx.seeds, state["round"])
         other = zero_actor(ctx.task) if others == "noop" else random_actor(ctx.task, streams)
         roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, len(episodes)), others=other)
-        batch = collect(ctx.task, ctx.train_seeds(episodes), roles)
+        batch = collect(ctx.task, ctx.train_seeds(episodes), roles, device=ctx.device)
         buffer = Demos.from_state_dict(state["buffer"]).add(batch)
         return _refit(ctx, {**state, "round": c, "demos": c * ctx.task.n_agents}, team, buffer)
 
@@ -200,7 +202,7 @@ def _advance_dagger(ctx: Context, state: dict, team: Team, target: int) -> dict:
     demonstrator_drives = per_seed(streams, lambda g: torch.rand(M, T, generator=g) < beta)  # [S, M, T]
     roles = Roles(ctx.demonstrator, drives=demonstrator_drives[..., None].expand(S, M, T, N), others=team.act,
                   relabel=True)
-    batch = collect(ctx.task, ctx.train_seeds(episodes), roles)
+    batch = collect(ctx.task, ctx.train_seeds(episodes), roles, device=ctx.device)
     buffer = Demos.from_state_dict(state["buffer"]).add(batch)
     return _refit(ctx, {**state, "round": state["round"] + 1, "demos": episodes.stop}, team, buffer)
 
@@ -216,7 +218,8 @@ def _advance_dart(ctx: Context, state: dict, team: Team, target: int) -> dict:
     sigma = state.get("dart_sigma2", torch.zeros(S, A)).sqrt()  # [S, A]
     streams = seed_streams(17, ctx.seeds, state["round"])
     noise = per_seed(streams, lambda g: torch.randn(M, T, N, A, generator=g)) * sigma[:, None, None, None, :]
-    batch = collect(ctx.task, ctx.train_seeds(episodes), Roles(ctx.demonstrator, perturb=noise, relabel=True))
+    batch = collect(ctx.task, ctx.train_seeds(episodes), Roles(ctx.demonstrator, perturb=noise, relabel=True),
+                    device=ctx.device)
     buffer = Demos.from_state_dict(state["buffer"]).add(batch)
     state = _refit(ctx, {**state, "round": state["round"] + 1, "demos": episodes.stop}, team, buffer)
     visited = batch.keep[..., None].float()  # [S, M, T, N, 1]

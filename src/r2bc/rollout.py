@@ -179,7 +179,7 @@ class Rollout:
         self.t = 0
         self.alive = torch.ones(B, dtype=torch.bool)
         self.success = torch.zeros(B, dtype=torch.bool)
-        self.final_distance = goal_distance(env.scenario)
+        self.final_distance = _cpu(goal_distance(env.scenario))
         self._rec: dict[str, list] = {k: [] for k in ("obs", "action", "label", "keep", "driven", "alive", "reward", "probe")}
 
     @property
@@ -202,22 +202,24 @@ class Rollout:
         driven = torch.zeros(B, N, dtype=torch.bool) if driven is None else driven
         rec = self._rec
         if self.probe is not None:
-            rec["probe"].append(self.probe(self.env))
+            rec["probe"].append(_cpu(self.probe(self.env)))
         rec["obs"].append(self.obs)
         rec["action"].append(action)
         rec["label"].append(label)
         rec["keep"].append(keep & self.alive[:, None])
         rec["driven"].append(driven)
         rec["alive"].append(self.alive.clone())
-        obs_list, rews, dones, _ = self.env.step([action[:, i] for i in range(N)])
+        device = self.env.device  # VMAS may simulate on a GPU; everything r2bc keeps stays on the CPU
+        obs_list, rews, dones, _ = self.env.step([action[:, i].to(device) for i in range(N)])
         # some scenarios (wheel) give each agent's reward as [B, 1]: flatten to [B] before the team mean
-        team_reward = torch.where(self.alive, torch.stack([r.reshape(-1) for r in rews], dim=1).mean(1), 0.0)
+        rewards = torch.stack([r.reshape(-1) for r in rews], dim=1).cpu()
+        team_reward = torch.where(self.alive, rewards.mean(1), 0.0)
         rec["reward"].append(team_reward)
-        self.success |= self.alive & self.task.success(self.env.scenario)
+        self.success |= self.alive & self.task.success(self.env.scenario).cpu()
         if self.final_distance is not None:  # frozen at the first done, as everything else
-            self.final_distance = torch.where(self.alive, goal_distance(self.env.scenario), self.final_distance)
-        self.alive &= ~dones
-        self.obs = torch.stack(obs_list, dim=1)
+            self.final_distance = torch.where(self.alive, goal_distance(self.env.scenario).cpu(), self.final_distance)
+        self.alive &= ~dones.cpu()
+        self.obs = torch.stack(obs_list, dim=1).cpu()
         self.t += 1
         return team_reward
 
@@ -241,3 +243,7 @@ class Rollout:
                         driven=stacked("driven"), alive=stacked("alive"), reward=stacked("reward"),
                         success=self.success.reshape(S, M), probe=stacked("probe"),
                         final_distance=None if self.final_distance is None else self.final_distance.reshape(S, M))
+
+
+def _cpu(x: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
+    return None if x is None else x.cpu()

@@ -39,7 +39,7 @@ from r2bc.fit import FitSettings
 from r2bc.methods import Context, get_method, start
 from r2bc.policies import save_policy
 from r2bc.stats import summarize
-from r2bc.tasks import get_task, observation_size
+from r2bc.tasks import check_device, get_task, observation_size
 from r2bc.timing import timed
 
 RUN_SCHEMA = "r2bc-run/2"
@@ -76,6 +76,9 @@ class RunConfig:
     demos: Optional[str] = None
     """A joint studio session (r2bc teach --mode joint) whose recorded demonstrations JBC and decentralized
     JBC train on, instead of demonstrations collected now; every training seed trains on the same ones."""
+    device: str = "cpu"
+    """Where VMAS simulates and the fits train (``cuda``). A GPU's initial states are other draws than the CPU's
+    (its own generator), so a run folder keeps the device it was begun on."""
 
     def __post_init__(self):
         object.__setattr__(self, "methods", tuple(self.methods))
@@ -96,6 +99,7 @@ class RunConfig:
             raise ValueError(f"eval_every must be >= 1, got {self.eval_every}")
         if self.k < 1:
             raise ValueError(f"k (update frequency) must be >= 1, got {self.k}")
+        check_device(self.device)
         if self.demonstrator.kind == "person":
             raise ValueError("a person demonstrates in the studio (r2bc teach); r2bc train runs the expert, the "
                              "heuristic or a simulated person")
@@ -130,6 +134,8 @@ class RunConfig:
         d = asdict(self)
         d["methods"], d["hidden"] = list(self.methods), list(self.hidden)
         d["demonstrator"] = self.demonstrator.to_json()
+        if d["device"] == "cpu":  # folders from before --device existed are CPU runs
+            del d["device"]
         return d
 
     @classmethod
@@ -214,9 +220,9 @@ def prepare_run(config: RunConfig, folder: Path):
     if ref_file.exists():
         ref = Reference(**json.loads(ref_file.read_text()))
     else:
-        key = (task.name, str(config.expert or expert_path(task)))
+        key = (task.name, str(config.expert or expert_path(task)), config.device)
         if key not in _REFERENCES:  # the same 50 episodes give the same numbers: measure once per process
-            _REFERENCES[key] = reference(task, expert)
+            _REFERENCES[key] = reference(task, expert, device=config.device)
         ref = _REFERENCES[key]
         _save_json(ref_file, asdict(ref))
     return task, expert, demonstrator, ref
@@ -224,7 +230,8 @@ def prepare_run(config: RunConfig, folder: Path):
 
 def _context(config: RunConfig, task, expert, demonstrator) -> Context:
     ctx = Context(task, demonstrator, list(range(config.seeds)), observation_size(task), budget=config.budget,
-                  k=config.k, hidden=config.hidden, fit_settings=config.fit, expert=ExpertDemonstrator(expert))
+                  k=config.k, hidden=config.hidden, fit_settings=config.fit, expert=ExpertDemonstrator(expert),
+                  device=config.device)
     if config.demos is not None:
         ctx.cache["joint_demos"] = recorded_joint_demos(Path(config.demos), task, config.budget, config.seeds)
     return ctx
@@ -336,7 +343,7 @@ def _evaluate_rows(ctx: Context, name: str, team, state: dict, ref: Reference) -
     expert's labels on the states they visit in the evaluation episodes; loss_gap = test_loss - train_loss
     (lower is better: how much worse the policies imitate where they go than where they were taught).
     """
-    episodes = evaluate(ctx.task, team.act, groups=len(ctx.seeds), labeller=ctx.expert)
+    episodes = evaluate(ctx.task, team.act, groups=len(ctx.seeds), labeller=ctx.expert, device=ctx.device)
     demos = Demos.from_state_dict(state["buffer"])
     labelled = demos.labelled_steps()
     train_loss = _mse(team.act(demos.obs.flatten(1, 2)), demos.label.flatten(1, 2), demos.keep.flatten(1, 2))

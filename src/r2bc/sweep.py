@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Optional
 
 import pandas as pd
+import torch
 from tqdm import tqdm
 
 from r2bc.methods import METHODS
@@ -59,8 +60,8 @@ DEFAULT_TASKS = ("navigation", "balance", "buzz_wire", "transport")
 ENGINES = ("local", "ray")
 
 
-def sweep_configs(profile_name: str, tasks=None) -> dict[str, RunConfig]:
-    """task -> its run's config under ``profile_name``."""
+def sweep_configs(profile_name: str, tasks=None, device: str = "cpu") -> dict[str, RunConfig]:
+    """task -> its run's config under ``profile_name`` (simulated and fit on ``device``)."""
     if profile_name not in PROFILES:
         raise ValueError(f"unknown profile {profile_name!r}; expected one of {', '.join(PROFILES)}")
     profile = PROFILES[profile_name]
@@ -75,7 +76,7 @@ def sweep_configs(profile_name: str, tasks=None) -> dict[str, RunConfig]:
             raise ValueError(f"profile {profile_name!r} has no budget for task {task!r}; it has "
                              f"{', '.join(profile.budgets)} (and vmas:<scenario> tasks)")
         configs[task] = RunConfig(task=task, methods=profile.methods, budget=budget, seeds=profile.seeds,
-                                  eval_every=every)
+                                  eval_every=every, device=device)
     return configs
 
 
@@ -94,10 +95,10 @@ def _phases(start: float) -> dict:
 
 
 def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True, engine: str = "local",
-              address: Optional[str] = None) -> pd.DataFrame:
+              address: Optional[str] = None, device: str = "cpu") -> pd.DataFrame:
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(ENGINES)}")
-    configs = sweep_configs(profile_name, tasks)
+    configs = sweep_configs(profile_name, tasks, device)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
@@ -178,7 +179,13 @@ def _run_on_ray(configs: dict[str, RunConfig], folder: Path, progress: bool, add
         todo = [(t, m) for t, m in units if not method_done(task_folder(folder, t), m)]
         # the longest first, so that the last unit to finish is a short one (longest processing time first)
         todo.sort(key=lambda u: -_expected_seconds(folder, configs[u[0]], *u))
-        remote = ray.remote(num_cpus=1, max_retries=1, retry_exceptions=True)(_unit)
+        # Ray hides the GPUs from a task that asks for none; units on cuda share each GPU between a CPU's worth
+        gpus = int(ray.cluster_resources().get("GPU", 0))
+        on_gpu = any(torch.device(c.device).type == "cuda" for c in configs.values())
+        if on_gpu and not gpus:
+            raise ValueError("--device cuda with --engine ray: the Ray cluster has no GPU")
+        remote = ray.remote(num_cpus=1, num_gpus=gpus / max(1, cpus) if on_gpu else 0, max_retries=1,
+                            retry_exceptions=True)(_unit)
         pending = {remote.remote(configs[t].to_json(), str(task_folder(folder, t).resolve()), m): (t, m)
                    for t, m in todo}
         bar = tqdm(total=len(units), initial=len(units) - len(todo), desc=f"sweep on Ray ({cpus} CPUs)",

@@ -383,8 +383,25 @@ def get_task(name: str) -> Task:
     raise ValueError(f"unknown task {name!r}; expected one of {', '.join(TASKS)}, or {VMAS_TASK_HELP}")
 
 
+def check_device(device: str) -> str:
+    """``device`` if torch can run on it here, else a clear error (``cpu``, ``cuda``, ``cuda:1``)."""
+    try:
+        dev = torch.device(device)
+    except RuntimeError as e:
+        raise ValueError(f"unknown device {device!r}: give cpu, cuda or cuda:<index>") from e
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r}: this torch ({torch.__version__}) sees no CUDA GPU; install a CUDA "
+                             "build of torch on a machine with one, or leave --device at cpu")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s) here")
+    elif dev.type != "cpu":
+        raise ValueError(f"device {device!r}: r2bc runs on cpu or cuda")
+    return device
+
+
 def make_env(task: Task, num_envs: int, device: str = "cpu") -> Environment:
-    """One batched VMAS env holding ``num_envs`` episodes of ``task``.
+    """One batched VMAS env holding ``num_envs`` episodes of ``task``, simulated on ``device``.
 
     Actions are clamped to [-1, 1] (VMAS raises on out-of-range actions otherwise). ``max_steps`` is left to
     the rollout loop, which cuts every episode at ``task.horizon`` and masks everything after ``done``.
@@ -436,11 +453,20 @@ def reset_episodes(env: Environment, seeds: list[int] | np.ndarray) -> list[torc
         raise ValueError(f"got {len(seeds)} seeds for an env of {env.num_envs} episodes")
     state = Environment.vmas_random_state
     saved = list(state)
-    for i, seed in enumerate(seeds):
-        state[0] = torch.Generator().manual_seed(seed).get_state()
-        state[1] = np.random.RandomState(seed % 2**32).get_state()
-        rng = random.Random(seed)
-        state[2] = rng.getstate()
-        env.reset_at(i, return_observations=False)
+    # On a GPU VMAS draws initial states from the device's generator, which its random state does not hold: seed
+    # that one too (same seeds, other draws than the CPU's, so a GPU run's episodes are other samples of the same
+    # distributions), and leave it as it was.
+    cuda = torch.device(env.device).type == "cuda"
+    with torch.random.fork_rng(devices=[env.device] if cuda else [], enabled=cuda):
+        for i, seed in enumerate(seeds):
+            state[0] = torch.Generator().manual_seed(seed).get_state()
+            state[1] = np.random.RandomState(seed % 2**32).get_state()
+            rng = random.Random(seed)
+            state[2] = rng.getstate()
+            if cuda:
+                with torch.cuda.device(env.device):
+                    torch.cuda.manual_seed(seed)
+            env.reset_at(i, return_observations=False)
     state[:] = saved  # leave VMAS's shared random state as we found it
-    return env.get_from_scenario(get_observations=True, get_rewards=False, get_infos=False, get_dones=False)[0]
+    obs = env.get_from_scenario(get_observations=True, get_rewards=False, get_infos=False, get_dones=False)[0]
+    return [o.cpu() for o in obs]  # r2bc's own tensors (policies, buffers, masks) stay on the CPU

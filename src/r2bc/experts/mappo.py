@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -211,10 +212,11 @@ def export_actor(experiment, task: Task, hidden) -> Expert:
 
 
 def build_experiment(task: Task, settings: MappoSettings, work_dir: Path, callbacks: list,
-                     restore_file: Optional[str] = None):
-    """A BenchMARL MAPPO experiment on ``task`` with r2bc's settings (see the module docstring)."""
+                     restore_file: Optional[str] = None, device: str = "cpu"):
+    """A BenchMARL MAPPO experiment on ``task`` with r2bc's settings (see the module docstring), collecting and
+    training on ``device``."""
     config = ExperimentConfig.get_from_yaml()
-    config.sampling_device = config.train_device = config.buffer_device = "cpu"
+    config.sampling_device = config.train_device = config.buffer_device = device
     config.lr = settings.lr
     config.gamma = settings.gamma
     config.max_n_frames = settings.frames
@@ -246,8 +248,10 @@ def train_expert(
     out: Optional[Path] = None,
     work_dir: Optional[Path] = None,
     resume: bool = False,
+    device: str = "cpu",
 ) -> dict:
-    """Train MAPPO on ``task`` and write the best exported actor to ``out``; returns its card."""
+    """Train MAPPO on ``task`` (on ``device``) and write the best exported actor to ``out``; returns its card.
+    The validation episodes and the exported actor run on the CPU."""
     out = Path(out) if out is not None else expert_path(task)
     from r2bc.experts import task_slug
 
@@ -260,7 +264,7 @@ def train_expert(
             restore_file = str(checkpoints[-1])
             print(f"resuming from {restore_file}")
     validate = Validate(task.name, settings, out, work_dir, resume)
-    experiment = build_experiment(task, settings, work_dir, [validate], restore_file)
+    experiment = build_experiment(task, settings, work_dir, [validate], restore_file, device)
     if restore_file is None and (settings.init_from_heuristic or settings.init_from):
         if settings.init_from:
             from r2bc.experts import load_expert
@@ -278,6 +282,12 @@ def card_from_work_dir(task: Task, settings: MappoSettings, work_dir: Path, out:
     """Write the card of a training that was stopped early, from the best.json its callback keeps."""
     best = json.loads((Path(work_dir) / "best.json").read_text())
     return write_card(task, Path(out) if out else expert_path(task), settings, best)
+
+
+def _machine() -> str:
+    """What the card's times were measured on: the CPU cores, and the GPU where torch sees one."""
+    cpu = f"{os.cpu_count()}-core CPU"
+    return f"{cpu}, {torch.cuda.get_device_name()}" if torch.cuda.is_available() else cpu
 
 
 def write_card(task: Task, out: Path, settings: MappoSettings, best: dict) -> dict:
@@ -301,7 +311,7 @@ def write_card(task: Task, out: Path, settings: MappoSettings, best: dict) -> di
         "eval_success": ref.expert_success,
         "random_return": ref.random_return,
         "random_success": ref.random_success,
-        "machine": "2-core CPU",
+        "machine": _machine(),
     }
     if settings.init_from:  # the training this one continued: its card's record travels with the new card
         start_card = Path(settings.init_from).with_suffix(".json")
