@@ -122,8 +122,8 @@ def main() -> None:
     # The largest teams first, so that the last units to finish are short ones (both cores stay busy).
     units = sorted(((t, n, lvl) for t in args.tasks for n in args.agents for lvl in args.people),
                    key=lambda u: (-u[1], u[0] != "transport"))
-    timing_path = out / "timing.json"
-    timing = json.loads(timing_path.read_text()) if timing_path.exists() else {}
+    timing_dir = out / "timing"  # a file per unit: several invocations may run units side by side
+    timing_dir.mkdir(exist_ok=True)
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         futures = {pool.submit(train_unit, *unit, args, root, out): unit for unit in units}
         for i, future in enumerate(as_completed(futures), 1):
@@ -131,10 +131,10 @@ def main() -> None:
             seconds = future.result()
             key = f"{task}-n{n}-{level}"
             if seconds:
-                timing[key] = round(seconds, 1)
-                timing_path.write_text(json.dumps(timing, indent=2) + "\n")
+                (timing_dir / f"{key}.json").write_text(json.dumps({"wall_seconds": round(seconds, 1)}) + "\n")
             print(f"[{i}/{len(units)}] {key}: " + (f"{seconds / 60:.1f} min" if seconds else "already done"),
                   flush=True)
+    timing = {f.stem: json.loads(f.read_text())["wall_seconds"] for f in sorted(timing_dir.glob("*.json"))}
     results = pd.concat([pd.read_csv(out / "runs" / f"{t}-n{n}-{lvl}" / "results.csv").assign(
         base_task=t, agents=n, people=lvl) for t, n, lvl in units], ignore_index=True)
     results.to_csv(out / "results.csv", index=False)
@@ -225,7 +225,8 @@ def write_summary(results, experts, args, out: Path, minutes: float, timing: dic
     lines += ["", f"Made by `python benchmarks/n_scaling.py --tasks {' '.join(args.tasks)} --agents "
               f"{' '.join(map(str, args.agents))} --per-agent {args.per_agent} --seeds {args.seeds} --people "
               f"{' '.join(args.people)}`: the training units took {unit_minutes:.0f} min of wall time summed over "
-              f"units ({args.jobs} side by side; per unit in timing.json); this invocation {minutes:.1f} min."]
+              f"units (per unit in timing/; one unit per core at a time on {os.cpu_count()} cores); this invocation "
+              f"{minutes:.1f} min."]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
