@@ -40,7 +40,7 @@ PEOPLE = {
     "strong": ["--reaction-delay", "0.25", "--stick-noise", "0.1", "--attention", "2", "--attention-period", "2"],
 }
 METHODS = ("r2bc", "jbc", "dec_jbc")
-EXPERT_FRAMES = {"navigation": 600_000, "balance": 2_000_000, "transport": 300_000}
+EXPERT_FRAMES = {"navigation": 300_000, "balance": 2_000_000, "transport": 300_000}
 # How the shipped expert of each task was trained (its card's settings): transport's MAPPO from scratch stays
 # near 0, so its actor starts from a clone of VMAS's heuristic with the actions doubled, at a lower learning rate.
 EXPERT_ARGS = {"transport": ["--init-from-heuristic", "--heuristic-gain", "2", "--lr", "1e-4", "--init-std", "0.2"]}
