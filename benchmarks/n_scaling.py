@@ -39,7 +39,19 @@ PEOPLE = {
     "mild": ["--reaction-delay", "0.1", "--stick-noise", "0.05"],
     "strong": ["--reaction-delay", "0.25", "--stick-noise", "0.1", "--attention", "2", "--attention-period", "2"],
 }
+TITLES = {"none": "the expert", "mild": "simulated person, mild", "strong": "simulated person, strong"}
 METHODS = ("r2bc", "jbc", "dec_jbc")
+
+
+def _ordered(table: pd.DataFrame, tasks: list, levels: list) -> pd.DataFrame:
+    """Rows in the command line's order of tasks and demonstrator levels, then by team size."""
+    order = {"task": {t: i for i, t in enumerate(tasks)}, "people": {lvl: i for i, lvl in enumerate(levels)}}
+    return table.sort_values(["task", "people", "agents"], key=lambda c: c.map(order[c.name]) if c.name in order
+                             else c, kind="stable").reset_index(drop=True)
+
+
+def _p(p: float) -> str:
+    return "p<0.01" if p < 0.01 else f"p={p:.2f}"
 EXPERT_FRAMES = {"navigation": 300_000, "balance": 2_000_000, "transport": 300_000}
 # How the shipped expert of each task was trained (its card's settings): transport's MAPPO from scratch stays
 # near 0, so its actor starts from a clone of VMAS's heuristic with the actions doubled, at a lower learning rate.
@@ -136,7 +148,8 @@ def main() -> None:
                   flush=True)
     timing = {f.stem: json.loads(f.read_text())["wall_seconds"] for f in sorted(timing_dir.glob("*.json"))}
     results = pd.concat([pd.read_csv(out / "runs" / f"{t}-n{n}-{lvl}" / "results.csv").assign(
-        base_task=t, agents=n, people=lvl) for t, n, lvl in units], ignore_index=True)
+        base_task=t, agents=n, people=lvl) for t in args.tasks for n in args.agents for lvl in args.people],
+        ignore_index=True)  # in the command line's order: the figures' rows and columns follow it
     results.to_csv(out / "results.csv", index=False)
     (out / "experts.json").write_text(json.dumps(experts, indent=2) + "\n")
     write_summary(results, experts, args, out, (time.monotonic() - started) / 60, timing)
@@ -188,9 +201,9 @@ def _gaps(results: pd.DataFrame, per_agent: int) -> pd.DataFrame:
 
 
 def write_summary(results, experts, args, out: Path, minutes: float, timing: dict) -> None:
-    at = _at_budget(results, args.per_agent)
+    at = _ordered(_at_budget(results, args.per_agent), args.tasks, args.people)
     reach = _to_reach(results)
-    gaps = _gaps(results, args.per_agent)
+    gaps = _ordered(_gaps(results, args.per_agent), args.tasks, args.people)
     lines = [f"# Teams of {', '.join(map(str, args.agents))}: R2BC, JBC and decentralized JBC", "",
              f"Normalized score at {args.per_agent} demonstrations per agent (N x {args.per_agent} episodes: the "
              f"same person-time for every method; mean ± s.e. over {args.seeds} training seeds), the labelled "
@@ -199,7 +212,7 @@ def write_summary(results, experts, args, out: Path, minutes: float, timing: dic
              "budget). Demonstrators: " + "; ".join(f"{lvl} ({' '.join(PEOPLE[lvl]) or 'the expert itself'})"
                                                       for lvl in args.people) + ".", ""]
     for (task, level), g in at.groupby(["task", "people"], sort=False):
-        lines += [f"## {task}, demonstrator: {level}", "",
+        lines += [f"## {task}, demonstrator: {TITLES[level]}", "",
                   "| N | method | score | episodes | labelled agent-steps | demos to 0.8 | person-minutes to 0.8 |",
                   "|---|---|---|---|---|---|---|"]
         for r in g.sort_values(["agents", "method"]).itertuples():
@@ -214,8 +227,9 @@ def write_summary(results, experts, args, out: Path, minutes: float, timing: dic
               "| task | demonstrator | versus | " + " | ".join(f"N={n}" for n in args.agents) + " |",
               "|---|---|---|" + "---|" * len(args.agents)]
     for (task, level, versus), g in gaps.groupby(["task", "people", "versus"], sort=False):
-        cells = [f"{r.gap:+.3f} (p={r.p:.2f})" for r in g.sort_values("agents").itertuples()]
-        lines.append(f"| {task} | {level} | {versus} | " + " | ".join(cells) + " |")
+        by_n = {r.agents: f"{r.gap:+.3f} ({_p(r.p)})" for r in g.itertuples()}
+        lines.append(f"| {task} | {TITLES[level]} | {versus} | " + " | ".join(by_n.get(n, "–") for n in args.agents)
+                     + " |")
     lines += ["", "## Experts", "", "| task | started from | frames | training minutes | return | random |",
               "|---|---|---|---|---|---|"]
     for k, e in experts.items():
@@ -241,7 +255,7 @@ def figure(results: pd.DataFrame, path: Path, per_agent: int) -> None:
     from r2bc.plots import _style
 
     at = _at_budget(results, per_agent)
-    tasks, levels = list(dict.fromkeys(at.task)), list(dict.fromkeys(at.people))
+    tasks, levels = list(dict.fromkeys(results.base_task)), list(dict.fromkeys(results.people))
     fig, axes = plt.subplots(len(tasks), len(levels), figsize=(3.8 * len(levels), 3.3 * len(tasks)), squeeze=False,
                              sharey="row")
     for row, task in enumerate(tasks):
@@ -252,7 +266,7 @@ def figure(results: pd.DataFrame, path: Path, per_agent: int) -> None:
                 label, color, ls = _style(method)
                 ax.errorbar(s.agents, s.score, yerr=s.se.fillna(0), fmt=ls, marker="o", color=color, label=label,
                             capsize=3)
-            ax.set_title(f"{task}, demonstrator: {level}", fontsize=10)
+            ax.set_title(f"{task}: {TITLES[level]}", fontsize=10)
             ax.set_xticks(sorted(g.agents.unique()))
             ax.grid(alpha=0.3)
             if row == len(tasks) - 1:
@@ -273,7 +287,7 @@ def people_figure(results: pd.DataFrame, path: Path, per_agent: int) -> None:
     import matplotlib.pyplot as plt
 
     at = _at_budget(results, per_agent)
-    tasks, levels = list(dict.fromkeys(at.task)), list(dict.fromkeys(at.people))
+    tasks, levels = list(dict.fromkeys(results.base_task)), list(dict.fromkeys(results.people))
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.4 * len(tasks), 3.5), squeeze=False)
     shades = plt.cm.Reds([0.35 + 0.6 * i / max(1, len(levels) - 1) for i in range(len(levels))])
     for ax, task in zip(axes[0], tasks):
@@ -281,7 +295,7 @@ def people_figure(results: pd.DataFrame, path: Path, per_agent: int) -> None:
             g = at[(at.task == task) & (at.people == level)]
             r2, jbc = (g[g.method == m].set_index("agents").sort_index() for m in ("r2bc", "jbc"))
             ax.errorbar(r2.index, r2.score - jbc.score, yerr=(r2.se ** 2 + jbc.se ** 2) ** 0.5, marker="o",
-                        color=shade, label=f"demonstrator: {level}", capsize=3)
+                        color=shade, label=TITLES[level], capsize=3)
         ax.axhline(0, color="k", lw=0.8)
         ax.set_title(task, fontsize=10)
         ax.set_xlabel("agents N")
