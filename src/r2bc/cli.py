@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 from pathlib import Path
 
@@ -194,7 +195,7 @@ def _sweep(args) -> None:
     except SweepFailed as exc:
         print(f"r2bc sweep: {exc}", file=sys.stderr)
         raise SystemExit(1) from None
-    print(f"report: {write_report(out, command=' '.join(['r2bc', 'sweep', '--profile', args.profile]))}")
+    print(f"report: {write_report(out, command=shlex.join(['r2bc', *args.argv]))}")
 
 
 def _report(args) -> None:
@@ -372,7 +373,9 @@ def set_threads() -> None:
 def main(argv: list[str] | None = None) -> int:
     set_threads()
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.argv = argv  # what the report says made it
     if args.command is None:  # the default job: small, meaningful, needs nothing else
         args = parser.parse_args(["train", "--task", "navigation", "--budget", "48", "--seeds", "2",
                                   "--eval-every", "12"])
