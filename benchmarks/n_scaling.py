@@ -239,8 +239,9 @@ def write_summary(results, experts, args, out: Path, minutes: float, timing: dic
     lines += ["", f"Made by `python benchmarks/n_scaling.py --tasks {' '.join(args.tasks)} --agents "
               f"{' '.join(map(str, args.agents))} --per-agent {args.per_agent} --seeds {args.seeds} --people "
               f"{' '.join(args.people)}`: the training units took {unit_minutes:.0f} min of wall time summed over "
-              f"units (per unit in timing/; one unit per core at a time on {os.cpu_count()} cores); this invocation "
-              f"{minutes:.1f} min."]
+              f"units (per unit in timing/; one unit per core at a time on {os.cpu_count()} cores, beside other jobs)."
+              + (f" This invocation: {minutes:.1f} min." if minutes >= 0.1 else ""),
+              "", "Expert training minutes: MAPPO's wall time to the frames shown, from each expert's card."]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
