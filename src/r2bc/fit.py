@@ -121,9 +121,9 @@ def fit(team: Team, demos: Demos, settings: FitSettings = FitSettings(), fit_ind
 
     ``device``: where the training runs (``cuda`` on a GPU); the team's networks are back on the CPU after."""
     train, val = (_to(d, device) for d in model_data(team, demos, settings.holdout))
-    net = team.net.to(device)
+    team.net.to(device)
     try:
-        return _fit(net, team, train, val, settings, fit_index, device)
+        return _fit(team, train, val, settings, fit_index, device)
     finally:
         team.net.to("cpu")
 
@@ -132,8 +132,9 @@ def _to(data: ModelData, device: str) -> ModelData:
     return ModelData(data.x.to(device), data.y.to(device), data.w.to(device), data.count.to(device))
 
 
-def _fit(net, team: Team, train: ModelData, val: ModelData, settings: FitSettings, fit_index: int,
+def _fit(team: Team, train: ModelData, val: ModelData, settings: FitSettings, fit_index: int,
          device: str) -> FitReport:
+    net = team.net
     params = list(net.parameters())  # weights then biases, each [E, ...]
     n_layers = len(net.weights)
     E = net.n_models
