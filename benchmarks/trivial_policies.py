@@ -13,11 +13,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import torch
-
 from r2bc.cli import set_threads
-from r2bc.evaluate import evaluate, random_return
 from r2bc.experts import expert_path, load_expert
+from r2bc.report import expert_table
 from r2bc.tasks import get_task
 
 
@@ -37,14 +35,10 @@ def main() -> None:
         base = get_task(name)
         expert = load_expert(base, expert_path(base))
         for horizon in sorted(set(args.horizons) | {base.horizon}):  # and the task's own
-            task = get_task(f"{name}[horizon={horizon}]")
-            ep = evaluate(task, expert)
-            rand, _ = random_return(task)
-            still = evaluate(task, lambda obs: torch.zeros(*obs.shape[:-1], task.action_dim)).returns.mean().item()
-            exp = ep.returns.mean().item()
-            lines.append(f"| {name} | {horizon}{' (its own)' if horizon == base.horizon else ''} | {exp:.3f} | "
-                         f"{rand:.3f} | {still:.3f} | {(still - rand) / (exp - rand):.2f} | "
-                         f"{ep.success.float().mean().item():.0%} |")
+            row = expert_table(get_task(f"{name}[horizon={horizon}]"), expert, heuristic=False)
+            own = " (its own)" if horizon == base.horizon else ""
+            lines.append(f"| {name} | {horizon}{own} | {row['expert']:.3f} | {row['random']:.3f} | {row['still']:.3f} | "
+                         f"{row['still_normalized']:.2f} | {row['expert_success']:.0%} |")
             print(lines[-1], flush=True)
     lines += ["", f"Made by `python benchmarks/trivial_policies.py --tasks {' '.join(args.tasks)} --horizons "
               f"{' '.join(map(str, args.horizons))}`."]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from r2bc.collect import zero_actor
 from r2bc.evaluate import evaluate, random_return
 from r2bc.experts import Expert, expert_card
 from r2bc.experts.heuristic import heuristic_actor
@@ -9,20 +10,22 @@ from r2bc.stats import final_rows, point_column
 from r2bc.tasks import Task
 
 
-def expert_table(task: Task, expert: Expert, checkpoint=None) -> dict:
+def expert_table(task: Task, expert: Expert, checkpoint=None, heuristic: bool = True) -> dict:
     """One row: mean return and success rate of the expert, random actions, standing still (a trivial policy:
-    where it is near the expert, the normalized score cannot tell good policies from doing nothing) and the
-    heuristic. ``checkpoint``: the expert's file, whose card says how it was trained."""
-    import torch
-
+    where it is near the expert, the normalized score cannot tell good policies from doing nothing; also
+    normalized, ``still_normalized``) and, unless ``heuristic`` is False, VMAS's heuristic. ``checkpoint``: the
+    expert's file, whose card says how it was trained."""
     ep = evaluate(task, expert)
     rand_ret, rand_succ = random_return(task)
-    still = evaluate(task, lambda obs: torch.zeros(*obs.shape[:-1], task.action_dim))
-    row = {"task": task.name, "expert": ep.returns.mean().item(), "expert_std": ep.returns.std().item(),
+    still = evaluate(task, zero_actor(task))
+    expert_ret, still_ret = ep.returns.mean().item(), still.returns.mean().item()
+    row = {"task": task.name, "expert": expert_ret, "expert_std": ep.returns.std().item(),
            "expert_success": ep.success.float().mean().item(), "random": rand_ret, "random_success": rand_succ,
-           "still": still.returns.mean().item(), "still_success": still.success.float().mean().item(),
+           "still": still_ret, "still_success": still.success.float().mean().item(),
+           "still_normalized": (still_ret - rand_ret) / (expert_ret - rand_ret) if expert_ret != rand_ret
+           else float("nan"),
            "heuristic": None, "heuristic_success": None, "train_minutes": None}
-    heuristic = heuristic_actor(task)
+    heuristic = heuristic_actor(task) if heuristic else None
     if heuristic is not None:
         try:
             h = evaluate(task, heuristic)
@@ -54,9 +57,9 @@ def format_expert_rows(rows: list[dict]) -> str:
             h, hs = f"{r['heuristic']:.3f}", f"{r['heuristic_success']:.0%}"
         minutes = f"{r['train_minutes']:.1f} ({r['train_minutes_spent']:.1f})" if r["train_minutes"] else "–"
         frames = f"{r['frames_to_best'] / 1e6:.2f}M" if r["frames_to_best"] else "–"
-        still = (r["still"] - r["random"]) / (r["expert"] - r["random"]) if r["expert"] != r["random"] else float("nan")
         lines.append(f"| {r['task']} | {r['expert']:.3f} ± {r['expert_std']:.3f} | {r['expert_success']:.0%} | "
-                     f"{r['random']:.3f} | {r['random_success']:.0%} | {r['still']:.3f}, {still:.2f} | {h} | {hs} | "
+                     f"{r['random']:.3f} | {r['random_success']:.0%} | {r['still']:.3f}, {r['still_normalized']:.2f} | "
+                     f"{h} | {hs} | "
                      f"{frames} | {minutes} |")
     return "\n".join(lines)
 
