@@ -26,11 +26,11 @@ import argparse
 
 import torch
 
-from r2bc.cli import set_threads
-from r2bc.evaluate import eval_seeds, evaluate
+from r2bc.evaluate import evaluate
 from r2bc.experts import load_expert
-from r2bc.experts.heuristic import heuristic_actor
+from r2bc.processes import set_threads
 from r2bc.tasks import get_task, make_env
+from r2bc.tasks.heuristics import heuristic_actor
 
 #: the payload and its goal in each VMAS scenario
 PAYLOAD = {

@@ -186,7 +186,7 @@ def _to_reach(results: pd.DataFrame, level_score: float = 0.8) -> pd.DataFrame:
 
 def _gaps(results: pd.DataFrame, per_agent: int) -> pd.DataFrame:
     """R2BC minus JBC (and minus decentralized JBC) at the fixed budget, with one-tailed Welch p-values."""
-    from r2bc.stats import welch_greater
+    from r2bc.experiment.stats import welch_greater
 
     rows = []
     for (task, n, level), g in results.groupby(["base_task", "agents", "people"]):
@@ -253,7 +253,7 @@ def figure(results: pd.DataFrame, path: Path, per_agent: int) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from r2bc.plots import _style
+    from r2bc.experiment.plots import _style
 
     at = _at_budget(results, per_agent)
     tasks, levels = list(dict.fromkeys(results.base_task)), list(dict.fromkeys(results.people))

@@ -12,20 +12,19 @@ from __future__ import annotations
 
 import argparse
 
-from r2bc.buffer import Demos
-from r2bc.cli import set_threads
 from r2bc.demonstrators import ExpertDemonstrator
 from r2bc.experts import load_expert
-from r2bc.methods import METHODS, Context, get_method, start
-from r2bc.tasks import get_task, observation_size
+from r2bc.methods import METHODS, Context, get_method
+from r2bc.processes import set_threads
+from r2bc.tasks import get_task
 
 
 def run(ctx, name, budget):
     method = get_method(name)
-    team, state = ctx.new_team(method.team_kind), start(ctx)
-    while state["demos"] < budget:
-        state = method.advance(ctx, state, team, budget if not method.round_robin else state["demos"] + ctx.task.n_agents)
-    return Demos.from_state_dict(state["buffer"])
+    team, state = ctx.new_team(method.team_kind), ctx.start()
+    while state.demos < budget:
+        state = method.advance(ctx, state, team, budget if not method.round_robin else state.demos + ctx.task.n_agents)
+    return state.buffer
 
 
 def main() -> None:
@@ -37,8 +36,8 @@ def main() -> None:
     demonstrator = ExpertDemonstrator(load_expert(task))
     N, budget = task.n_agents, args.rounds * task.n_agents
     for name in METHODS:
-        alone = run(Context(task, demonstrator, [1], observation_size(task), budget=budget), name, budget)
-        crowd = run(Context(task, demonstrator, [0, 1, 2], observation_size(task), budget=budget), name, budget)
+        alone = run(Context(task, demonstrator, [1], budget=budget), name, budget)
+        crowd = run(Context(task, demonstrator, [0, 1, 2], budget=budget), name, budget)
         drift = []
         for r in range(args.rounds):
             e = slice(r * N, (r + 1) * N)

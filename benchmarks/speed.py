@@ -9,26 +9,30 @@
     per-episode resets, the raw loop one plain batched reset.
 (b) one R2BC experiment (navigation, 3 agents, 96 demonstrations, 3 training seeds, evaluated on the 50
     evaluation episodes at every 24 demonstrations): the batched schedule of r2bc.methods against
-    r2bc.literal (one seed at a time, one episode at a time) with the same settings.
+    tests/literal_r2bc.py (one seed at a time, one episode at a time) with the same settings.
 Prints ``collection_vs_raw: X`` and ``speedup_vs_literal: Y`` on lines of their own at the end.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import torch
 
-from r2bc.cli import set_threads
 from r2bc.collect import Roles, collect
 from r2bc.demonstrators import ExpertDemonstrator
 from r2bc.evaluate import evaluate, reference
 from r2bc.experts import load_expert
-from r2bc.literal import literal_r2bc
-from r2bc.methods import Context, get_method, start
+from r2bc.methods import Context, get_method
 from r2bc.policies import DECENTRALIZED, Team
+from r2bc.processes import set_threads
 from r2bc.tasks import get_task, make_env
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from literal_r2bc import literal_r2bc  # noqa: E402  (the tests' reference loop)
 
 
 def raw_steps_per_second(task, batch: int, steps: int) -> float:
@@ -42,8 +46,8 @@ def raw_steps_per_second(task, batch: int, steps: int) -> float:
     return batch * steps / (time.perf_counter() - start_time)
 
 
-def collect_steps_per_second(task, expert, groups: int, per_group: int, obs_dim: int) -> float:
-    team = Team(DECENTRALIZED, list(range(groups)), task.n_agents, obs_dim, task.action_dim)
+def collect_steps_per_second(task, expert, groups: int, per_group: int) -> float:
+    team = Team.for_task(task, DECENTRALIZED, list(range(groups)))
     N = task.n_agents
     demonstrated = (torch.arange(per_group)[:, None] % N == torch.arange(N)[None, :]).expand(groups, per_group, N)
     seeds = torch.arange(groups * per_group).view(groups, per_group)
@@ -55,13 +59,13 @@ def collect_steps_per_second(task, expert, groups: int, per_group: int, obs_dim:
     return groups * per_group * task.horizon / seconds, episodes
 
 
-def batched_r2bc(task, expert, obs_dim, seeds, budget, eval_every):
-    ctx = Context(task, expert, list(range(seeds)), obs_dim, budget=budget)
+def batched_r2bc(task, expert, seeds, budget, eval_every):
+    ctx = Context(task, expert, list(range(seeds)), budget=budget)
     method = get_method("r2bc")
-    team, state = ctx.new_team(method.team_kind), start(ctx)
+    team, state = ctx.new_team(method.team_kind), ctx.start()
     returns = {}
     for target in range(eval_every, budget + 1, eval_every):
-        while state["demos"] < target:
+        while state.demos < target:
             state = method.advance(ctx, state, team, target)
         returns[target] = evaluate(task, team.act, groups=seeds).returns.mean(1)
     return returns
@@ -74,7 +78,6 @@ def main() -> None:
     set_threads()
     task = get_task("navigation")
     expert = load_expert(task)
-    obs_dim = 18
     budget, seeds, eval_every = (12, 2, 6) if args.quick else (96, 3, 24)
 
     # (a) one R2BC update's batch for 3 seeds with k = 6 rounds: 3 x 18 = 54 episodes
@@ -82,18 +85,18 @@ def main() -> None:
     batch = groups * per_group
     raw = raw_steps_per_second(task, batch, task.horizon)
     demonstrator = ExpertDemonstrator(expert)
-    coll, _ = collect_steps_per_second(task, demonstrator, groups, per_group, obs_dim)
+    coll, _ = collect_steps_per_second(task, demonstrator, groups, per_group)
     raw2 = raw_steps_per_second(task, batch, task.horizon)
     raw = (raw + raw2) / 2  # measured before and after, on a noisy machine
     print(f"(a) batch {batch}: raw VMAS {raw:,.0f} env-steps/s, r2bc.collect {coll:,.0f} env-steps/s")
 
     # (b) the experiment, batched then literal
     t0 = time.perf_counter()
-    batched = batched_r2bc(task, demonstrator, obs_dim, seeds, budget, eval_every)
+    batched = batched_r2bc(task, demonstrator, seeds, budget, eval_every)
     batched_s = time.perf_counter() - t0
     print(f"(b) batched R2BC: {batched_s:.1f} s")
     t0 = time.perf_counter()
-    literal = [literal_r2bc(task, demonstrator, s, obs_dim, budget, eval_points=range(eval_every, budget + 1, eval_every))
+    literal = [literal_r2bc(task, demonstrator, s, budget, eval_points=range(eval_every, budget + 1, eval_every))
                for s in range(seeds)]
     literal_s = time.perf_counter() - t0
     print(f"(b) literal R2BC: {literal_s:.1f} s")

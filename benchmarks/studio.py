@@ -34,7 +34,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from test_studio_browser import GAMEPAD, LAUNCH_ARGS  # noqa: E402
 
-from r2bc.studio.session import read_manifest  # noqa: E402
+from r2bc.storage.files import read_manifest  # noqa: E402
 
 
 def refit_forever(stop) -> None:
@@ -43,13 +43,12 @@ def refit_forever(stop) -> None:
     import torch
 
     from r2bc.buffer import Demos
-    from r2bc.cli import set_threads
     from r2bc.collect import Roles, collect
     from r2bc.demonstrators import ExpertDemonstrator
     from r2bc.experts import load_expert
     from r2bc.fit import FitSettings, fit
-    from r2bc.policies import Team
-    from r2bc.studio.worker import BACKGROUND_NICENESS
+    from r2bc.policies import Team, TeamShape
+    from r2bc.processes import BACKGROUND_NICENESS, set_threads
     from r2bc.tasks import get_task
 
     set_threads()
@@ -60,7 +59,7 @@ def refit_forever(stop) -> None:
     demos = Demos.empty(1, task.horizon, 3, 18, 2).add(batch)
     i = 0
     while not stop.is_set():
-        fit(Team("decentralized", [i], 3, 18, 2), demos, FitSettings(), fit_index=i)
+        fit(Team("decentralized", [i], TeamShape(3, 18, 2)), demos, FitSettings(), fit_index=i)
         i += 1
 
 

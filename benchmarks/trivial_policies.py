@@ -13,9 +13,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from r2bc.cli import set_threads
+from r2bc.experiment.experts import expert_table
 from r2bc.experts import expert_path, load_expert
-from r2bc.report import expert_table
+from r2bc.processes import set_threads
 from r2bc.tasks import get_task
 
 

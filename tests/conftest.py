@@ -1,11 +1,9 @@
 import pytest
-import torch
 
-from r2bc.cli import set_threads
 from r2bc.demonstrators import ExpertDemonstrator
 from r2bc.experts import load_expert
+from r2bc.processes import set_threads
 from r2bc.tasks import get_task, make_env, reset_episodes
-
 
 set_threads()
 

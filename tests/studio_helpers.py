@@ -7,7 +7,13 @@ from concurrent.futures import Future
 
 import torch
 
-from r2bc.studio.controller import Clock
+from r2bc.studio.timing import Clock
+from r2bc.web.protocol import validate
+
+
+async def send(host, client: int, message: dict) -> None:
+    """What the server does with a page's message: validate it (r2bc.web.protocol), then hand it to the host."""
+    await host.handle(client, validate(message, host.task.n_agents, host.task.action_dim)[0])
 
 
 class InlineWorker:
@@ -60,7 +66,7 @@ class Client:
             await self.hook(self, msg)
         kind = msg["type"]
         if kind == "card" and msg["phase"] == "ready" and self.auto_start:
-            await self.studio.handle(self.cid, {"type": "start"})
+            await send(self.studio, self.cid, {"type": "start"})
         elif kind == "episode_start":
             self.attempt, self.plan = msg["attempt"], msg["plan"]
             if self.demonstrator is not None:
@@ -77,7 +83,7 @@ class Client:
         drives[0, 0, list(self.plan["drives"])] = True
         actions = self.demonstrator.act(torch.tensor(msg["obs"])[None, None], drives)[0, 0]
         self.seq += 1
-        await self.studio.handle(self.cid, {"type": "input", "seq": self.seq, "tick": msg["tick"],
+        await send(self.studio, self.cid, {"type": "input", "seq": self.seq, "tick": msg["tick"],
                                             "attempt": self.attempt, "sent": 0.0, "hold": False,
                                             "actions": [actions[i].tolist() for i in self.plan["drives"]]})
 

@@ -2,8 +2,7 @@ import pytest
 import torch
 
 from r2bc.collect import Roles, collect
-from r2bc.demonstrators import (Demonstrator, DemonstratorSpec, ExpertDemonstrator, Imperfections, Person,
-                                SimulatedPerson)
+from r2bc.demonstrators import Demonstrator, DemonstratorSpec, Imperfections, Person, SimulatedPerson
 
 
 class Echo(Demonstrator):

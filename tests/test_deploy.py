@@ -10,10 +10,11 @@ from r2bc.policies import DECENTRALIZED, Team, save_policy
 from r2bc.robot.deploy import Supervisor, deploy
 from r2bc.robot.export import export
 from r2bc.robot.links import LinkLost, Perturbations, RosbridgeLink, SimLink
-from r2bc.robot.profiles import HERO
 from r2bc.robot.runtime import load
 from r2bc.robot.safety import SafetyFilter
-from r2bc.tasks import get_task, observation_size
+from r2bc.takeovers import TakeoverBudget
+from r2bc.tasks import get_task
+from r2bc.tasks.robots.profiles import HERO
 
 pytest.importorskip("websockets")
 from fake_rosbridge import FakeRosbridge  # noqa: E402
@@ -26,7 +27,7 @@ IDS = ["1", "2", "3"]
 def controller(tmp_path_factory):
     """Untrained policies that drive hard (weights scaled up): the filter has work to do."""
     folder = tmp_path_factory.mktemp("policy")
-    team = Team(DECENTRALIZED, [0], 3, observation_size(NAV), 2, (16, 16), NAV.action_low, NAV.action_high)
+    team = Team.for_task(NAV, DECENTRALIZED, [0], (16, 16))
     with torch.no_grad():
         for w in team.net.weights:
             w.mul_(3.0)
@@ -53,16 +54,16 @@ def test_a_simulated_deployment_logs_every_tick_and_the_supervisor_keeps_its_bud
     link = SimLink(NAV, seed=3, perturbations=Perturbations(actuation_noise=0.1, actuation_lag=1, tracking_noise=0.005,
                                                              dropped_frames=0.1, seed=1))
     drive = lambda obs: np.tile([[0.2, 0.0]], (3, 1)).astype(np.float32)  # full ahead
-    supervisor = Supervisor(budget=2, seconds=1.0, drive=drive, stuck_below=10.0)  # everyone looks stuck
+    supervisor = Supervisor(TakeoverBudget(2, 1.0), drive=drive, stuck_below=10.0)  # everyone looks stuck
     result = deploy(controller, link, NAV, 80, supervisor, log=tmp_path / "deploy.parquet")
-    assert result["ticks"] == 80 and len(result["interventions"]) == 2
-    assert all(i["end"] - i["start"] == 10 for i in result["interventions"])  # 1 s each
+    assert result.ticks == 80 and len(result.takeovers) == 2
+    assert all(i["end_step"] - i["start_step"] == 10 for i in result.takeovers)  # 1 s each
     log = pd.read_parquet(tmp_path / "deploy.parquet")
     assert len(log) == 80 * 3 and (log.source == "intervention").sum() == 20 and log.kept.sum() == 20
     commands = np.stack(log.command.to_numpy())
     assert (np.abs(commands[:, 0]) <= HERO.max_linear + 1e-9).all() and (np.abs(commands[:, 1]) <= HERO.max_angular + 1e-9).all()
     assert (link.sent[-1] == 0).all()  # stopped at the end
-    assert np.isfinite(result["returns"])
+    assert np.isfinite(result.returns)
 
 
 def _rosbridge(controller, faults, ticks=30):
@@ -77,7 +78,7 @@ def _rosbridge(controller, faults, ticks=30):
     start = time.monotonic()
     error = None
     try:
-        deploy(controller, link, NAV, ticks, realtime=True, on_tick=lambda t, r, c: faults(t, server, link))
+        deploy(controller, link, NAV, ticks, realtime=True, on_tick=lambda tick: faults(tick.tick, server, link))
     except BaseException as exc:  # noqa: B902 - the test inspects what ended the run
         error = exc
     time.sleep(0.3)
@@ -149,7 +150,7 @@ def test_rosbridge_zeros_after_the_link_drops(controller):
 
 
 def test_the_supervisor_takes_over_the_pusher_that_is_not_pushing():
-    from r2bc.robot.links import Reading
+    from r2bc.tasks.robots.observe import Reading
 
     def reading(t):  # robot 0 spins far from the box; robots 1 and 2 push the box toward the goal
         box = np.array([0.1 * t, 0.0])
@@ -157,9 +158,9 @@ def test_the_supervisor_takes_over_the_pusher_that_is_not_pushing():
         return Reading(pos=pos, rot=np.full(3, 0.5 * t), vel=np.zeros((3, 2)), ages=np.zeros(3), box_pos=box,
                        box_rot=0.0, box_vel=np.zeros(2), goal=np.array([1.0, 0.0]))
 
-    supervisor = Supervisor(budget=1, seconds=3.0, window=3.0)
+    supervisor = Supervisor(TakeoverBudget(1, 3.0), window=3.0)
     history = [reading(t * 0.1) for t in range(31)]
-    assert supervisor.decide(31, 0.1, history, get_task("block_pushing")) == 0
+    assert supervisor.decide(31, 0.1, history) == 0
 
 
 def test_a_deployment_through_the_sim_link_replays_the_evaluation_episode(tmp_path):
@@ -168,9 +169,9 @@ def test_a_deployment_through_the_sim_link_replays_the_evaluation_episode(tmp_pa
     evaluation gives on the same episode."""
     from r2bc.evaluate import eval_seeds, evaluate
 
-    team = Team(DECENTRALIZED, [0], 3, observation_size(NAV), 2, (16, 16), NAV.action_low, NAV.action_high)
+    team = Team.for_task(NAV, DECENTRALIZED, [0], (16, 16))
     save_policy(tmp_path / "policy.pt", team, NAV, method="r2bc")
     plain = load(export(tmp_path / "policy.pt", tmp_path / "exported"))
     ours = evaluate(NAV, team.act).returns[0, :2]
-    deployed = [deploy(plain, SimLink(NAV, int(seed)), NAV, NAV.horizon)["returns"] for seed in eval_seeds()[:2]]
+    deployed = [deploy(plain, SimLink(NAV, int(seed)), NAV, NAV.horizon).returns for seed in eval_seeds()[:2]]
     assert np.allclose(deployed, ours.numpy(), rtol=1e-4, atol=1e-5)

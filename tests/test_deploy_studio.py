@@ -13,13 +13,15 @@ pytest.importorskip("fastapi")
 websockets = pytest.importorskip("websockets")
 
 from r2bc.policies import DECENTRALIZED, Team, save_policy  # noqa: E402
-from r2bc.robot.deploy import read_log  # noqa: E402
 from r2bc.robot.export import export  # noqa: E402
 from r2bc.robot.links import SimLink  # noqa: E402
+from r2bc.robot.page import DeploymentStudio  # noqa: E402
 from r2bc.robot.runtime import load  # noqa: E402
-from r2bc.robot.studio import DeploymentStudio, show_reading  # noqa: E402
-from r2bc.studio.server import COOKIE, StudioServer  # noqa: E402
-from r2bc.tasks import get_task, make_env, observation_size, reset_episodes  # noqa: E402
+from r2bc.storage.deployments import read_log  # noqa: E402
+from r2bc.takeovers import TakeoverBudget  # noqa: E402
+from r2bc.tasks import get_task, make_env, reset_episodes  # noqa: E402
+from r2bc.web.server import COOKIE, PageServer  # noqa: E402
+from r2bc.web.world import show_reading  # noqa: E402
 
 NAV = get_task("robot_navigation")
 
@@ -27,7 +29,7 @@ NAV = get_task("robot_navigation")
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     folder = tmp_path_factory.mktemp("policy")
-    team = Team(DECENTRALIZED, [0], 3, observation_size(NAV), 2, (16, 16), NAV.action_low, NAV.action_high)
+    team = Team.for_task(NAV, DECENTRALIZED, [0], (16, 16))
     save_policy(folder / "policy.pt", team, NAV, method="r2bc")
     return export(folder / "policy.pt", folder / "exported")
 
@@ -50,9 +52,9 @@ def _serve(folder, body, steps=30, budget=1, seconds=1.0):
         return links[-1]
 
     async def main():
-        studio = DeploymentStudio(load(folder), NAV, make_link, folder, steps, budget, seconds, seed=4,
-                                  countdown=0.0)
-        server = StudioServer(studio, port=0)
+        studio = DeploymentStudio(load(folder), NAV, make_link, folder, steps, TakeoverBudget(budget, seconds),
+                                  seed=4, countdown=0.0)
+        server = PageServer(studio, port=0)
         await server.start()
         await studio.start()
         try:
@@ -130,14 +132,14 @@ def test_closing_the_page_stops_every_robot_and_the_log_says_so(exported, tmp_pa
         raise AssertionError("the deployment did not stop")
 
     result, links = _serve(folder, body, steps=100)
-    assert result["ended"] == "stopped: the supervisor's page was closed" and result["ticks"] < 100
+    assert result.ended == "stopped: the supervisor's page was closed" and result.ticks < 100
     assert (links[0].sent[-1] == 0).all()
     _, meta = read_log(folder / "deployments" / "deployment_00000.parquet", NAV)
-    assert meta["ended"] == result["ended"]
+    assert meta["ended"] == result.ended
 
 
 def test_a_deployment_replays_from_its_logged_poses(exported):
-    from r2bc.robot.studio import replay_message
+    from r2bc.web.world import replay_message
 
     path = sorted((exported / "deployments").glob("*.parquet"))[0]
     readings, _ = read_log(path, NAV)
@@ -148,7 +150,7 @@ def test_a_deployment_replays_from_its_logged_poses(exported):
 
 
 def test_a_deployments_takeovers_become_a_sessions_demonstrations(exported, tmp_path):
-    from r2bc.studio.session import Session, SessionConfig
+    from r2bc.session import Session, SessionConfig
 
     log = sorted((exported / "deployments").glob("*.parquet"))[0]
     session = Session(tmp_path / "s", SessionConfig(task="robot_navigation", hidden=(16, 16)))
@@ -159,7 +161,7 @@ def test_a_deployments_takeovers_become_a_sessions_demonstrations(exported, tmp_
     assert buffer.keep.sum(dim=(0, 1, 2)).tolist() == [0, 10, 0]  # robot 2's buffer: the 10 steps taken over
     forward = NAV.from_unit(torch.tensor([1.0, 0.0]))
     assert torch.allclose(buffer.label[buffer.keep], forward.expand(10, 2))
-    again = Session(tmp_path / "s", Session.load_config(tmp_path / "s"))  # it survives a restart
+    again = Session.open(tmp_path / "s")  # it survives a restart
     assert again.buffer().keep.sum().item() == 10
     with pytest.raises(ValueError, match="is a deployment of robot_navigation"):
         Session(tmp_path / "b", SessionConfig(task="block_pushing", hidden=(16, 16))).import_deployment(log)

@@ -8,7 +8,7 @@ run is deterministic and scores like the CPU run (its initial states are other d
 import pytest
 import torch
 
-from r2bc.run import RunConfig, run_experiment
+from r2bc.experiment.run import RunConfig, run_experiment
 
 SMALL = dict(task="navigation", methods=["r2bc", "jbc"], budget=6, seeds=2, eval_every=3)
 

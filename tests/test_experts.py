@@ -2,9 +2,8 @@ import pytest
 import torch
 
 from r2bc.evaluate import evaluate, random_return
-from r2bc.experts import Expert, expert_card, load_expert
-from r2bc.run import RunConfig, run_experiment
-from r2bc.experts import expert_path
+from r2bc.experiment.run import RunConfig, run_experiment
+from r2bc.experts import Expert, expert_card, expert_path, load_expert
 from r2bc.tasks import TASKS, get_task
 
 SHIPPED = [n for n in TASKS if expert_path(get_task(n)).exists()]
@@ -26,7 +25,7 @@ def test_shipped_expert_beats_random_by_a_clear_margin(name):
 
 @pytest.mark.parametrize("name", [n for n, t in TASKS.items() if t.has_heuristic])
 def test_shipped_expert_beats_vmas_heuristic(name):
-    from r2bc.experts.heuristic import heuristic_actor
+    from r2bc.tasks.heuristics import heuristic_actor
 
     task = get_task(name)
     expert_ret = evaluate(task, load_expert(task)).returns.mean().item()
@@ -54,7 +53,8 @@ def test_exported_actor_acts_like_benchmarl_policy(name, tmp_path):
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from r2bc.experts.mappo import MappoSettings, build_experiment, export_actor
+    from r2bc.experts.mappo import build_experiment, export_actor
+    from r2bc.experts.settings import MappoSettings
 
     task = get_task(name)
     settings = MappoSettings(frames=6000, hidden=(32, 32))
@@ -74,7 +74,8 @@ def test_exported_actor_acts_like_benchmarl_policy(name, tmp_path):
 def test_expert_loaded_into_benchmarl_actor_exports_back_unchanged(nav, tmp_path):
     """--init-from and --init-from-heuristic start MAPPO's actor from an r2bc expert: the round trip is exact."""
     pytest.importorskip("benchmarl")
-    from r2bc.experts.mappo import MappoSettings, _load_actor, build_experiment, export_actor
+    from r2bc.experts.mappo import _load_actor, build_experiment, export_actor
+    from r2bc.experts.settings import MappoSettings
 
     settings = MappoSettings(frames=6000, hidden=(32, 32))
     experiment = build_experiment(nav, settings, tmp_path, callbacks=[])

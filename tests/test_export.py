@@ -11,13 +11,12 @@ import torch
 from r2bc.policies import DECENTRALIZED, JOINT, Team, save_policy
 from r2bc.robot.export import export
 from r2bc.robot.runtime import load
-from r2bc.tasks import get_task, observation_size
+from r2bc.tasks import get_task
 
 
 def _policy(tmp_path, kind, task_name="robot_navigation", seeds=(0, 1)):
     task = get_task(task_name)
-    team = Team(kind, list(seeds), task.n_agents, observation_size(task), task.action_dim, (32, 32),
-                task.action_low, task.action_high)
+    team = Team.for_task(task, kind, list(seeds), (32, 32))
     with torch.no_grad():
         for w in team.net.weights:
             w.mul_(2.0)  # into tanh's curved part

@@ -3,7 +3,9 @@ import torch
 from r2bc.buffer import Demos
 from r2bc.collect import collect
 from r2bc.fit import FitSettings, fit, masked_mse, model_data
-from r2bc.policies import DECENTRALIZED, JOINT, Team
+from r2bc.policies import DECENTRALIZED, JOINT, Team, TeamShape
+
+NAV_SHAPE = TeamShape(n_agents=3, obs_dim=18, action_dim=2)
 
 
 def _demos(task, expert, S=2, M=3):
@@ -13,17 +15,17 @@ def _demos(task, expert, S=2, M=3):
 
 
 def test_save_then_load_gives_the_same_policy(nav, tmp_path):
-    team = Team(DECENTRALIZED, [0, 1], 3, 18, 2)
+    team = Team(DECENTRALIZED, [0, 1], NAV_SHAPE)
     obs = torch.randn(2, 5, 3, 18)
     torch.save(team.state_dict(), tmp_path / "team.pt")
-    other = Team(DECENTRALIZED, [0, 1], 3, 18, 2)
+    other = Team(DECENTRALIZED, [0, 1], NAV_SHAPE)
     other.net.weights[0].data.add_(1.0)
     other.load_state_dict(torch.load(tmp_path / "team.pt", weights_only=True))
     torch.testing.assert_close(team.act(obs), other.act(obs), rtol=0, atol=0)
 
 
 def test_decentralized_agent_sees_only_its_own_observation():
-    team = Team(DECENTRALIZED, [0], 3, 18, 2)
+    team = Team(DECENTRALIZED, [0], NAV_SHAPE)
     obs = torch.randn(1, 4, 3, 18)
     changed = obs.clone()
     changed[:, :, 1] += 1.0
@@ -36,7 +38,7 @@ def test_masked_agent_gets_exactly_zero_gradient(nav, nav_expert):
     """Centralized R2BC: a joint network whose loss is masked to the demonstrated agent's outputs."""
     demos = _demos(nav, nav_expert, S=1, M=2)
     demos.keep[..., 1:] = False  # only agent 0 demonstrated
-    team = Team(JOINT, [0], 3, 18, 2)
+    team = Team(JOINT, [0], NAV_SHAPE)
     train, _ = model_data(team, demos, holdout=0.1)
     loss = masked_mse(team.net(train.x), train.y, train.w).sum()
     grad_out = torch.autograd.grad(loss, team.net.weights[-1])[0]  # [1, hidden, N*A]
@@ -46,7 +48,7 @@ def test_masked_agent_gets_exactly_zero_gradient(nav, nav_expert):
 
 def test_fit_learns_the_expert_and_stops(nav, nav_expert):
     demos = _demos(nav, nav_expert)
-    team = Team(DECENTRALIZED, [0, 1], 3, 18, 2)
+    team = Team(DECENTRALIZED, [0, 1], NAV_SHAPE)
     train, _ = model_data(team, demos, 0.1)
     before = masked_mse(team.net(train.x), train.y, train.w)
     report = fit(team, demos, FitSettings(max_steps=3000))
@@ -58,9 +60,9 @@ def test_fit_learns_the_expert_and_stops(nav, nav_expert):
 
 def test_models_fit_together_equal_models_fit_alone(nav, nav_expert):
     demos = _demos(nav, nav_expert)
-    together = Team(DECENTRALIZED, [0, 1], 3, 18, 2)
+    together = Team(DECENTRALIZED, [0, 1], NAV_SHAPE)
     fit(together, demos, FitSettings(max_steps=200))
-    alone = Team(DECENTRALIZED, [1], 3, 18, 2)
+    alone = Team(DECENTRALIZED, [1], NAV_SHAPE)
     fit(alone, Demos(demos.obs[1:], demos.label[1:], demos.keep[1:]), FitSettings(max_steps=200))
     obs = torch.randn(1, 6, 3, 18)
     torch.testing.assert_close(together.act(obs.expand(2, -1, -1, -1))[1], alone.act(obs)[0], atol=1e-5, rtol=1e-4)
@@ -76,7 +78,7 @@ def test_bounded_actions_are_fit_in_the_unit_box_and_come_out_in_the_task_units(
     task = dataclasses.replace(nav, action_low=(-0.2, -8.0), action_high=(0.2, 8.0))
     demos = _demos(nav, nav_expert)
     demos = Demos(demos.obs, task.from_unit(demos.label), demos.keep)  # the expert's labels in those units
-    team = Team(DECENTRALIZED, [0, 1], 3, 18, 2, action_low=task.action_low, action_high=task.action_high)
+    team = Team(DECENTRALIZED, [0, 1], TeamShape(3, 18, 2, task.action_low, task.action_high))
     fit(team, demos, FitSettings(max_steps=400))
     pred = team.act(demos.obs.flatten(1, 2))
     assert (pred[..., 0].abs() <= 0.2).all() and (pred[..., 1].abs() <= 8).all()

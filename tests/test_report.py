@@ -1,8 +1,8 @@
 import numpy as np
-import pytest
 import pandas as pd
+import pytest
 
-from r2bc.report import check_claims, write_report
+from r2bc.experiment.report import check_claims, write_report
 
 
 def _table(r2bc_shift=0.0):
@@ -14,7 +14,8 @@ def _table(r2bc_shift=0.0):
             for seed in range(5):
                 for demos in (6, 12):
                     score = level * demos / 12 + rng.normal(0, 0.02)
-                    rows.append({"task": task, "method": method, "seed": seed, "demos": demos, "labelled_steps": 100,
+                    rows.append({"task": task, "method": method, "seed": seed, "demos": demos, "eval_point": demos,
+                                 "labelled_steps": 100,
                                  "return": score, "normalized_score": score, "success": 0.5,
                                  "final_distance": 1.0 - score, "train_loss": 0.01,
                                  "test_loss": 0.05 if method == "jbc" else 0.02,
@@ -43,7 +44,7 @@ def test_report_writes_figures_and_verdicts(tmp_path):
 
 
 def test_sweep_collects_every_task_into_one_table(tmp_path, monkeypatch):
-    import r2bc.sweep as sweep
+    import r2bc.experiment.sweep as sweep
 
     tiny = sweep.Profile(seeds=1, budgets={"navigation": (3, 3), "buzz_wire": (2, 2)}, methods=("r2bc", "jbc"))
     monkeypatch.setitem(sweep.PROFILES, "tiny", tiny)

@@ -1,15 +1,14 @@
 """The robot tasks: profiles, differential-drive dynamics, one observation builder for simulation and the world."""
 
 import json
-import math
 
 import pytest
 import torch
 
 from r2bc.collect import collect, random_actor
-from r2bc.robot.observe import mock_lidar
-from r2bc.robot.profiles import ARENA, HERO, load_profile
 from r2bc.tasks import get_task, make_env, reset_episodes
+from r2bc.tasks.robots.observe import mock_lidar
+from r2bc.tasks.robots.profiles import ARENA, HERO, load_profile
 
 ROBOT_TASKS = ["robot_navigation", "block_pushing"]
 
@@ -118,7 +117,7 @@ def test_robot_tasks_run_in_the_batched_rollout(name):
 def test_the_scripted_controllers_beat_random(name):
     """r2bc's scripted controllers for the robot tasks (the start MAPPO's experts were trained from)."""
     from r2bc.evaluate import evaluate, random_return
-    from r2bc.experts.heuristic import heuristic_actor
+    from r2bc.tasks.heuristics import heuristic_actor
 
     task = get_task(name)
     episodes = evaluate(task, heuristic_actor(task))

@@ -7,13 +7,11 @@ import pytest
 import torch
 
 import r2bc
-import r2bc.run as run_module
+import r2bc.experiment.run as run_module
 from r2bc.cli import main
+from r2bc.experiment.run import RunConfig, run_experiment
 from r2bc.fit import FitSettings
-from r2bc.methods import get_method
-from r2bc.run import RunConfig, run_experiment
-
-from r2bc.methods import METHODS
+from r2bc.methods import METHODS, get_method
 
 SMALL = dict(task="navigation", methods=("r2bc", "jbc"), budget=6, seeds=2, eval_every=6, hidden=(16, 16),
              fit=FitSettings(max_steps=60))
@@ -93,7 +91,7 @@ def test_saved_policy_says_what_it_is_and_loads_to_the_same_policy(small_run):
         ("navigation", "r2bc", 3, 18, 2)
     assert info["r2bc_version"] == r2bc.__version__ and info["kind"] == "decentralized"
     state = torch.load(folder / "r2bc" / "state.pt", weights_only=True)
-    again = type(team)(team.kind, team.seeds, 3, 18, 2, (16, 16))
+    again = type(team)(team.kind, team.seeds, team.shape, (16, 16))
     again.load_state_dict(state["team"])
     obs = torch.randn(2, 4, 3, 18)
     torch.testing.assert_close(team.act(obs), again.act(obs), rtol=0, atol=0)
@@ -109,7 +107,7 @@ def test_budgets_that_are_not_whole_rounds(tmp_path):
     for name, demos in [("r2bc", [3, 6, 9]), ("jbc", [4, 8, 10]), ("dagger", [4, 8, 10])]:
         rows = _rows(results, name)
         assert rows.eval_point.tolist() == [4, 8, 10] and rows.demos.tolist() == demos, (name, rows)
-    from r2bc.run import format_table
+    from r2bc.experiment.table import format_table
 
     table = format_table(results)
     assert "r2bc gives whole rounds (one demonstration per agent): evaluated at 3 for 4, 6 for 8, 9 for 10" in table
@@ -125,7 +123,7 @@ def test_two_points_in_one_round_are_both_reported(tmp_path):
 
 
 def test_the_default_table_shows_each_seed_and_says_what_it_shows(small_run, capsys):
-    from r2bc.run import conclusion, format_table
+    from r2bc.experiment.table import conclusion, format_table
 
     folder, results = small_run
     table = format_table(results)

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from scipy import stats as st
 
-from r2bc.stats import bootstrap_ci, iqm, mean_ci, probability_of_improvement, summarize, welch_greater
+from r2bc.experiment.stats import mean_ci, probability_of_improvement, summarize, welch_greater
 
 
 def test_mean_ci_is_the_student_t_interval():
@@ -14,13 +14,6 @@ def test_mean_ci_is_the_student_t_interval():
     assert mean == pytest.approx(np.mean(x))
     assert half == pytest.approx(st.t.ppf(0.995, 3) * np.std(x, ddof=1) / 2)
     assert math.isnan(mean_ci([1.0])[1])
-
-
-def test_iqm_drops_the_outer_quarters():
-    assert iqm([0, 1, 2, 3, 4, 5, 6, 100]) == pytest.approx(np.mean([2, 3, 4, 5]))
-    assert iqm([5.0]) == 5.0
-    lo_hi = bootstrap_ci({"a": [0.1, 0.2, 0.3, 0.4], "b": [0.5, 0.6, 0.7, 0.8]})
-    assert lo_hi[1] <= lo_hi[0] <= lo_hi[2]
 
 
 def test_probability_of_improvement_and_welch():
@@ -33,7 +26,8 @@ def test_probability_of_improvement_and_welch():
 
 
 def test_summarize_groups_over_seeds():
-    df = pd.DataFrame({"task": "t", "method": "m", "demos": [3, 3, 6, 6], "labelled_steps": 1,
+    df = pd.DataFrame({"task": "t", "method": "m", "demos": [3, 3, 6, 6], "eval_point": [3, 3, 6, 6],
+                       "labelled_steps": 1,
                        "normalized_score": [0.1, 0.3, 0.5, 0.7]})
     s = summarize(df)
     assert s["mean"].tolist() == pytest.approx([0.2, 0.6]) and s["n_seeds"].tolist() == [2, 2]

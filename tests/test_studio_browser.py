@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from r2bc.studio.session import read_manifest
+from r2bc.storage.files import read_manifest
 
 try:
     from playwright.sync_api import sync_playwright
@@ -126,12 +126,12 @@ def test_a_supervisor_watches_a_deployment_and_takes_over_a_robot_in_the_browser
     import pandas as pd
 
     from r2bc.policies import DECENTRALIZED, Team, save_policy
-    from r2bc.robot.deploy import read_log
     from r2bc.robot.export import export
-    from r2bc.tasks import get_task, observation_size
+    from r2bc.storage.deployments import read_log
+    from r2bc.tasks import get_task
 
     task = get_task("robot_navigation")
-    team = Team(DECENTRALIZED, [0], 3, observation_size(task), 2, (16, 16), task.action_low, task.action_high)
+    team = Team.for_task(task, DECENTRALIZED, [0], (16, 16))
     save_policy(tmp_path / "policy.pt", team, task, method="r2bc")
     folder = export(tmp_path / "policy.pt", tmp_path / "exported")
     proc, url = _serve("deploy", str(folder), "--studio", "--port", "0", "--runs", "1", "--steps", "80",

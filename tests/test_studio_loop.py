@@ -6,17 +6,16 @@ import json
 
 import pytest
 import torch
+from studio_helpers import Client, FakeClock, InlineWorker, send
 
-from r2bc.buffer import Demos
-from r2bc.collect import Roles, collect
-from r2bc.methods import Context, get_method, start
-from r2bc.studio import storage
-from r2bc.studio.controller import Studio, StudioOptions
-from r2bc.studio.protocol import BadMessage, parse
-from r2bc.studio.session import Session, SessionConfig, read_manifest
-from r2bc.tasks import reset_episodes, make_env
-
-from studio_helpers import Client, FakeClock, InlineWorker
+from r2bc.methods import Context, get_method
+from r2bc.session import Session, SessionConfig
+from r2bc.storage import episodes as storage
+from r2bc.storage.files import read_manifest
+from r2bc.studio.studio import Studio
+from r2bc.studio.timing import StudioOptions
+from r2bc.tasks import make_env, reset_episodes
+from r2bc.web.protocol import BadMessage, parse
 
 FAST = dict(hidden=(32, 32))
 
@@ -40,12 +39,12 @@ def _teach(studio, demonstrator, hook=None, timeout=120):
 
 
 def _batched_r2bc(nav, demonstrator, demos):
-    ctx = Context(nav, demonstrator, [0], 18, budget=demos, **FAST)
+    ctx = Context(nav, demonstrator, [0], budget=demos, **FAST)
     method = get_method("r2bc")
-    team, state = ctx.new_team(method.team_kind), start(ctx)
-    while state["demos"] < demos:
+    team, state = ctx.new_team(method.team_kind), ctx.start()
+    while state.demos < demos:
         state = method.advance(ctx, state, team, demos)
-    return Demos.from_state_dict(state["buffer"]), team
+    return state.buffer, team
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +59,8 @@ def six_demos(tmp_path_factory, nav, nav_demonstrator):
 def test_a_session_is_algorithm_1_one_episode_at_a_time(six_demos, nav, nav_demonstrator):
     folder, session, client = six_demos
     assert session.demos == 6 and session.version == 2 and sorted(session.scores) == [1, 2]
-    assert [ep["record"]["agents"] for ep in session.episodes] == [[0], [1], [2], [0], [1], [2]]
-    assert [ep["record"]["policy_version"] for ep in session.episodes] == [0, 0, 0, 1, 1, 1]
+    assert [ep.record["agents"] for ep in session.episodes] == [[0], [1], [2], [0], [1], [2]]
+    assert [ep.record["policy_version"] for ep in session.episodes] == [0, 0, 0, 1, 1, 1]
     batched, team = _batched_r2bc(nav, nav_demonstrator, 6)
     live = session.buffer()
     assert torch.equal(live.keep, batched.keep)
@@ -98,7 +97,7 @@ def test_discard_drops_the_episode_and_replays_the_same_agent_and_start(tmp_path
     async def hook(client, msg):
         if msg["type"] == "state" and client.plan["index"] == 1 and msg["tick"] == 30 and not discarded["done"]:
             discarded["done"] = True
-            await client.studio.handle(1, {"type": "discard"})
+            await send(client.studio, 1, {"type": "discard"})
 
     studio = _studio(tmp_path / "s", StudioOptions(countdown=0.0, stop_after=6))
     client = _teach(studio, nav_demonstrator, hook)
@@ -168,13 +167,13 @@ def test_stale_input_pauses_the_episode_and_a_press_of_a_resumes_it(tmp_path, na
         if msg["type"] == "card" and msg["phase"] == "paused" and not events["paused"]:
             events["paused"] = msg["pause_reason"]
             client.answer = True
-            await client.studio.handle(1, {"type": "start"})
+            await send(client.studio, 1, {"type": "start"})
 
     studio = _studio(tmp_path / "s", StudioOptions(countdown=1.0, stop_after=1, deadman=0.3))
     _teach(studio, nav_demonstrator, hook)
     assert events["paused"].startswith("no input for 0.3 s")
     ep = studio.session.episodes[0]
-    assert ep["record"]["steps"] == 100 or ep["record"]["success"]
+    assert ep.record["steps"] == 100 or ep.record["success"]
     # the ticks without input before the pause replayed the last input: at most the deadman's 3 ticks
     assert studio.session.demos == 1
 
@@ -190,15 +189,17 @@ def test_watch_and_intervene_enforces_the_budget_and_logs_each_takeover(tmp_path
         client = Client(studio, None, auto_start=False)
         await studio.start()
         await studio.connect(1, client.send)
-        await studio.handle(1, {"type": "view", "view": "watch"})
-        await studio.handle(1, {"type": "select", "robot": 2})
+        await send(studio, 1, {"type": "view", "view": "watch"})
+        await send(studio, 1, {"type": "select", "robot": 2})
 
-        async def hold(c, msg):  # the supervisor holds RB for the whole episode, pushing left
+        async def hold(c, msg):  # the supervisor holds RB, pushing left, letting go twice (ticks 40-44, 70-74)
             if msg["type"] == "card" and msg["phase"] == "ready" and msg["plan"]["kind"] == "watch":
-                await studio.handle(1, {"type": "start"})
+                await send(studio, 1, {"type": "start"})
             if msg["type"] in ("episode_start", "state"):
-                await studio.handle(1, {"type": "input", "seq": 1, "tick": msg.get("tick", 0), "sent": 0.0,
-                                        "attempt": msg["attempt"], "actions": [[-1.0, 0.0]], "hold": True})
+                tick = msg.get("tick", 0)
+                await send(studio, 1, {"type": "input", "seq": 1, "tick": tick, "sent": 0.0,
+                                        "attempt": msg["attempt"], "actions": [[-1.0, 0.0]],
+                                        "hold": not (40 <= tick < 45 or 70 <= tick < 75)})
 
         client.hook = hold
         while studio.session.watched < 1:
@@ -207,19 +208,23 @@ def test_watch_and_intervene_enforces_the_budget_and_logs_each_takeover(tmp_path
 
     asyncio.run(main())
     ep = storage.read_episode(folder / "watch" / "watch_00000.parquet", studio.task)
-    takeovers = ep["record"]["interventions"]
+    takeovers = ep.record["interventions"]
+    # a long hold is one takeover (it ends when its seconds run out); a fresh press starts the next; the third
+    # press finds the budget spent
     assert [t["robot"] for t in takeovers] == [2, 2] and all(t["seconds"] <= 1.5 + 1e-9 for t in takeovers)
-    intervened = ep["source"] == storage.SOURCES.index("intervention")
+    assert [(t["start_step"], t["ended"]) for t in takeovers] == [(0, "its seconds ran out"),
+                                                                  (45, "its seconds ran out")]
+    intervened = ep.source == storage.SOURCES.index("intervention")
     assert intervened[:, 2].sum() == 30 and not intervened[:, :2].any()
-    assert (ep["action"][intervened] == torch.tensor([-1.0, 0.0])).all()
-    assert torch.isfinite(ep["policy_action"][intervened]).all()  # what the policy would have done, logged
-    assert not ep["kept"].any()  # not kept unless the session asks for it
+    assert (ep.action[intervened] == torch.tensor([-1.0, 0.0])).all()
+    assert torch.isfinite(ep.policy_action[intervened]).all()  # what the policy would have done, logged
+    assert not ep.kept.any()  # not kept unless the session asks for it
     assert studio.session.demos == 6
 
 
 def test_messages_are_validated():
     msg, notes = parse('{"type": "input", "seq": 3, "tick": 1, "actions": [[2.0, -0.5]]}', 3)
-    assert msg["actions"] == [[1.0, -0.5]] and "clamped" in notes[0]
+    assert msg.actions == [[1.0, -0.5]] and "clamped" in notes[0]
     for text, reason in [
         ('{"type": "input", "seq": 1, "actions": [[NaN, 0]]}', "NaN is not a number JSON allows"),
         ('{"type": "input", "seq": 1, "actions": [[1e999, 0]]}', "must be finite"),
@@ -237,12 +242,12 @@ def test_messages_are_validated():
 
 def test_joint_sessions_train_jbc_and_decentralized_jbc(tmp_path, nav_demonstrator, six_demos):
     """A joint session (the person drives every robot) is what JBC and Dec-JBC train on (r2bc train --demos)."""
-    from r2bc.run import RunConfig, run_experiment
+    from r2bc.experiment.run import RunConfig, run_experiment
 
     folder = tmp_path / "joint"
     studio = _studio(folder, StudioOptions(countdown=0.0, stop_after=4), mode="joint")
     client = _teach(studio, nav_demonstrator)
-    assert [ep["record"]["agents"] for ep in studio.session.episodes] == [[0, 1, 2]] * 4
+    assert [ep.record["agents"] for ep in studio.session.episodes] == [[0, 1, 2]] * 4
     assert "You control every robot: robot 1 (blue), robot 2 (orange), robot 3 (green)" in \
         [m["title"] for m in client.of_type("card")]
     assert studio.session.buffer().keep.any(-1).sum() == studio.session.buffer().keep.sum() / 3  # all agents kept
@@ -271,8 +276,8 @@ def test_replay_resimulates_a_recorded_episode(six_demos, nav_demonstrator, tmp_
     async def main():
         client = Client(studio, None, auto_start=False)
         await studio.connect(1, client.send)
-        await studio.handle(1, {"type": "replay", "kind": "demonstration", "index": 4})
-        await studio.handle(1, {"type": "replay", "kind": "demonstration", "index": 99})
+        await send(studio, 1, {"type": "replay", "kind": "demonstration", "index": 4})
+        await send(studio, 1, {"type": "replay", "kind": "demonstration", "index": 99})
         return client
 
     client = asyncio.run(main())
@@ -280,7 +285,7 @@ def test_replay_resimulates_a_recorded_episode(six_demos, nav_demonstrator, tmp_
     ep = storage.read_episode(folder / "episodes" / "episode_00004.parquet", studio.task)
     agents = [i for i, g in enumerate(replay["geometry"]) if "agent" in g]
     frames = torch.tensor(replay["frames"])[:, agents, :2]  # [T + 1, N, 2]
-    torch.testing.assert_close(frames[: len(ep["obs"])], ep["obs"][:, :, :2], atol=1e-4, rtol=0)
+    torch.testing.assert_close(frames[: len(ep.obs)], ep.obs[:, :, :2], atol=1e-4, rtol=0)
     assert "no recorded demonstration episode 99" in client.of_type("error")[0]["message"]
 
 

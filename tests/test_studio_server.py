@@ -3,12 +3,10 @@
 import asyncio
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 import torch
@@ -17,19 +15,22 @@ pytest.importorskip("fastapi")
 httpx = pytest.importorskip("httpx")
 websockets = pytest.importorskip("websockets")
 
-from r2bc.demonstrators import DemonstratorSpec  # noqa: E402
-from r2bc.studio.controller import Studio, StudioOptions  # noqa: E402
-from r2bc.studio.server import COOKIE, StudioServer  # noqa: E402
-from r2bc.studio.session import Session, SessionConfig, read_manifest  # noqa: E402
-
 from studio_helpers import InlineWorker  # noqa: E402
+
+from r2bc.demonstrators import DemonstratorSpec  # noqa: E402
+from r2bc.options import ServerOptions  # noqa: E402
+from r2bc.session import Session, SessionConfig
+from r2bc.storage.files import read_manifest  # noqa: E402
+from r2bc.studio.studio import Studio  # noqa: E402
+from r2bc.studio.timing import StudioOptions  # noqa: E402
+from r2bc.web.server import COOKIE, PageServer  # noqa: E402
 
 
 def _with_server(folder, body, options=StudioOptions(countdown=0.0)):
     async def main():
         studio = Studio(Session(folder, SessionConfig(hidden=(16, 16))), options, refits=InlineWorker(),
                         evaluations=InlineWorker())
-        server = StudioServer(studio, port=0)
+        server = PageServer(studio, port=0)
         await server.start()
         await studio.start()
         try:
@@ -129,11 +130,11 @@ def test_a_session_taught_through_the_websocket_is_r2bc_train(tmp_path, nav):
     """The simulated person without imperfections, navigation, seed 0, 24 demonstrations, through the page's
     own messages, gives the demonstrations and the score of r2bc train --method r2bc --budget 24 --seeds 1:
     bitwise (JSON carries float32 values exactly; R2BC's batched rollout acts one episode at a time)."""
-    from r2bc.run import RunConfig, run_experiment
-    from r2bc.studio.app import serve
+    from r2bc.experiment.run import RunConfig, run_experiment
+    from r2bc.studio.commands import serve
 
     session = Session(tmp_path / "session", SessionConfig(demonstrator=DemonstratorSpec("expert")))
-    asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=24), port=0))
+    asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=24), ServerOptions(port=0)))
     results = run_experiment(RunConfig(task="navigation", methods=("r2bc",), budget=24, seeds=1, eval_every=24),
                              tmp_path / "run", progress=False)
     _assert_same_demonstrations(session, tmp_path / "run")
@@ -153,7 +154,7 @@ def _start_teach(folder, *extra):
 def test_kill_9_mid_episode_loses_only_that_episode(tmp_path, nav):
     """The real command, killed with SIGKILL in the middle of demonstration 2, then started again: it resumes
     at demonstration 2 from its initial state, and the files written before the kill are intact."""
-    from r2bc.studio import storage
+    from r2bc.storage import episodes as storage
     from r2bc.tasks import make_env, reset_episodes
 
     folder = tmp_path / "session"
@@ -181,7 +182,7 @@ def test_kill_9_mid_episode_loses_only_that_episode(tmp_path, nav):
     env = make_env(nav, 1)
     for r in kept:  # every episode starts from its own seeded initial state (no skipped reset)
         ep = storage.read_episode(folder / r["file"], nav)
-        torch.testing.assert_close(ep["obs"][0], torch.stack(reset_episodes(env, [r["seed"]]), 1)[0])
+        torch.testing.assert_close(ep.obs[0], torch.stack(reset_episodes(env, [r["seed"]]), 1)[0])
     assert not list(folder.rglob("*.tmp"))
 
 
@@ -189,28 +190,28 @@ def test_a_simulated_person_gives_the_same_demonstrations_live_and_batched(tmp_p
     """With a reaction delay and stick noise, the simulated person teaching through the websocket and the same
     simulated person in r2bc train's batched rollout give the same demonstrations."""
     from r2bc.demonstrators import Imperfections
-    from r2bc.run import RunConfig, run_experiment
-    from r2bc.studio.app import serve
+    from r2bc.experiment.run import RunConfig, run_experiment
+    from r2bc.studio.commands import serve
 
     spec = DemonstratorSpec("expert", Imperfections(reaction_delay=0.25, stick_noise=0.1))
     session = Session(tmp_path / "session", SessionConfig(demonstrator=spec, hidden=(16, 16)))
-    asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=6), port=0))
+    asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=6), ServerOptions(port=0)))
     run_experiment(RunConfig(methods=("r2bc",), budget=6, seeds=1, eval_every=6, hidden=(16, 16), demonstrator=spec),
                    tmp_path / "run", progress=False)
     _assert_same_demonstrations(session, tmp_path / "run")
-    record = session.episodes[0]["record"]
+    record = session.episodes[0].record
     assert record["demonstrator"] == "simulated person (expert)"
 
 
 def test_the_studio_teaches_robots_with_forward_turn_sticks(tmp_path):
     """On a differential-drive task the page sends sticks in the unit box and the server scales them to the
     robot's velocities: the simulated person through the websocket still gives r2bc train's demonstrations."""
-    from r2bc.run import RunConfig, run_experiment
-    from r2bc.studio.app import serve
+    from r2bc.experiment.run import RunConfig, run_experiment
+    from r2bc.studio.commands import serve
 
     session = Session(tmp_path / "session", SessionConfig(task="robot_navigation", demonstrator=DemonstratorSpec("expert"),
                                                           hidden=(16, 16)))
-    asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=3), port=0))
+    asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=3), ServerOptions(port=0)))
     run_experiment(RunConfig(task="robot_navigation", methods=("r2bc",), budget=3, seeds=1, eval_every=3,
                              hidden=(16, 16)), tmp_path / "run", progress=False)
     from r2bc.buffer import Demos

@@ -7,7 +7,7 @@ import os
 import pandas as pd
 import pytest
 
-import r2bc.sweep as sweep
+import r2bc.experiment.sweep as sweep
 
 try:
     import ray  # noqa: F401

@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from r2bc.cli import main
-from r2bc.collect import collect
-from r2bc.evaluate import random_actor
-from r2bc.tasks import get_task, vmas_task_name
+from r2bc.collect import collect, random_actor
+from r2bc.tasks import get_task
+from r2bc.tasks.vmas import vmas_task_name
 
 
 def test_a_vmas_scenario_is_a_task_with_its_own_bounds_and_agent_count():

@@ -7,7 +7,7 @@ executed action and the label, because a person at the controls acts once per ti
 
 Kinds:
     ExpertDemonstrator      a synthetic expert (a shipped or given MAPPO checkpoint); can relabel
-    HeuristicDemonstrator   VMAS's scripted HeuristicPolicy; can relabel
+    HeuristicDemonstrator   the task's scripted policy (r2bc.tasks.heuristics); can relabel
     Person                  a person in the studio: the latest input per agent, set by the server; cannot relabel
     SimulatedPerson         another demonstrator seen through human-like imperfections (reaction delay, stick
                             noise, limited attention when driving several agents); cannot relabel. It drives the
@@ -29,6 +29,7 @@ import torch
 
 from r2bc.randomness import hash_normal, hash_uniform
 from r2bc.tasks import Task
+from r2bc.tasks.heuristics import heuristic_actor
 
 
 class Demonstrator:
@@ -61,14 +62,13 @@ class ExpertDemonstrator(Demonstrator):
 
 
 class HeuristicDemonstrator(Demonstrator):
-    """VMAS's scripted HeuristicPolicy (navigation, balance, transport)."""
+    """The task's scripted policy: VMAS's HeuristicPolicy (navigation, balance, transport) or a robot task's
+    controller (r2bc.tasks.heuristics)."""
 
     can_relabel = True
     name = "heuristic"
 
     def __init__(self, task: Task):
-        from r2bc.experts.heuristic import heuristic_actor
-
         self.policy = heuristic_actor(task)
         if self.policy is None:
             raise ValueError(f"VMAS has no heuristic for task {task.name!r}; use --demonstrator expert")

@@ -16,15 +16,10 @@ import torch
 
 from r2bc.collect import Actor, Episodes, Roles, collect, random_actor
 from r2bc.demonstrators import Demonstrator
-from r2bc.tasks import Task, episode_seed
+from r2bc.tasks import EVAL_NAMESPACE, Task, episode_seed
 
 N_EVAL_EPISODES = 50
 RANDOM_STREAMS = 8
-EVAL_NAMESPACE = 1
-#: Episodes for choosing among expert checkpoints while training, kept apart from the evaluation episodes.
-VALIDATION_NAMESPACE = 2
-#: Training demonstrations draw their initial states from this namespace (see r2bc.methods).
-TRAIN_NAMESPACE = 3
 
 
 def eval_seeds(n: int = N_EVAL_EPISODES, namespace: int = EVAL_NAMESPACE) -> torch.Tensor:

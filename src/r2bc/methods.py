@@ -1,11 +1,13 @@
 """The paper's methods, each a short schedule over the one rollout loop (collect) and the one fit.
 
-A method is ``start`` (its initial state) and ``advance`` (collect and fit until the next evaluation point or
-the next policy update, whichever comes first). The run loop (r2bc.run) evaluates, records and checkpoints
-between two calls, so every method resumes after a kill from its last state and ends where it would have.
+A method is ``MethodState()`` (its initial state: nothing demonstrated) and ``advance`` (collect and fit until the
+next evaluation point or the next policy update, whichever comes first). The run loop (r2bc.experiment.run)
+evaluates, records and checkpoints between two calls, so every method resumes after a kill from its last state
+and ends where it would have.
 
-State is a plain dict of tensors and numbers: ``demos`` (episodes used so far), ``round``, ``fits``,
-``team`` (the learned policies) and ``buffer`` (r2bc.buffer.Demos state).
+Algorithm 1's schedule — whose turn it is, when every policy is refit — is ``Schedule``, defined once here: the
+round-robin methods follow it in batches of rounds, and a studio session (r2bc.session) follows it one live
+episode at a time.
 
 Budgets: the round-robin methods (R2BC, centralized and offline R2BC) move in whole rounds of N demonstrations,
 one per agent (``Method.unit`` = N); the joint methods move one joint episode at a time. The run loop asks a
@@ -22,20 +24,96 @@ and JBC's e-th episode start from the same state.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable
+import math
+from dataclasses import dataclass, field, replace
+from typing import Callable, Optional
 
 import torch
 
 from r2bc.buffer import Demos
 from r2bc.collect import Roles, collect, random_actor, zero_actor
 from r2bc.demonstrators import Demonstrator
-from r2bc.evaluate import TRAIN_NAMESPACE
 from r2bc.fit import FitSettings, fit
-from r2bc.policies import DECENTRALIZED, JOINT, Team
+from r2bc.policies import DECENTRALIZED, HIDDEN, JOINT, Team
 from r2bc.randomness import per_seed, seed_streams
-from r2bc.tasks import Task, episode_seed
+from r2bc.tasks import TRAIN_NAMESPACE, Task, episode_seed, observation_size
 from r2bc.timing import timed
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Algorithm 1's schedule (paper section IV): whose turn it is and when every policy is refit.
+
+    Round-robin: episode e is round e // N and demonstrates agent e mod N, while the others act with their
+    current policies. Joint (the demonstrator drives every agent, as for JBC): a round is one episode. After
+    round c every policy is refit if c mod k == 0 — so after rounds 0, k, 2k, ...
+    """
+
+    n_agents: int
+    k: int = 1
+    """Update frequency."""
+    round_robin: bool = True
+
+    def __post_init__(self):
+        if self.k < 1:
+            raise ValueError(f"k (update frequency) must be >= 1, got {self.k}")
+
+    @property
+    def per_round(self) -> int:
+        """Demonstrations in one round."""
+        return self.n_agents if self.round_robin else 1
+
+    def round_of(self, episode: int) -> int:
+        return episode // self.per_round
+
+    def drives(self, episode: int) -> tuple[int, ...]:
+        """The agents the demonstrator drives in demonstration ``episode``."""
+        return (episode % self.n_agents,) if self.round_robin else tuple(range(self.n_agents))
+
+    def refit_after(self, round_: int) -> bool:
+        return round_ % self.k == 0
+
+    def refits_due(self, demos: int) -> int:
+        """Refits made once ``demos`` demonstrations are in."""
+        return math.ceil((demos // self.per_round) / self.k)
+
+    def demos_for_refit(self, version: int) -> int:
+        """Demonstrations refit ``version`` (1-based) trains on."""
+        return ((version - 1) * self.k + 1) * self.per_round
+
+    def batch_end(self, first_round: int, target: int) -> int:
+        """The round after the last of a batch that starts at ``first_round``: the batch runs up to the next
+        refit or to ``target`` demonstrations, whichever comes first (between the two the policies are fixed,
+        so the batch's episodes are independent: one VMAS batch)."""
+        c = first_round + 1
+        while not self.refit_after(c - 1) and c * self.per_round < target:
+            c += 1
+        return c
+
+
+@dataclass(frozen=True)
+class MethodState:
+    """Where a method is: demonstrations given, rounds and refits done, every agent's buffer."""
+
+    buffer: Demos
+    """Every seed's demonstrations so far (r2bc.buffer)."""
+    demos: int = 0
+    """Demonstration episodes given per training seed."""
+    round: int = 0
+    fits: int = 0
+    dart_sigma2: Optional[torch.Tensor] = None
+    """DART: each seed's noise variance per action dimension [S, A], re-estimated after every refit."""
+
+    def to_dict(self) -> dict:
+        """The checkpoint's form: tensors, numbers and dicts only (``torch.load(weights_only=True)``)."""
+        d = {"demos": self.demos, "round": self.round, "fits": self.fits, "buffer": self.buffer.state_dict()}
+        if self.dart_sigma2 is not None:
+            d["dart_sigma2"] = self.dart_sigma2
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "MethodState":
+        return cls(Demos.from_state_dict(d["buffer"]), d["demos"], d["round"], d["fits"], d.get("dart_sigma2"))
 
 
 @dataclass
@@ -46,11 +124,10 @@ class Context:
     demonstrator: Demonstrator
     """Who demonstrates (asked once per step; DAgger and DART need one that can relabel)."""
     seeds: list[int]
-    obs_dim: int
     budget: int
     """Demonstration episodes per training seed."""
     k: int = 1
-    hidden: tuple[int, ...] = (64, 64)
+    hidden: tuple[int, ...] = HIDDEN
     fit_settings: FitSettings = FitSettings()
     cache: dict = field(default_factory=dict)
     """Work shared between methods of one run (JBC and Dec-JBC use the same joint demonstrations)."""
@@ -62,10 +139,15 @@ class Context:
     def __post_init__(self):
         if self.expert is None:
             self.expert = self.demonstrator
+        self.schedule = Schedule(self.task.n_agents, self.k)
 
     def new_team(self, kind: str) -> Team:
-        return Team(kind, self.seeds, self.task.n_agents, self.obs_dim, self.task.action_dim, self.hidden,
-                    self.task.action_low, self.task.action_high)
+        return Team.for_task(self.task, kind, self.seeds, self.hidden)
+
+    def start(self) -> MethodState:
+        """The initial state of every method: no demonstrations yet."""
+        S, T, N, A = len(self.seeds), self.task.horizon, self.task.n_agents, self.task.action_dim
+        return MethodState(Demos.empty(S, T, N, observation_size(self.task), A))
 
     def train_seeds(self, episodes: range) -> torch.Tensor:
         """Initial-state seeds [S, len(episodes)] of the given demonstration episodes of every training seed."""
@@ -76,7 +158,7 @@ class Context:
 class Method:
     name: str
     team_kind: str
-    advance: Callable[[Context, dict, Team, int], dict]
+    advance: Callable[[Context, MethodState, Team, int], MethodState]
     """(ctx, state, team, target demos) -> new state; ``team`` holds the state's policies and is updated."""
     description: str
     round_robin: bool = False
@@ -98,41 +180,37 @@ class Method:
                              f"{demonstrator.name} cannot")
 
 
-def start(ctx: Context) -> dict:
-    """The initial state of every method: no demonstrations yet (the caller makes freshly initialised policies)."""
-    S, T, N, A = len(ctx.seeds), ctx.task.horizon, ctx.task.n_agents, ctx.task.action_dim
-    return {"demos": 0, "round": 0, "fits": 0, "buffer": Demos.empty(S, T, N, ctx.obs_dim, A).state_dict()}
-
-
-def _refit(ctx: Context, state: dict, team: Team, buffer: Demos) -> dict:
+def _refit(ctx: Context, state: MethodState, team: Team) -> MethodState:
     with timed("fitting"):
-        fit(team, buffer, ctx.fit_settings, fit_index=state["fits"], device=ctx.device)
-    return {**state, "fits": state["fits"] + 1, "buffer": buffer.state_dict()}
+        fit(team, state.buffer, ctx.fit_settings, fit_index=state.fits, device=ctx.device)
+    return replace(state, fits=state.fits + 1)
 
 
-def _advance_r2bc(ctx: Context, state: dict, team: Team, target: int) -> dict:
-    """Algorithm 1. Round c demonstrates agents 0..N-1 in turn, one episode each, while the other agents act
-    with their current policies; after round c every policy is refit if c mod k == 0.
+def _round_robin(ctx: Context, episodes: range) -> torch.Tensor:
+    """[S, M, N]: who the demonstrator drives in each of these demonstration episodes (Schedule.drives)."""
+    N = ctx.task.n_agents
+    drives = torch.zeros(len(episodes), N, dtype=torch.bool)
+    for m, e in enumerate(episodes):
+        drives[m, list(ctx.schedule.drives(e))] = True
+    return drives.expand(len(ctx.seeds), len(episodes), N)
+
+
+def _advance_r2bc(ctx: Context, state: MethodState, team: Team, target: int) -> MethodState:
+    """Algorithm 1 (``Schedule``): round c demonstrates agents 0..N-1 in turn, one episode each, while the other
+    agents act with their current policies; after round c every policy is refit if c mod k == 0.
 
     The rounds up to the next refit (or to ``target``) use fixed policies, so their episodes are independent
     and run as one VMAS batch, for all training seeds at once: episode m of the batch is round
     ``round + m // N`` demonstrating agent ``m % N``.
     """
-    N, k = ctx.task.n_agents, ctx.k
-    first = c = state["round"]
-    while True:
-        c += 1
-        if (c - 1) % k == 0 or c * N >= target:
-            break
-    episodes = range(first * N, c * N)
+    N = ctx.task.n_agents
+    c = ctx.schedule.batch_end(state.round, target)
+    episodes = range(state.round * N, c * N)
     # act_each: bitwise the actions of a live session, which runs one episode at a time (Team.act_each)
-    roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, len(episodes)), others=team.act_each)
+    roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, episodes), others=team.act_each)
     batch = collect(ctx.task, ctx.train_seeds(episodes), roles, device=ctx.device)
-    buffer = Demos.from_state_dict(state["buffer"]).add(batch)
-    state = {**state, "round": c, "demos": c * N, "buffer": buffer.state_dict()}
-    if (c - 1) % k == 0:
-        state = _refit(ctx, state, team, buffer)
-    return state
+    state = replace(state, round=c, demos=c * N, buffer=state.buffer.add(batch))
+    return _refit(ctx, state, team) if ctx.schedule.refit_after(c - 1) else state
 
 
 def _joint_demos(ctx: Context, n_episodes: int) -> Demos:
@@ -140,74 +218,66 @@ def _joint_demos(ctx: Context, n_episodes: int) -> Demos:
     cached = ctx.cache.get("joint_demos")
     if cached is None or cached.n_episodes < n_episodes:
         batch = collect(ctx.task, ctx.train_seeds(range(n_episodes)), Roles(ctx.demonstrator), device=ctx.device)
-        S, T, N, A = len(ctx.seeds), ctx.task.horizon, ctx.task.n_agents, ctx.task.action_dim
-        cached = ctx.cache["joint_demos"] = Demos.empty(S, T, N, ctx.obs_dim, A).add(batch)
+        cached = ctx.cache["joint_demos"] = ctx.start().buffer.add(batch)
     return cached.first(n_episodes)
 
 
-def _advance_joint_bc(ctx: Context, state: dict, team: Team, target: int) -> dict:
+def _advance_joint_bc(ctx: Context, state: MethodState, team: Team, target: int) -> MethodState:
     """Joint BC (and its decentralized variant): the expert drives every agent and every label is kept; the
     policies are fit on the first ``target`` joint demonstrations, warm-started from the previous fit."""
     buffer = _joint_demos(ctx, ctx.budget).first(target)
-    state = {**state, "demos": target, "round": target}
-    return _refit(ctx, state, team, buffer)
+    return _refit(ctx, replace(state, demos=target, round=target, buffer=buffer), team)
 
 
-def _round_episodes(ctx: Context, state: dict, target: int) -> tuple[range, int]:
-    """The episodes of the rounds from ``state['round']`` up to ``target`` demonstrations, and the new round."""
+def _round_episodes(ctx: Context, state: MethodState, target: int) -> tuple[range, int]:
+    """The episodes of the rounds from ``state.round`` up to ``target`` demonstrations, and the new round."""
     N = ctx.task.n_agents
-    rounds = (target - state["demos"]) // N
+    rounds = (target - state.demos) // N
     if rounds < 1 or target % N:
-        raise ValueError(f"target {target} is not a whole number of rounds past {state['demos']} (N = {N})")
-    return range(state["round"] * N, (state["round"] + rounds) * N), state["round"] + rounds
+        raise ValueError(f"target {target} is not a whole number of rounds past {state.demos} (N = {N})")
+    return range(state.round * N, (state.round + rounds) * N), state.round + rounds
 
 
-def _joint_round(ctx: Context, state: dict, target: int) -> range:
+def _joint_round(ctx: Context, state: MethodState, target: int) -> range:
     """DAgger's and DART's next round: N joint episodes (the episodes of an R2BC round), fewer if ``target``
     is nearer."""
-    return range(state["demos"], min(target, state["demos"] + ctx.task.n_agents))
-
-
-def _round_robin(ctx: Context, M: int) -> torch.Tensor:
-    """[S, M, N]: episode m of a batch of whole rounds demonstrates agent m mod N."""
-    N = ctx.task.n_agents
-    return (torch.arange(M)[:, None] % N == torch.arange(N)[None, :]).expand(len(ctx.seeds), M, N)
+    return range(state.demos, min(target, state.demos + ctx.task.n_agents))
 
 
 def _offline(others: str):
-    def advance(ctx: Context, state: dict, team: Team, target: int) -> dict:
+    def advance(ctx: Context, state: MethodState, team: Team, target: int) -> MethodState:
         """Offline R2BC: round-robin demonstrations while the other agents stand still (no-op) or act uniformly
         at random; no policy is updated while collecting, so every round up to ``target`` is one batch and the
         policies are fit once on all of it (warm-started from the previous evaluation point's fit)."""
         episodes, c = _round_episodes(ctx, state, target)
-        streams = seed_streams(11, ctx.seeds, state["round"])
+        streams = seed_streams(11, ctx.seeds, state.round)
         other = zero_actor(ctx.task) if others == "noop" else random_actor(ctx.task, streams)
-        roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, len(episodes)), others=other)
+        roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, episodes), others=other)
         batch = collect(ctx.task, ctx.train_seeds(episodes), roles, device=ctx.device)
-        buffer = Demos.from_state_dict(state["buffer"]).add(batch)
-        return _refit(ctx, {**state, "round": c, "demos": c * ctx.task.n_agents}, team, buffer)
+        state = replace(state, round=c, demos=c * ctx.task.n_agents, buffer=state.buffer.add(batch))
+        return _refit(ctx, state, team)
 
     return advance
 
 
-def _advance_dagger(ctx: Context, state: dict, team: Team, target: int) -> dict:
+def _advance_dagger(ctx: Context, state: MethodState, team: Team, target: int) -> MethodState:
     """DAgger with the joint oracle (Ross et al., 2011). A round is N joint episodes (the episodes of an R2BC
     round). In round r each step is driven by the demonstrator with probability beta_r = DAGGER_BETA**r and by
     the learned joint policy otherwise (the whole team at once); the demonstrator relabels every visited state
     for every agent; the data are aggregated across rounds and the policy refit after every round."""
     episodes = _joint_round(ctx, state, target)
     S, M, T, N = len(ctx.seeds), len(episodes), ctx.task.horizon, ctx.task.n_agents
-    beta = DAGGER_BETA ** state["round"]
-    streams = seed_streams(13, ctx.seeds, state["round"])
+    beta = DAGGER_BETA ** state.round
+    streams = seed_streams(13, ctx.seeds, state.round)
     demonstrator_drives = per_seed(streams, lambda g: torch.rand(M, T, generator=g) < beta)  # [S, M, T]
     roles = Roles(ctx.demonstrator, drives=demonstrator_drives[..., None].expand(S, M, T, N), others=team.act,
                   relabel=True)
     batch = collect(ctx.task, ctx.train_seeds(episodes), roles, device=ctx.device)
-    buffer = Demos.from_state_dict(state["buffer"]).add(batch)
-    return _refit(ctx, {**state, "round": state["round"] + 1, "demos": episodes.stop}, team, buffer)
+    state = replace(state, round=state.round + 1, demos=episodes.stop, buffer=state.buffer.add(batch))
+    return _refit(ctx, state, team)
 
 
-def _advance_dart(ctx: Context, state: dict, team: Team, target: int) -> dict:
+def _advance_dart(ctx: Context, state: MethodState, team: Team, target: int) -> MethodState:
     """DART with the joint oracle (Laskey et al., 2017). A round is N joint episodes. The demonstrator drives
     every agent with Gaussian noise N(0, diag(sigma2_s)) added to its actions; the stored labels are its clean
     actions. After each refit, each training seed's sigma2_s is re-estimated as its refitted learner's squared
@@ -215,17 +285,18 @@ def _advance_dart(ctx: Context, state: dict, team: Team, target: int) -> dict:
     is noise-free."""
     episodes = _joint_round(ctx, state, target)
     S, M, T, N, A = len(ctx.seeds), len(episodes), ctx.task.horizon, ctx.task.n_agents, ctx.task.action_dim
-    sigma = state.get("dart_sigma2", torch.zeros(S, A)).sqrt()  # [S, A]
-    streams = seed_streams(17, ctx.seeds, state["round"])
+    sigma2 = state.dart_sigma2 if state.dart_sigma2 is not None else torch.zeros(S, A)
+    sigma = sigma2.sqrt()  # [S, A]
+    streams = seed_streams(17, ctx.seeds, state.round)
     noise = per_seed(streams, lambda g: torch.randn(M, T, N, A, generator=g)) * sigma[:, None, None, None, :]
     batch = collect(ctx.task, ctx.train_seeds(episodes), Roles(ctx.demonstrator, perturb=noise, relabel=True),
                     device=ctx.device)
-    buffer = Demos.from_state_dict(state["buffer"]).add(batch)
-    state = _refit(ctx, {**state, "round": state["round"] + 1, "demos": episodes.stop}, team, buffer)
+    state = replace(state, round=state.round + 1, demos=episodes.stop, buffer=state.buffer.add(batch))
+    state = _refit(ctx, state, team)
     visited = batch.keep[..., None].float()  # [S, M, T, N, 1]
     error = team.act(batch.obs.flatten(1, 2)).view_as(batch.label) - batch.label
     sigma2 = ((error**2) * visited).sum((1, 2, 3)) / visited.sum((1, 2, 3)).clamp(min=1)
-    return {**state, "dart_sigma2": sigma2}
+    return replace(state, dart_sigma2=sigma2)
 
 
 DAGGER_BETA = 0.5

@@ -14,14 +14,20 @@ A ``Team`` maps the batch layout of r2bc.collect (obs [S, M, N, O]) onto the mod
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from torch import nn
 
-from r2bc import __version__
+from r2bc import __version__, scaling
+from r2bc.storage.files import save_torch
+from r2bc.tasks import Task, observation_size
 
 DECENTRALIZED, JOINT = "decentralized", "joint"
+KINDS = (DECENTRALIZED, JOINT)
+HIDDEN = (64, 64)
+"""The networks' hidden sizes unless a command says otherwise (``--hidden``)."""
 
 
 class EnsembleMLP(nn.Module):
@@ -65,27 +71,56 @@ class EnsembleMLP(nn.Module):
         return x
 
 
+@dataclass(frozen=True)
+class TeamShape:
+    """What a team's networks connect: N agents, each observing O values and taking A actions within bounds."""
+
+    n_agents: int
+    obs_dim: int
+    action_dim: int
+    action_low: tuple = ()
+    """[A] in the task's units (default: -1 each)."""
+    action_high: tuple = ()
+
+    def __post_init__(self):
+        for name, fill in (("action_low", -1.0), ("action_high", 1.0)):
+            value = tuple(float(v) for v in getattr(self, name)) or (fill,) * self.action_dim
+            if len(value) != self.action_dim:
+                raise ValueError(f"{name} has {len(value)} entries, action_dim is {self.action_dim}")
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def of(cls, task: Task) -> "TeamShape":
+        return cls(task.n_agents, observation_size(task), task.action_dim, task.action_low, task.action_high)
+
+
 class Team:
     """The learned policies of S training seeds for a task of N agents (see the module docstring)."""
 
-    def __init__(self, kind: str, seeds: list[int], n_agents: int, obs_dim: int, action_dim: int,
-                 hidden: tuple[int, ...] = (64, 64), action_low: tuple | None = None, action_high: tuple | None = None):
-        if kind not in (DECENTRALIZED, JOINT):
+    def __init__(self, kind: str, seeds: list[int], shape: TeamShape, hidden: tuple[int, ...] = HIDDEN):
+        if kind not in KINDS:
             raise ValueError(f"unknown team kind {kind!r}; expected {DECENTRALIZED!r} or {JOINT!r}")
-        self.kind, self.seeds = kind, list(seeds)
+        self.kind, self.seeds, self.shape = kind, list(seeds), shape
+        n_agents, obs_dim, action_dim = shape.n_agents, shape.obs_dim, shape.action_dim
         self.S, self.N, self.O, self.A = len(seeds), n_agents, obs_dim, action_dim
         # the networks act in the unit box (tanh); actions leave it scaled to the task's bounds per element
-        self.action_low = tuple(action_low) if action_low is not None else (-1.0,) * action_dim
-        self.action_high = tuple(action_high) if action_high is not None else (1.0,) * action_dim
-        low, high = torch.tensor(self.action_low), torch.tensor(self.action_high)
-        self._unit = bool((low == -1).all() and (high == 1).all())
-        self._mid, self._half = (high + low) / 2, (high - low) / 2
+        self.action_low, self.action_high = shape.action_low, shape.action_high
+        self.low, self.high = torch.tensor(self.action_low), torch.tensor(self.action_high)
         if kind == DECENTRALIZED:
             init = [_model_seed(s, agent) for s in seeds for agent in range(n_agents)]
             self.net = EnsembleMLP(init, obs_dim, action_dim, hidden)
         else:
             init = [_model_seed(s, -1) for s in seeds]
             self.net = EnsembleMLP(init, n_agents * obs_dim, n_agents * action_dim, hidden)
+
+    @classmethod
+    def for_task(cls, task: Task, kind: str, seeds: list[int], hidden: tuple[int, ...] = HIDDEN) -> "Team":
+        """Freshly initialised policies of ``kind`` for ``task``, one set per training seed."""
+        return cls(kind, seeds, TeamShape.of(task), hidden)
+
+    @property
+    def hidden(self) -> tuple[int, ...]:
+        return tuple(self.net.sizes[1:-1])
 
     @property
     def model_seeds(self) -> list[int]:
@@ -110,10 +145,10 @@ class Team:
 
     def to_unit(self, action: torch.Tensor) -> torch.Tensor:
         """Actions [..., A] in the task's units -> the networks' unit box (what the fit trains on)."""
-        return action if self._unit else (action - self._mid) / self._half
+        return scaling.to_unit(action, self.low, self.high)
 
     def from_unit(self, u: torch.Tensor) -> torch.Tensor:
-        return u if self._unit else self._mid + self._half * u
+        return scaling.from_unit(u, self.low, self.high)
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
@@ -153,13 +188,13 @@ POLICY_SCHEMA = "r2bc-policy/1"
 
 
 def save_policy(path: Path, team: Team, task, method: str | None = None, **extra) -> None:
-    """Write ``team`` with what it is for: task, method, agent count, observation and action sizes and bounds,
-    the training seeds, the network sizes and the r2bc version (plus any ``extra`` fields)."""
-    torch.save({"schema": POLICY_SCHEMA, "r2bc_version": __version__, "task": task.name, "method": method,
+    """Write ``team`` (atomically) with what it is for: task, method, agent count, observation and action sizes
+    and bounds, the training seeds, the network sizes and the r2bc version (plus any ``extra`` fields)."""
+    save_torch(path, {"schema": POLICY_SCHEMA, "r2bc_version": __version__, "task": task.name, "method": method,
                 "kind": team.kind, "seeds": team.seeds, "n_agents": team.N, "obs_dim": team.O,
                 "action_dim": team.A, "action_low": list(team.action_low), "action_high": list(team.action_high),
                 "action_units": list(task.action_units),
-                "hidden": list(team.net.sizes[1:-1]), **extra, "team": team.state_dict()}, path)
+                "hidden": list(team.hidden), **extra, "team": team.state_dict()})
 
 
 def load_policy(path: Path) -> tuple[Team, dict]:
@@ -173,7 +208,8 @@ def load_policy(path: Path) -> tuple[Team, dict]:
         raise ValueError(f"{path} is not a readable r2bc policy ({exc.__class__.__name__})") from None
     if not isinstance(saved, dict) or saved.get("schema") != POLICY_SCHEMA:
         raise ValueError(f"{path} is not an r2bc policy file (expected schema {POLICY_SCHEMA!r})")
-    team = Team(saved["kind"], saved["seeds"], saved["n_agents"], saved["obs_dim"], saved["action_dim"],
-                tuple(saved["hidden"]), saved.get("action_low"), saved.get("action_high"))
+    shape = TeamShape(saved["n_agents"], saved["obs_dim"], saved["action_dim"], saved["action_low"],
+                      saved["action_high"])
+    team = Team(saved["kind"], saved["seeds"], shape, tuple(saved["hidden"]))
     team.load_state_dict(saved["team"])
     return team, {k: v for k, v in saved.items() if k != "team"}

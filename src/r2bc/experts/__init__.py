@@ -7,14 +7,15 @@ The shipped checkpoints live in ``r2bc/experts/checkpoints/<task>.pt`` with a ``
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 from typing import Optional
 
 import torch
 from torch import nn
 
-from r2bc.tasks import Task
+from r2bc import scaling
+from r2bc.storage.files import save_torch
+from r2bc.tasks import TASKS, Task, task_slug
 
 EXPERT_SCHEMA = "r2bc-expert/1"
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
@@ -25,10 +26,8 @@ class Expert(nn.Module):
 
     One network shared by every agent (BenchMARL's share_policy_params), each agent acting on its own local
     observation — the paper's decentralized oracle. Deterministic: it returns the mean of its TanhNormal.
-    As a demonstrator it can label any state (``can_relabel``), which DAgger and DART need.
+    As a demonstrator (r2bc.demonstrators.ExpertDemonstrator) it can label any state, which DAgger and DART need.
     """
-
-    can_relabel = True
 
     def __init__(self, obs_dim: int, action_dim: int, hidden: list[int], info: Optional[dict] = None,
                  action_low: Optional[tuple] = None, action_high: Optional[tuple] = None):
@@ -36,10 +35,8 @@ class Expert(nn.Module):
         # BenchMARL's TanhNormal maps tanh(loc) from [-1, 1] onto the action spec's bounds the same way
         self.action_low = tuple(action_low) if action_low is not None else (-1.0,) * action_dim
         self.action_high = tuple(action_high) if action_high is not None else (1.0,) * action_dim
-        low, high = torch.tensor(self.action_low), torch.tensor(self.action_high)
-        self._unit = bool((low == -1).all() and (high == 1).all())
-        self.register_buffer("_mid", (high + low) / 2, persistent=False)
-        self.register_buffer("_half", (high - low) / 2, persistent=False)
+        self.register_buffer("_low", torch.tensor(self.action_low), persistent=False)
+        self.register_buffer("_high", torch.tensor(self.action_high), persistent=False)
         layers: list[nn.Module] = []
         width = obs_dim
         for h in hidden:
@@ -52,12 +49,9 @@ class Expert(nn.Module):
 
     @torch.no_grad()
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        u = torch.tanh(self.net(obs)[..., : self.action_dim])
-        return u if self._unit else self._mid + self._half * u
+        return scaling.from_unit(torch.tanh(self.net(obs)[..., : self.action_dim]), self._low, self._high)
 
     def save(self, path: Path, task: Task) -> None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         payload = {
             "schema": EXPERT_SCHEMA,
             "task": task.name,
@@ -69,9 +63,7 @@ class Expert(nn.Module):
             "state_dict": self.net.state_dict(),
             "info": self.info,
         }
-        tmp = path.with_suffix(".tmp")
-        torch.save(payload, tmp)
-        tmp.replace(path)
+        save_torch(path, payload)
 
 
 #: Where ``r2bc expert train`` writes, and every command looks, for the expert of a task r2bc ships none for
@@ -79,15 +71,8 @@ class Expert(nn.Module):
 LOCAL_EXPERTS = Path("experts")
 
 
-def task_slug(task: Task) -> str:
-    """A file name for a task's name (``vmas:dispersion[agents=4]`` -> ``vmas_dispersion_agents=4``)."""
-    return re.sub(r"[^A-Za-z0-9_.=-]+", "_", task.name).strip("_")
-
-
 def expert_path(task: Task) -> Path:
     """The shipped checkpoint of a named task; for any other task, ``experts/<task>.pt`` here."""
-    from r2bc.tasks import TASKS
-
     if task.name in TASKS:
         return CHECKPOINT_DIR / f"{task.name}.pt"
     return LOCAL_EXPERTS / f"{task_slug(task)}.pt"

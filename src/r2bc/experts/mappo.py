@@ -16,56 +16,25 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Optional
 
 import torch
-from torch import nn
-
 from benchmarl.algorithms import MappoConfig
 from benchmarl.environments import VmasTask
 from benchmarl.environments.vmas.common import VmasClass
 from benchmarl.experiment import Callback, Experiment, ExperimentConfig
 from benchmarl.models.mlp import MlpConfig
+from torch import nn
 
-from r2bc.evaluate import VALIDATION_NAMESPACE, evaluate, reference
-from r2bc.experts import Expert, expert_path
-from r2bc.tasks import Task, get_task
-
-
-@dataclass
-class MappoSettings:
-    frames: int = 1_200_000
-    """Total environment frames to train for."""
-    frames_per_iter: int = 6000
-    n_envs: int = 60
-    epochs: int = 10
-    minibatch_size: int = 1000
-    lr: float = 3e-4
-    hidden: tuple = (256, 256)
-    entropy_coef: float = 0.0
-    gamma: float = 0.99
-    lmbda: float = 0.9
-    eval_every: int = 5
-    """Iterations between two validation scores of the exported actor."""
-    seed: int = 0
-    init_from_heuristic: bool = False
-    """Start MAPPO's actor from a behavior-cloned copy of VMAS's heuristic (then train on the true reward).
-    For transport, where the 50-kg package never moves under random actions and plain MAPPO stays at ~0."""
-    heuristic_gain: float = 1.0
-    """The clone's labels are the heuristic's actions times this gain, clipped to [-0.97, 0.97]. VMAS's
-    transport heuristic drives at 0.95 of the unit force, and doubling it pushes the package faster
-    (measured: return 5.95 against 4.25 on the evaluation episodes)."""
-    init_from: Optional[str] = None
-    """Start MAPPO's actor from this r2bc expert checkpoint (e.g. to continue with other settings after a
-    training whose BenchMARL folder is gone). The critic starts fresh."""
-    init_std: float = 0.4
-    """Exploration scale (pre-tanh) of the Gaussian when the actor is initialised from a clone or checkpoint."""
-
-    def __post_init__(self):
-        if self.init_from_heuristic and self.init_from:
-            raise ValueError("give either init_from_heuristic or init_from, not both")
+from r2bc.collect import Roles, collect
+from r2bc.demonstrators import HeuristicDemonstrator
+from r2bc.evaluate import evaluate, reference
+from r2bc.experts import Expert, expert_path, load_expert
+from r2bc.experts.settings import MappoSettings
+from r2bc.storage.files import write_json, write_text
+from r2bc.tasks import VALIDATION_NAMESPACE, Task, episode_seed, get_task, task_slug
 
 
 class Validate(Callback):
@@ -83,7 +52,7 @@ class Validate(Callback):
         if resume and self.state_file.exists():
             self.best = json.loads(self.state_file.read_text())
         if not resume or not self.history_file.exists():
-            self.history_file.write_text("frames,seconds,validation_return,validation_success\n")
+            write_text(self.history_file, "frames,seconds,validation_return,validation_success\n")
         self.elapsed_before = self.best.get("train_seconds_total", 0.0)
         self.started = time.time()
 
@@ -106,7 +75,7 @@ class Validate(Callback):
             expert.info = {"frames": frames, "validation_return": ret}
             expert.save(self.out, task)
         self.best.update(total_frames=frames, train_seconds_total=seconds)
-        self.state_file.write_text(json.dumps(self.best))
+        write_json(self.state_file, self.best)
         if self.best["frames"] == frames:  # keep the card true to the checkpoint beside it at every moment
             write_card(task, self.out, settings, self.best)
 
@@ -143,10 +112,6 @@ def _task_config(task: Task):
 
 def _pretrain_on_heuristic(task: Task, hidden, gain: float = 1.0, steps: int = 3000, episodes: int = 120) -> Expert:
     """Clone VMAS's heuristic into an ``Expert`` network: noisy heuristic rollouts, clean heuristic labels."""
-    from r2bc.collect import Roles, collect
-    from r2bc.demonstrators import HeuristicDemonstrator
-    from r2bc.tasks import episode_seed
-
     heuristic = HeuristicDemonstrator(task)
     vmas_heuristic = heuristic.policy
     heuristic.policy = lambda o: (gain * vmas_heuristic(o)).clamp(-1, 1)
@@ -253,8 +218,6 @@ def train_expert(
     """Train MAPPO on ``task`` (on ``device``) and write the best exported actor to ``out``; returns its card.
     The validation episodes and the exported actor run on the CPU."""
     out = Path(out) if out is not None else expert_path(task)
-    from r2bc.experts import task_slug
-
     work_dir = Path(work_dir) if work_dir is not None else Path("expert_runs") / task_slug(task)
     work_dir.mkdir(parents=True, exist_ok=True)
     restore_file = None
@@ -267,8 +230,6 @@ def train_expert(
     experiment = build_experiment(task, settings, work_dir, [validate], restore_file, device)
     if restore_file is None and (settings.init_from_heuristic or settings.init_from):
         if settings.init_from:
-            from r2bc.experts import load_expert
-
             start = load_expert(task, Path(settings.init_from))
         else:
             start = _pretrain_on_heuristic(task, settings.hidden, settings.heuristic_gain)
@@ -276,12 +237,6 @@ def train_expert(
         experiment.collector.update_policy_weights_()
     experiment.run()
     return write_card(task, out, settings, validate.best)
-
-
-def card_from_work_dir(task: Task, settings: MappoSettings, work_dir: Path, out: Optional[Path] = None) -> dict:
-    """Write the card of a training that was stopped early, from the best.json its callback keeps."""
-    best = json.loads((Path(work_dir) / "best.json").read_text())
-    return write_card(task, Path(out) if out else expert_path(task), settings, best)
 
 
 def _machine() -> str:
@@ -292,8 +247,6 @@ def _machine() -> str:
 
 def write_card(task: Task, out: Path, settings: MappoSettings, best: dict) -> dict:
     """Measure the saved expert on the 50 evaluation episodes and write its card beside it."""
-    from r2bc.experts import load_expert
-
     expert = load_expert(task, out)
     ref = reference(task, expert)
     card = {
@@ -316,5 +269,5 @@ def write_card(task: Task, out: Path, settings: MappoSettings, best: dict) -> di
     if settings.init_from:  # the training this one continued: its card's record travels with the new card
         start_card = Path(settings.init_from).with_suffix(".json")
         card["started_from"] = json.loads(start_card.read_text()) if start_card.exists() else settings.init_from
-    out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
+    write_json(out.with_suffix(".json"), card)
     return card

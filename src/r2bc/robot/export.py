@@ -9,19 +9,19 @@ weights file. With ``onnx=True`` also ``robot_<i>.onnx`` / ``joint.onnx`` (the `
 from __future__ import annotations
 
 import hashlib
-import json
-import os
+import warnings
 from dataclasses import asdict
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import torch
 
-from r2bc import __version__
+from r2bc import __version__, scaling
 from r2bc.policies import DECENTRALIZED, Team, load_policy
 from r2bc.robot.runtime import CONTRACT
+from r2bc.storage.files import atomic_write, write_json
 from r2bc.tasks import get_task
+from r2bc.tasks.robots.profiles import ARENA, PROFILES
 
 OBSERVATION_LAYOUTS = {
     "robot_navigation": ["pos x", "pos y", "vel x", "vel y", "cos heading", "sin heading", "goal ahead",
@@ -63,16 +63,15 @@ def _layers(team: Team, model: int) -> dict:
 
 
 def _write(path: Path, arrays: dict) -> str:
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    def savez(tmp: Path) -> None:
+        with open(tmp, "wb") as f:  # a file object: np.savez would add .npz to a path's name
+            np.savez(f, **arrays)
+
+    return hashlib.sha256(atomic_write(path, savez).read_bytes()).hexdigest()
 
 
 def export(source: Path, out: Path, seed_index: int = 0, onnx: bool = False) -> Path:
     """Export the policies of ``source`` (training seed ``seed_index`` of a multi-seed run) into ``out``."""
-    from r2bc.robot.profiles import ARENA, PROFILES
-
     policy_file = find_policy(Path(source))
     team, info = load_policy(policy_file)
     task = get_task(info["task"])
@@ -110,9 +109,7 @@ def export(source: Path, out: Path, seed_index: int = 0, onnx: bool = False) -> 
     }
     if onnx:
         contract["onnx"] = _export_onnx(team, seed_index, out, files)
-    tmp = out / (CONTRACT + ".tmp")
-    tmp.write_text(json.dumps(contract, indent=2) + "\n")
-    os.replace(tmp, out / CONTRACT)
+    write_json(out / CONTRACT, contract)
     return out
 
 
@@ -125,15 +122,15 @@ class _One(torch.nn.Module):
         self.weights = torch.nn.ParameterList([torch.nn.Parameter(w[model].detach().clone()) for w in net.weights])
         self.biases = torch.nn.ParameterList([torch.nn.Parameter(b[model].detach().clone()) for b in net.biases])
         reps = team.N if joint else 1
-        self.register_buffer("action_mid", team._mid.repeat(reps))
-        self.register_buffer("action_half", team._half.repeat(reps))
+        self.register_buffer("action_low", team.low.repeat(reps))
+        self.register_buffer("action_high", team.high.repeat(reps))
 
     def forward(self, x):
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = x @ w + b
             x = torch.relu(x) if i < last else torch.tanh(x)
-        return self.action_mid + self.action_half * x
+        return scaling.from_unit(x, self.action_low, self.action_high)
 
 
 def _export_onnx(team: Team, seed_index: int, out: Path, files: list) -> list:
@@ -141,8 +138,6 @@ def _export_onnx(team: Team, seed_index: int, out: Path, files: list) -> list:
         import onnx  # noqa: F401
     except ImportError:
         raise ValueError("ONNX export needs the onnx extra: pip install -e '.[onnx]'") from None
-    import warnings
-
     names = []
     joint = team.kind != DECENTRALIZED
     for k, npz in enumerate(files):
@@ -157,10 +152,3 @@ def _export_onnx(team: Team, seed_index: int, out: Path, files: list) -> list:
                               dynamo=False)
         names.append(name)
     return names
-
-
-def run_export(args) -> None:
-    out = export(Path(args.source), Path(args.out), seed_index=args.seed_index, onnx=args.onnx)
-    contract = json.loads((out / CONTRACT).read_text())
-    print(f"exported {contract['kind']} {contract['method']} policies of {contract['task']} to {out}: "
-          f"{', '.join(contract['files'] + contract.get('onnx', []))}")

@@ -1,8 +1,8 @@
 """Links: where deployment reads poses and sends velocity commands.
 
 Both speak metres, seconds and radians (the deployment converts to and from VMAS units at its edge):
-``read()`` -> a ``Reading`` (every robot's pose and velocity, the box, the goals, and how old each robot's pose
-is), ``send(commands [N, 2])`` with (v m/s, w rad/s) per robot, ``close()``.
+``read()`` -> a ``Reading`` (r2bc.tasks.robots.observe: every robot's pose and velocity, the box, the goals,
+and how old each robot's pose is), ``send(commands [N, 2])`` with (v m/s, w rad/s) per robot, ``close()``.
 
 - ``SimLink``: VMAS stands in for the arena (the robot task's own scenario, one episode from a seed), with
   sim-to-real perturbations: actuation noise and lag, tracking noise and dropped frames, another drag for the
@@ -24,25 +24,11 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
+import torch
 
-
-@dataclass
-class Reading:
-    pos: np.ndarray
-    """[N, 2] m"""
-    rot: np.ndarray
-    """[N] rad"""
-    vel: np.ndarray
-    """[N, 2] m/s, world frame"""
-    ages: np.ndarray
-    """[N] seconds since each robot's pose was last seen"""
-    goals: Optional[np.ndarray] = None
-    """[N, 2] m (navigation)"""
-    box_pos: Optional[np.ndarray] = None
-    box_rot: Optional[float] = None
-    box_vel: Optional[np.ndarray] = None
-    goal: Optional[np.ndarray] = None
-    """[2] m: the box's goal (block pushing)"""
+from r2bc.tasks import make_env, reset_episodes
+from r2bc.tasks.robots.observe import Reading
+from r2bc.tasks.robots.profiles import ARENA
 
 
 @dataclass(frozen=True)
@@ -73,11 +59,6 @@ class SimLink:
     """A VMAS arena behind the link (module docstring). ``returns`` accumulates the task's team reward."""
 
     def __init__(self, task, seed: int, perturbations: Perturbations = Perturbations(), arena=None):
-        import torch
-
-        from r2bc.robot.profiles import ARENA
-        from r2bc.tasks import make_env, reset_episodes
-
         self.task, self.perturb, self.arena = task, perturbations, arena or ARENA
         self.env = make_env(task, 1)
         reset_episodes(self.env, [seed])
@@ -93,7 +74,6 @@ class SimLink:
         self.sent: list[np.ndarray] = []
         self.returns = 0.0
         self.done = False
-        self._torch = torch
         self._last = self._observe(force=True)
 
     def _observe(self, force: bool = False) -> Reading:
@@ -134,10 +114,10 @@ class SimLink:
             executed = executed * (1 + self.rng.normal(0, self.perturb.actuation_noise, executed.shape))
         units = executed.copy()
         units[:, 0] /= self.arena.metres_per_unit
-        action = self.task.clamp(self._torch.tensor(units, dtype=self._torch.float32))
+        action = self.task.clamp(torch.tensor(units, dtype=torch.float32))
         _, rews, dones, _ = self.env.step([action[i : i + 1] for i in range(self.task.n_agents)])
         if not self.done:
-            self.returns += float(self._torch.stack(rews).mean())
+            self.returns += float(torch.stack(rews).mean())
         self.done = self.done or bool(dones[0])
         self.t += self.task.dt
         self._last = self._observe()

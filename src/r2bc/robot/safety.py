@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from r2bc.robot.profiles import RobotProfile
+from r2bc.tasks.robots.profiles import RobotProfile
 
 
 class SafetyFilter:

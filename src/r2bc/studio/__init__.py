@@ -1,12 +1,14 @@
 """The teaching studio: a person teaches the team in the browser, one robot at a time (``r2bc teach``).
 
-    session.py     the session folder: schedule (Algorithm 1), demonstrations, policies, manifest, resume
-    storage.py     demonstrations as Parquet, one row per agent-step, with versioned metadata
-    live.py        one live episode over the shared rollout (an env of one), and the world as the page draws it
-    controller.py  cards, countdowns, deadline ticks, pauses, discards, interventions, refits and scores
-    worker.py      refits and evaluations in processes of their own
-    protocol.py    what the page may send, validated
-    server.py      FastAPI + uvicorn: the page, the token, the websocket
+    commands.py    ``r2bc teach``: its options, serving the page, the simulated person's driver
+    studio.py      the episode phases: cards, countdowns, deadline ticks, pauses, discards
+    live.py        one live episode over the shared rollout (an env of one)
+    views.py       watch and intervene (r2bc.takeovers), replay of recorded episodes
+    controls.py    the session's controls and the person's remapping
+    background.py  refits and scores taken in between ticks, swapped in between episodes
+    jobs.py        the jobs themselves, in worker processes that end with their parent
+    timing.py      real time, slow motion or lockstep; the clock; how the ticks kept time
     simulated.py   a simulated person driving through the page's own messages
-    static/        the page (canvas, gamepad, keyboard, touch stick)
+
+The session (schedule, demonstrations, policies) is r2bc.session; the page and its server are r2bc.web.
 """

@@ -2,8 +2,7 @@
 
 A tick asks ``Roles`` who acts (the person for the agents they drive, the current policies for the others),
 steps the same ``Rollout`` that ``r2bc.collect`` steps, and records who drove each agent and what the policy
-would have done. The page draws the world from state: ``geometry`` once per episode (shapes, sizes, colours,
-which goal belongs to which agent), ``poses`` every tick (tens of floats). No pixels are rendered here.
+would have done. The page draws the world from its state (r2bc.web.world); no pixels are rendered here.
 """
 
 from __future__ import annotations
@@ -16,68 +15,10 @@ import torch
 from r2bc.demonstrators import Demonstrator
 from r2bc.policies import Team
 from r2bc.rollout import Roles, Rollout
-from r2bc.studio.storage import SOURCES
+from r2bc.storage.episodes import SOURCES
 from r2bc.tasks import Task, make_env
 
-#: Agent colours on the page, in agent order (colour-blind-safe Okabe-Ito, then more).
-PALETTE = [("blue", "#0072B2"), ("orange", "#E69F00"), ("green", "#009E73"), ("pink", "#CC79A7"),
-           ("sky blue", "#56B4E9"), ("vermilion", "#D55E00"), ("yellow", "#F0E442"), ("grey", "#999999")]
 DEMONSTRATOR, POLICY, INTERVENTION = (SOURCES.index(s) for s in ("demonstrator", "policy", "intervention"))
-
-
-def agent_colour(i: int) -> tuple[str, str]:
-    """(name, hex) of agent i's colour: the card says "You control robot 2 (orange)"."""
-    return PALETTE[i % len(PALETTE)]
-
-
-def _hex(color) -> str:
-    value = getattr(color, "value", color)
-    r, g, b = (float(c) for c in list(value)[:3])
-    return "#{:02x}{:02x}{:02x}".format(*(max(0, min(255, round(255 * c))) for c in (r, g, b)))
-
-
-def geometry(env, task: Task) -> list[dict]:
-    """Every entity of the world: name, whether it is an agent (and which), its shape and size in VMAS units,
-    its colour, and for goals the agent they belong to."""
-    agents = env.world.agents
-    owner = {}
-    for i, agent in enumerate(agents):
-        goal = getattr(agent, "goal", None)
-        if goal is not None:
-            owner[goal.name] = i
-    out = []
-    for entity in env.world.entities:
-        shape = entity.shape
-        kind = type(shape).__name__.lower()
-        item = {"name": entity.name, "shape": kind, "collide": bool(entity.collide), "color": _hex(entity.color)}
-        if kind == "sphere":
-            item["radius"] = float(shape.radius)
-        elif kind == "box":
-            item["length"], item["width"] = float(shape.length), float(shape.width)
-        elif kind == "line":
-            item["length"] = float(shape.length)
-        if entity in agents:
-            item["agent"] = agents.index(entity)
-            item["color"] = agent_colour(item["agent"])[1]
-        elif entity.name in owner:
-            item["goal_of"] = owner[entity.name]
-            item["color"] = agent_colour(owner[entity.name])[1]
-        out.append(item)
-    return out
-
-
-def poses(env) -> list[list[float]]:
-    """[x, y, rotation] of every entity (env of one), in the order of ``geometry``."""
-    return [[round(float(e.state.pos[0, 0]), 5), round(float(e.state.pos[0, 1]), 5), round(float(e.state.rot[0, 0]), 5)]
-            for e in env.world.entities]
-
-
-def lidar_rays(task: Task, obs: torch.Tensor, agent: int) -> Optional[list[float]]:
-    """Ray lengths of ``agent``'s LiDAR from its observation (navigation: 12 rays, range 0.35), or None."""
-    if task.name != "navigation":
-        return None
-    values = obs[agent, 6:18]
-    return [round(float(0.35 - v), 4) for v in values]  # VMAS navigation observes range - distance
 
 
 class LiveEpisode:

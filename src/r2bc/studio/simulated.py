@@ -16,7 +16,7 @@ import torch
 import websockets
 
 from r2bc.demonstrators import Demonstrator
-from r2bc.studio.server import COOKIE
+from r2bc.web.server import COOKIE
 
 
 async def drive(ws_url: str, origin: str, token: str, demonstrator: Demonstrator, task,

@@ -1,0 +1,11 @@
+"""The offline study: experiments into run folders, sweeps of the paper's protocol, statistics, figures and the
+reproduction report.
+
+    run.py      one experiment (methods x training seeds on one task) into a run folder that resumes after a kill
+    table.py    the printed table of a run and its one-line conclusion
+    sweep.py    tasks x methods x seeds x budgets on the local engine or on Ray (ray_engine.py)
+    stats.py    confidence intervals and tests over a results table
+    plots.py    the figures
+    report.py   the claim-by-claim reproduction report; experts.py: the experts' table
+    score.py    ``r2bc eval``: a session's or a policy file's score on the evaluation episodes
+"""

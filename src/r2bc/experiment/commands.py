@@ -1,0 +1,186 @@
+"""The offline study's commands — ``r2bc train``, ``sweep``, ``report``, ``eval``, ``expert train`` and
+``expert eval`` — as options records (r2bc.options) and the functions that run them."""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+from r2bc.experiment.experts import expert_table, format_expert_rows
+from r2bc.experiment.report import write_report
+from r2bc.experiment.run import RunConfig, run_experiment, session_run
+from r2bc.experiment.score import score_policies
+from r2bc.experiment.sweep import ENGINES, SweepFailed, run_sweep
+from r2bc.experts import expert_path, load_expert
+from r2bc.experts.settings import MappoSettings
+from r2bc.fit import FitSettings
+from r2bc.methods import METHODS
+from r2bc.options import TASK_HELP, DemonstratorOptions, ScenarioOptions, group, option
+from r2bc.policies import HIDDEN
+from r2bc.tasks import TASKS, check_device, get_task, observation_size
+
+DEVICE_HELP = ("where VMAS simulates the episodes and the fits train: cpu (default) or cuda[:index]; the policies "
+               "act and the buffers live on the CPU")
+METHOD_HELP = "one or more of: " + "; ".join(f"{m.name} ({m.description})" for m in METHODS.values())
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """run methods on a task and write a run folder"""
+
+    task: str = option(RunConfig.task, TASK_HELP)
+    scenario: ScenarioOptions = group(ScenarioOptions)
+    method: tuple[str, ...] = option(RunConfig.methods, METHOD_HELP, many=True)
+    budget: Optional[int] = option(None, f"demonstration episodes per training seed (default {RunConfig.budget}, "
+                                         "or all of --demos)")
+    seeds: int = option(RunConfig.seeds, "training seeds, run as one batch")
+    eval_every: int = option(RunConfig.eval_every, "demonstrations between two evaluations")
+    k: int = option(RunConfig.k, "R2BC update frequency: refit every k rounds")
+    hidden: tuple[int, ...] = option(HIDDEN, "MLP hidden sizes", many=True)
+    out: Optional[str] = option(None, "run folder (default runs/<task>-<methods>-b<budget>-s<seeds>)")
+    quiet: bool = option(False, "no progress bars")
+    device: str = option(RunConfig.device, DEVICE_HELP)
+    demos: Optional[str] = option(None, "a joint studio session: train jbc / dec_jbc on its recorded demonstrations")
+    demonstrator: DemonstratorOptions = group(DemonstratorOptions)
+
+
+def train(options: TrainOptions) -> None:
+    task, expert, budget = options.scenario.resolve(options.task), options.demonstrator.expert, options.budget
+    if options.demos:
+        session = session_run(Path(options.demos))
+        task, expert = session["task"], expert or session["expert"]
+        budget = budget or session["budget"]
+    config = RunConfig(task=task, methods=options.method, budget=budget or RunConfig.budget, seeds=options.seeds,
+                       eval_every=options.eval_every, k=options.k, hidden=tuple(options.hidden), fit=FitSettings(),
+                       expert=expert, demonstrator=options.demonstrator.spec(), demos=options.demos,
+                       device=options.device)
+    out = Path(options.out) if options.out else Path("runs") / config.default_name()
+    run_experiment(config, out, progress=not options.quiet)
+
+
+#: ``r2bc`` alone: a small R2BC against JBC and decentralized JBC on navigation that needs nothing else.
+DEFAULT_JOB = TrainOptions(budget=48, seeds=2, eval_every=12)
+
+
+@dataclass(frozen=True)
+class SweepOptions:
+    """tasks x methods x seeds x budgets (the paper's study), then the report"""
+
+    profile: str = option("quick", "quick (a few minutes) or full (the paper's protocol)")
+    task: Optional[tuple[str, ...]] = option(None, "only these tasks (default: the paper's four); " + TASK_HELP,
+                                              many=True)
+    scenario: ScenarioOptions = group(ScenarioOptions)
+    out: Optional[str] = option(None, "folder (default results/<profile>)")
+    quiet: bool = option(False, "no progress bars")
+    device: str = option("cpu", DEVICE_HELP)
+    engine: str = option("local", "local: one unit after another; ray: units (task x method) as Ray tasks on every "
+                                  "core (the ray extra)", choices=ENGINES)
+    address: Optional[str] = option(None, "ray: join this cluster (e.g. ray://head:10001 or auto); the --out folder "
+                                          "must be on a filesystem every node sees")
+
+
+def sweep(options: SweepOptions, argv: tuple = ()) -> None:
+    """``argv``: the command line that made it, named in the report."""
+    tasks = [options.scenario.resolve(t) for t in options.task] if options.task else None
+    out = Path(options.out or f"results/{options.profile}")
+    try:
+        run_sweep(options.profile, out, tasks=tasks, progress=not options.quiet, engine=options.engine,
+                  address=options.address, device=options.device)
+    except SweepFailed as exc:
+        print(f"r2bc sweep: {exc}", file=sys.stderr)
+        raise SystemExit(1) from None
+    print(f"report: {write_report(out, command=shlex.join(['r2bc', *argv]))}")
+
+
+@dataclass(frozen=True)
+class ReportOptions:
+    """figures and the reproduction report of a sweep folder"""
+
+    results: str = option(None, "a sweep folder with results.csv", required=True)
+
+
+def report(options: ReportOptions) -> None:
+    print(f"report: {write_report(Path(options.results))}")
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """score a session's policies (or a policy.pt) on the 50 evaluation episodes"""
+
+    target: str = option(None, "a session folder or a policy file", positional=True)
+    expert: Optional[str] = option(None, "expert checkpoint defining the score's 1 (policy files)")
+
+
+def evaluate(options: EvalOptions) -> None:
+    for line in score_policies(Path(options.target), options.expert):
+        print(line)
+
+
+@dataclass(frozen=True)
+class ExpertTrainOptions:
+    """train a MAPPO expert with BenchMARL"""
+
+    task: str = option(None, TASK_HELP, required=True)
+    scenario: ScenarioOptions = group(ScenarioOptions)
+    frames: int = option(MappoSettings.frames, "environment frames to train for")
+    lr: float = option(MappoSettings.lr, "learning rate")
+    entropy_coef: float = option(MappoSettings.entropy_coef, "entropy bonus")
+    n_envs: int = option(MappoSettings.n_envs, "environments collected in parallel")
+    frames_per_iter: int = option(MappoSettings.frames_per_iter, "frames per MAPPO iteration")
+    minibatch_size: int = option(MappoSettings.minibatch_size, "MAPPO minibatch")
+    seed: int = option(MappoSettings.seed, "MAPPO's seed")
+    out: Optional[str] = option(None, "checkpoint path (default: the packaged one)")
+    work_dir: Optional[str] = option(None, "BenchMARL's folder (default expert_runs/<task>)")
+    resume: bool = option(False, "continue from the latest BenchMARL checkpoint")
+    device: str = option("cpu", "where BenchMARL collects and trains: cpu (default) or cuda")
+    init_from_heuristic: bool = option(False, "start the actor from a clone of VMAS's heuristic (transport)")
+    heuristic_gain: float = option(MappoSettings.heuristic_gain, "scale the heuristic's actions in the clone (with "
+                                                                 "--init-from-heuristic)")
+    init_from: Optional[str] = option(None, "start the actor from this expert checkpoint (.pt)")
+    init_std: float = option(MappoSettings.init_std, "exploration scale when starting from a clone or a checkpoint")
+
+    def settings(self) -> MappoSettings:
+        return MappoSettings(frames=self.frames, lr=self.lr, seed=self.seed, entropy_coef=self.entropy_coef,
+                             n_envs=self.n_envs, frames_per_iter=self.frames_per_iter,
+                             init_from_heuristic=self.init_from_heuristic, init_from=self.init_from,
+                             init_std=self.init_std, heuristic_gain=self.heuristic_gain,
+                             minibatch_size=self.minibatch_size)
+
+
+def expert_train(options: ExpertTrainOptions) -> None:
+    task = get_task(options.scenario.resolve(options.task))
+    settings, device = options.settings(), check_device(options.device)
+    from r2bc.experts.mappo import train_expert  # the expert extra: BenchMARL
+
+    card = train_expert(task, settings, out=options.out, work_dir=options.work_dir, resume=options.resume,
+                        device=device)
+    print(json.dumps(card, indent=2))
+
+
+@dataclass(frozen=True)
+class ExpertEvalOptions:
+    """expert vs random vs heuristic on the 50 evaluation episodes"""
+
+    task: str = option("all", "all (every named task with an expert) or one task; " + TASK_HELP)
+    scenario: ScenarioOptions = group(ScenarioOptions)
+    checkpoint: Optional[str] = option(None, "the expert checkpoint to score (default: the task's)")
+
+
+def expert_eval(options: ExpertEvalOptions) -> None:
+    names = list(TASKS) if options.task == "all" else [options.scenario.resolve(options.task)]
+    if options.checkpoint and len(names) > 1:
+        raise ValueError("--checkpoint scores one checkpoint: give its --task too")
+    rows = []
+    for name in names:
+        task = get_task(name)
+        if options.task == "all" and not expert_path(task).exists():
+            print(f"{name}: no shipped expert; train one with `r2bc expert train --task {name}`", file=sys.stderr)
+            continue
+        checkpoint = Path(options.checkpoint) if options.checkpoint else expert_path(task)
+        expert = load_expert(task, checkpoint, obs_dim=observation_size(task))
+        rows.append(expert_table(task, expert, checkpoint))
+    print(format_expert_rows(rows))

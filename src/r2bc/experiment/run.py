@@ -1,0 +1,328 @@
+"""One experiment: methods x training seeds on one task, into a run folder that resumes after a kill.
+
+Run folder layout (every file written atomically, r2bc.storage; every file says which r2bc version wrote it):
+    config.json            schema, r2bc version, the resolved config, the expert checkpoint's hash
+    reference.json         random and expert returns on the 50 evaluation episodes (the score's 0 and 1)
+    <method>/state.pt      the method's state after its last step: policies, buffers, results so far
+    <method>/policy.pt     the final policies with their task, shapes and version (r2bc.policies.save_policy)
+    <method>/results.csv   the method's rows, written at its end (the run's table gathers them)
+    <method>/buffers.pt    the final per-agent demonstration buffers: {"seed{s}/agent{n}": {"obs", "label"}}
+    results.csv            long format: task, method, seed, eval_point, demos, labelled_steps, return,
+                           normalized_score, success, final_distance, train_loss, test_loss, loss_gap
+                           (RESULT_COLUMNS; final_distance: r2bc.tasks.goal_distance at the end)
+Rerunning the same command on the folder continues where it stopped and ends with the results an
+uninterrupted run gives; a folder made with different settings, or by another r2bc version, is refused.
+
+Evaluation points: every ``eval_every`` demonstrations and at the budget. A round-robin method (R2BC and its
+variants) gives one demonstration per agent per round, so it is evaluated after the last whole round at or
+below each point (``demos`` says where; ``eval_point`` is the point asked for) and never runs past the budget.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import pandas as pd
+import torch
+from tqdm import tqdm
+
+from r2bc import __version__
+from r2bc.buffer import Demos
+from r2bc.demonstrators import DemonstratorSpec, ExpertDemonstrator
+from r2bc.evaluate import Reference, evaluate, reference
+from r2bc.experiment.table import conclusion, format_table
+from r2bc.experts import expert_path, load_expert
+from r2bc.fit import FitSettings
+from r2bc.methods import Context, MethodState, Schedule, get_method
+from r2bc.policies import HIDDEN, save_policy
+from r2bc.session import JOINT, Session, SessionConfig
+from r2bc.storage.files import FolderKind, atomic_write, load_torch, open_versioned, save_torch, write_json
+from r2bc.tasks import check_device, get_task, observation_size, task_slug
+from r2bc.timing import timed
+
+RUN_FOLDER = FolderKind("run folder", "config.json", "r2bc-run/2", "--out")
+_REFERENCES: dict = {}
+RESULT_COLUMNS = ["task", "method", "seed", "eval_point", "demos", "labelled_steps", "return", "normalized_score",
+                  "success", "final_distance", "train_loss", "test_loss", "loss_gap"]
+#: Methods that train on a fixed set of joint demonstrations, and so can train on a recorded session.
+OFFLINE_METHODS = ("jbc", "dec_jbc")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    task: str = "navigation"
+    methods: tuple = ("r2bc", "jbc", "dec_jbc")
+    budget: int = 96
+    """Demonstration episodes per training seed (an R2BC episode demonstrates one agent, a JBC one all; default
+    96, or with ``demos`` every demonstration of the session)."""
+    seeds: int = 3
+    """Training seeds 0..seeds-1, run as one batch."""
+    eval_every: int = 24
+    """Demonstrations between two evaluations on the 50 evaluation episodes."""
+    k: int = 1
+    """R2BC update frequency: every policy is refit after every k-th round."""
+    hidden: tuple = HIDDEN
+    fit: FitSettings = field(default_factory=FitSettings)
+    expert: Optional[str] = None
+    """Expert checkpoint (default: the one shipped for the task): the score's 1, and the demonstrator unless
+    ``demonstrator`` says otherwise."""
+    demonstrator: DemonstratorSpec = field(default_factory=DemonstratorSpec)
+    """Who demonstrates: the expert (default), VMAS's heuristic, either seen through a simulated person's
+    imperfections."""
+    demos: Optional[str] = None
+    """A joint studio session (r2bc teach --mode joint) whose recorded demonstrations JBC and decentralized
+    JBC train on, instead of demonstrations collected now; every training seed trains on the same ones."""
+    device: str = "cpu"
+    """Where VMAS simulates and the fits train (``cuda``). A GPU's initial states are other draws than the CPU's
+    (its own generator), so a run folder keeps the device it was begun on."""
+
+    def __post_init__(self):
+        object.__setattr__(self, "methods", tuple(self.methods))
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+        task = get_task(self.task)
+        for m in self.methods:
+            get_method(m)
+        if len(set(self.methods)) != len(self.methods):
+            raise ValueError(f"methods listed twice: {list(self.methods)}")
+        if not self.hidden or any(int(h) != h or h < 1 for h in self.hidden):
+            raise ValueError(f"hidden sizes must be whole numbers >= 1, got {list(self.hidden)}")
+        if self.budget < task.n_agents:
+            raise ValueError(f"budget {self.budget} is smaller than one round ({task.n_agents} demonstrations, "
+                             f"one per agent of {task.name})")
+        if self.seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {self.seeds}")
+        if self.eval_every < 1:
+            raise ValueError(f"eval_every must be >= 1, got {self.eval_every}")
+        Schedule(task.n_agents, self.k)  # checks k
+        check_device(self.device)
+        if self.demonstrator.kind == "person":
+            raise ValueError("a person demonstrates in the studio (r2bc teach); r2bc train runs the expert, the "
+                             "heuristic or a simulated person")
+        if self.demos is not None:
+            online = [m for m in self.methods if m not in OFFLINE_METHODS]
+            if online:
+                raise ValueError(f"{', '.join(online)} collect their demonstrations as they learn; with --demos give "
+                                 f"{' or '.join(OFFLINE_METHODS)} (train R2BC on a person in the studio: r2bc teach)")
+        round_robin = [m for m in self.methods if get_method(m).round_robin]
+        if round_robin and self.eval_every < task.n_agents:
+            raise ValueError(f"eval_every {self.eval_every} is shorter than one round of {', '.join(round_robin)} "
+                             f"({task.n_agents} demonstrations on {task.name}, one per agent); use "
+                             f"--eval-every {task.n_agents} or more")
+
+    def eval_points(self) -> list[int]:
+        return sorted(set(range(self.eval_every, self.budget + 1, self.eval_every)) | {self.budget})
+
+    def method_points(self, name: str) -> dict[int, list[int]]:
+        """Where method ``name`` is evaluated: {demonstrations given: [evaluation points it stands for]}."""
+        method, task = get_method(name), get_task(self.task)
+        plan: dict[int, list[int]] = {}
+        for point in self.eval_points():
+            plan.setdefault(method.reachable(task, point), []).append(point)
+        return plan
+
+    def default_name(self) -> str:
+        return f"{task_slug(get_task(self.task))}-{'+'.join(self.methods)}-b{self.budget}-s{self.seeds}"
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["methods"], d["hidden"] = list(self.methods), list(self.hidden)
+        d["demonstrator"] = self.demonstrator.to_json()
+        if d["device"] == "cpu":  # a CPU run's folder does not name its device (they did not before --device)
+            del d["device"]
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "RunConfig":
+        d = dict(d)
+        d["fit"] = FitSettings(**d["fit"])
+        d["demonstrator"] = DemonstratorSpec.from_json(d.get("demonstrator"))
+        return cls(**d)
+
+
+def open_run_folder(config: RunConfig, folder: Path, expert_sha256: str = "") -> None:
+    """Create the folder, or check that an existing one belongs to this config (and this expert checkpoint,
+    by content). Refuses foreign folders."""
+    saved = open_versioned(folder, RUN_FOLDER, config.to_json(), extra={"expert_sha256": expert_sha256})
+    if saved is not None and saved.get("expert_sha256", expert_sha256) != expert_sha256:
+        raise ValueError(f"run folder {folder} was made with another expert checkpoint (its content changed); "
+                         f"use another --out")
+
+
+def prepare_run(config: RunConfig, folder: Path):
+    """Open (or check) the run folder and measure its reference: (task, expert, demonstrator, reference).
+    Idempotent: every unit of a distributed sweep calls it, after the driver did once."""
+    folder = Path(folder)
+    task = get_task(config.task)
+    expert = load_expert(task, config.expert, obs_dim=observation_size(task))
+    demonstrator = config.demonstrator.build(task, expert)
+    for name in config.methods:
+        get_method(name).check_demonstrator(demonstrator)
+    expert_file = Path(config.expert) if config.expert else expert_path(task)
+    open_run_folder(config, folder, hashlib.sha256(expert_file.read_bytes()).hexdigest())
+
+    ref_file = folder / "reference.json"
+    if ref_file.exists():
+        ref = Reference(**json.loads(ref_file.read_text()))
+    else:
+        key = (task.name, str(config.expert or expert_path(task)), config.device)
+        if key not in _REFERENCES:  # the same 50 episodes give the same numbers: measure once per process
+            _REFERENCES[key] = reference(task, expert, device=config.device)
+        ref = _REFERENCES[key]
+        write_json(ref_file, asdict(ref))
+    return task, expert, demonstrator, ref
+
+
+def _context(config: RunConfig, task, expert, demonstrator) -> Context:
+    ctx = Context(task, demonstrator, list(range(config.seeds)), budget=config.budget,
+                  k=config.k, hidden=config.hidden, fit_settings=config.fit, expert=ExpertDemonstrator(expert),
+                  device=config.device)
+    if config.demos is not None:
+        ctx.cache["joint_demos"] = recorded_joint_demos(Path(config.demos), task, config.budget, config.seeds)
+    return ctx
+
+
+def run_experiment(config: RunConfig, folder: Path, progress: bool = True) -> pd.DataFrame:
+    """Run (or resume) every method of ``config`` and return the long results table."""
+    folder = Path(folder)
+    task, expert, demonstrator, ref = prepare_run(config, folder)
+    ctx = _context(config, task, expert, demonstrator)  # JBC and decentralized JBC share its joint demonstrations
+    for name in config.methods:
+        _run_method(ctx, config, name, folder / name, ref, progress)
+    results = collect_results(config, folder)
+    if progress:
+        print(f"\n{task.name}: normalized score, 0 = random ({ref.random_return:.3f}), "
+              f"1 = expert ({ref.expert_return:.3f}), demonstrator: {demonstrator.name}")
+        print(format_table(results))
+        print("\n" + conclusion(results, folder))
+    return results
+
+
+def run_one_method(config: RunConfig, folder: Path, name: str) -> list[dict]:
+    """One method of ``config`` alone (a unit of a distributed sweep): the rows it gives are those it gives
+    beside the others (every method draws from its own seeded streams; tests/test_run.py checks it)."""
+    task, expert, demonstrator, ref = prepare_run(config, folder)
+    return _run_method(_context(config, task, expert, demonstrator), config, name, Path(folder) / name, ref, False)
+
+
+def task_folder(folder: Path, task: str) -> Path:
+    """A task's run folder in a sweep folder (its name, made safe for a file system)."""
+    return Path(folder) / task_slug(get_task(task))
+
+
+def method_done(folder: Path, name: str) -> bool:
+    """The method's rows are final (written at its end, after its policy and buffers)."""
+    return (Path(folder) / name / "results.csv").exists()
+
+
+def collect_results(config: RunConfig, folder: Path) -> pd.DataFrame:
+    """The run's table from its methods' finished rows, in the config's method order; written to results.csv."""
+    folder = Path(folder)
+    parts = [pd.read_csv(folder / name / "results.csv") for name in config.methods if method_done(folder, name)]
+    results = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=RESULT_COLUMNS)
+    atomic_write(folder / "results.csv", lambda p: results.to_csv(p, index=False))
+    return results
+
+
+def recorded_joint_demos(folder: Path, task, budget: int, n_seeds: int) -> Demos:
+    """The first ``budget`` demonstrations of a joint studio session, as every training seed's buffer."""
+    session = Session.open(folder)
+    if session.config.task != task.name:
+        raise ValueError(f"session {folder} is a {session.config.task} session, not {task.name}")
+    if session.config.mode != JOINT:
+        raise ValueError(f"session {folder} holds {session.config.mode} demonstrations (one robot each); JBC and "
+                         f"decentralized JBC need joint ones (r2bc teach --mode joint)")
+    if session.demos < budget:
+        raise ValueError(f"session {folder} holds {session.demos} demonstrations, budget asks for {budget}")
+    demos = session.buffer(budget)
+    expand = lambda t: t.expand(n_seeds, *t.shape[1:]).clone()
+    return Demos(expand(demos.obs), expand(demos.label), expand(demos.keep))
+
+
+def session_run(folder: Path) -> dict:
+    """What ``r2bc train --demos FOLDER`` takes from a session: its task, its expert and how many
+    demonstrations it holds (the default budget)."""
+    config = SessionConfig.of_folder(folder)
+    return {"task": config.task, "expert": config.expert, "budget": Session(folder, config).demos}
+
+
+def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Reference, progress: bool) -> list:
+    """Run (or resume) one method to its budget, checkpointing after every step: rows, policies, buffers."""
+    method = get_method(name)
+    out.mkdir(parents=True, exist_ok=True)
+    team = ctx.new_team(method.team_kind)
+    saved = load_torch(out / "state.pt")
+    state, rows = ctx.start(), []
+    if saved is not None:
+        state, rows = MethodState.from_dict(saved), saved["rows"]
+        team.load_state_dict(saved["team"])
+    plan = config.method_points(name)
+    targets = sorted(plan)
+    bar = tqdm(total=targets[-1], initial=state.demos, desc=f"{ctx.task.name} {name}", unit="demo",
+               disable=not progress, leave=True)
+    while state.demos < targets[-1]:
+        target = next(p for p in targets if p > state.demos)
+        before = state.demos
+        with timed("collection and fitting"):
+            state = method.advance(ctx, state, team, target)
+        if state.demos in plan:
+            with timed("evaluation"):
+                new_rows = [{**row, "eval_point": point} for point in plan[state.demos]
+                            for row in _evaluate_rows(ctx, name, team, state, ref)]
+            rows = rows + new_rows
+            bar.set_postfix(score=f"{sum(r['normalized_score'] for r in new_rows) / len(new_rows):.2f}")
+        save_torch(out / "state.pt", {**state.to_dict(), "rows": rows, "team": team.state_dict(),
+                                      "r2bc_version": __version__})
+        bar.update(state.demos - before)
+    bar.close()
+    save_policy(out / "policy.pt", team, ctx.task, method=name)
+    save_torch(out / "buffers.pt", _agent_buffers(ctx, state.buffer))
+    table = pd.DataFrame(rows, columns=RESULT_COLUMNS)
+    atomic_write(out / "results.csv", lambda p: table.to_csv(p, index=False))
+    return rows
+
+
+def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Reference) -> list[dict]:
+    """Score the policies on the 50 evaluation episodes, with the paper's loss gap (Fig. 3).
+
+    train_loss: the policies' MSE on their own demonstrations (kept labels); test_loss: their MSE against the
+    expert's labels on the states they visit in the evaluation episodes; loss_gap = test_loss - train_loss
+    (lower is better: how much worse the policies imitate where they go than where they were taught).
+    """
+    episodes = evaluate(ctx.task, team.act, groups=len(ctx.seeds), labeller=ctx.expert, device=ctx.device)
+    demos = state.buffer
+    labelled = demos.labelled_steps()
+    train_loss = _mse(team.act(demos.obs.flatten(1, 2)), demos.label.flatten(1, 2), demos.keep.flatten(1, 2))
+    test_loss = _mse(episodes.action.flatten(1, 2), episodes.label.flatten(1, 2), episodes.keep.flatten(1, 2))
+    rows = []
+    for i, seed in enumerate(ctx.seeds):
+        ret = episodes.returns[i].mean().item()
+        rows.append({"task": ctx.task.name, "method": name, "seed": seed, "demos": state.demos,
+                     "labelled_steps": int(labelled[i]), "return": ret,
+                     "normalized_score": float(ref.normalize(ret)),
+                     "success": episodes.success[i].float().mean().item(),
+                     "final_distance": (episodes.final_distance[i].mean().item()
+                                        if episodes.final_distance is not None else float("nan")),
+                     "train_loss": train_loss[i].item(), "test_loss": test_loss[i].item(),
+                     "loss_gap": (test_loss[i] - train_loss[i]).item()})
+    return rows
+
+
+def _mse(pred: torch.Tensor, label: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """Per-seed mean squared error over kept agent-steps: [S, K, N, A], keep [S, K, N] -> [S]."""
+    err = ((pred - label) ** 2).mean(-1) * keep
+    return err.sum((1, 2)) / keep.sum((1, 2)).clamp(min=1)
+
+
+def _agent_buffers(ctx: Context, demos: Demos) -> dict:
+    out = {}
+    for i, seed in enumerate(ctx.seeds):
+        for n in range(ctx.task.n_agents):
+            obs, label = demos.agent_buffer(i, n)
+            out[f"seed{seed}/agent{n}"] = {"obs": obs, "label": label}
+    return {"schema": "r2bc-buffers/2", "r2bc_version": __version__, "task": ctx.task.name,
+            "n_agents": ctx.task.n_agents, "obs_dim": demos.obs.shape[-1], "action_dim": ctx.task.action_dim,
+            "buffers": out}

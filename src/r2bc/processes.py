@@ -1,0 +1,109 @@
+"""Processes: one torch thread, background workers that end with their parent, and the signals that stop a
+long-running command.
+
+- ``set_threads``: r2bc's tensors are small; one torch thread unless ``R2BC_THREADS`` says otherwise.
+- ``Worker``: one background process for one kind of job (the studio's refits and scores). It watches its
+  parent through a pipe whose far end only the parent holds: when the parent dies — ``kill -9`` included,
+  where nothing of the parent runs any more — the pipe closes and the worker exits within a second, so no
+  worker outlives the command that started it.
+- ``signals_interrupt``: SIGTERM (systemd, ``docker stop``) and SIGHUP (a dropped SSH session) end a command
+  the way Ctrl-C does, so that its ``finally`` blocks run: robots get zeros, files are closed, workers stop.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import signal
+import threading
+from concurrent.futures import Future, ProcessPoolExecutor
+from typing import Callable, Optional
+
+#: Workers run at a lower priority than the live loop: on a machine with few cores a refit must never take the
+#: core a tick needs.
+BACKGROUND_NICENESS = 10
+
+
+def set_threads() -> None:
+    """One torch thread unless R2BC_THREADS says otherwise.
+
+    r2bc's tensors are small: a second thread buys little, and when the other core is busy (an expert training
+    beside an experiment, CI) OpenMP's waiting turns 10-microsecond ops into milliseconds — measured 8x slower
+    collection with 2 threads on a loaded 2-core machine (benchmarks/speed.py --quick: 617 vs 10,902 env-steps/s).
+    """
+    import torch
+
+    torch.set_num_threads(int(os.environ.get("R2BC_THREADS", "1")))
+
+
+def _exit_with_parent(lifeline) -> None:
+    """In the worker: block on the lifeline; the parent never writes to it, so it returns only once every
+    copy of the far end is closed — the parent has exited or was killed."""
+    try:
+        lifeline.recv()
+    except (EOFError, OSError):
+        pass
+    os._exit(0)
+
+
+def _init_worker(lifeline, niceness: int, init: Optional[Callable]) -> None:
+    threading.Thread(target=_exit_with_parent, args=(lifeline,), daemon=True, name="r2bc-lifeline").start()
+    set_threads()
+    if niceness:
+        try:
+            os.nice(niceness)
+        except OSError:  # not permitted here: run at the same priority
+            pass
+    if init is not None:
+        init()
+
+
+class Worker:
+    """One background process for one kind of job: ``submit(fn, job)`` runs ``fn(job)`` there (fn and job must
+    pickle). The process exits with its parent (module docstring) and on ``close``."""
+
+    def __init__(self, warm_up: Optional[Callable] = None, niceness: int = BACKGROUND_NICENESS):
+        context = multiprocessing.get_context("spawn")  # a fork of a process with threads (uvicorn) can deadlock
+        lifeline, self._lifeline = context.Pipe(duplex=False)  # the worker reads; only this process can write
+        self.pool = ProcessPoolExecutor(max_workers=1, mp_context=context, initializer=_init_worker,
+                                        initargs=(lifeline, niceness, warm_up))
+        self.pool.submit(os.getpid)  # start the process now, not when the first real job needs it
+        lifeline.close()  # the worker got its own copy at spawn; the parent keeps only the writing end
+
+    def submit(self, fn: Callable, job) -> Future:
+        return self.pool.submit(fn, job)
+
+    def close(self) -> None:
+        """Stop the worker now: a job in flight is abandoned (its result would be for a studio that closed)."""
+        processes = list(getattr(self.pool, "_processes", {}).values())
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            if process.is_alive():
+                process.terminate()
+        for process in processes:
+            process.join(timeout=5)
+        self._lifeline.close()
+
+
+class Interrupted(KeyboardInterrupt):
+    """A stop asked for by a signal other than SIGINT (its name in ``str``)."""
+
+
+@contextlib.contextmanager
+def signals_interrupt(signals=(signal.SIGTERM, signal.SIGHUP)):
+    """Within the block, these signals raise ``Interrupted`` (a KeyboardInterrupt) as Ctrl-C does; outside it,
+    the previous handlers are back. In the main thread only (where Python delivers signals)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def raise_interrupted(signum, frame):
+        raise Interrupted(signal.Signals(signum).name)
+
+    previous = {s: signal.signal(s, raise_interrupted) for s in signals}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)

@@ -1,0 +1,173 @@
+"""``r2bc export`` and ``r2bc deploy``: the options records of the robot path's commands and what they run."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import torch
+
+from r2bc.experts import load_expert
+from r2bc.options import ServerOptions, group, option
+from r2bc.processes import signals_interrupt
+from r2bc.robot.deploy import Supervisor, deploy
+from r2bc.robot.export import export
+from r2bc.robot.links import LinkLost, Perturbations, RosbridgeLink, SimLink
+from r2bc.robot.runtime import CONTRACT, load
+from r2bc.storage.deployments import next_log
+from r2bc.takeovers import TakeoverBudget
+from r2bc.tasks import get_task, observation_size
+from r2bc.tasks.robots.profiles import load_profile
+
+
+@dataclass(frozen=True)
+class ExportOptions:
+    """a run's or a session's policies as plain arrays for robots (numpy runtime)"""
+
+    source: str = option(None, "a run folder's method folder (runs/x/r2bc), a session folder or a policy.pt",
+                         positional=True)
+    out: str = option(None, "folder to write (robot_<i>.npz or joint.npz, contract.json)", required=True)
+    seed_index: int = option(0, "which training seed of a multi-seed run")
+    onnx: bool = option(False, "also write ONNX files (the onnx extra)")
+
+
+def run_export(options: ExportOptions) -> None:
+    out = export(Path(options.source), Path(options.out), seed_index=options.seed_index, onnx=options.onnx)
+    contract = json.loads((out / CONTRACT).read_text())
+    print(f"exported {contract['kind']} {contract['method']} policies of {contract['task']} to {out}: "
+          f"{', '.join(contract['files'] + contract.get('onnx', []))}")
+
+
+@dataclass(frozen=True)
+class PageOptions(ServerOptions):
+    """the studio's page (--studio): watch the arena live, take over a robot"""
+
+    studio: bool = option(False, "serve the page; the person at it is the supervisor (RB / Shift held: take over)")
+    runs: Optional[int] = option(None, "stop after this many deployments (default: Ctrl-C)")
+    open: bool = option(False, "open the page in the default browser")
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """sim-to-real perturbations (--link sim)"""
+
+    actuation_noise: float = option(Perturbations.actuation_noise, "relative std of executed velocities")
+    actuation_lag: int = option(Perturbations.actuation_lag, "control periods of command lag")
+    tracking_noise: float = option(Perturbations.tracking_noise, "std of tracked positions (m)")
+    dropped_frames: float = option(Perturbations.dropped_frames, "probability a pose is not updated")
+    box_drag: Optional[float] = option(None, "the box's drag (VMAS default 0.25)")
+
+    def perturbations(self, seed: int) -> Perturbations:
+        return Perturbations(self.actuation_noise, self.actuation_lag, self.tracking_noise, self.dropped_frames,
+                             self.box_drag, seed)
+
+
+@dataclass(frozen=True)
+class RosbridgeOptions:
+    """rosbridge (--link rosbridge)"""
+
+    url: str = option("ws://localhost:9090", "the rosbridge server")
+    robot_ids: tuple[str, ...] = option(("1", "2", "3"), "ids in the profile's topic names", many=True)
+    profile: Optional[str] = option(None, "robot profile: hero or a JSON file")
+    goals: Optional[tuple[float, ...]] = option(None, "goal positions in metres: x1 y1 x2 y2 ... (navigation), or "
+                                                      "the box's goal x y", many=True, metavar="FLOAT")
+    box_topic: Optional[str] = option(None, "block pushing: the box's pose topic")
+
+
+@dataclass(frozen=True)
+class DeployOptions:
+    """run exported policies on robots (rosbridge) or the simulated arena"""
+
+    folder: str = option(None, "a folder r2bc export wrote", positional=True)
+    link: str = option("sim", "sim (VMAS stands in for the arena) or rosbridge (the robots)",
+                       choices=("sim", "rosbridge"))
+    steps: Optional[int] = option(None, "control periods (default: the task's horizon)")
+    interventions: Optional[int] = option(None, "takeovers the supervisor may make (the paper: 0, 1 or 2; "
+                                                "default 0, or 2 with --studio)")
+    intervention_seconds: float = option(TakeoverBudget.seconds, "... each at most this long")
+    expert: Optional[str] = option(None, "without --studio the scripted supervisor drives with this expert "
+                                         "(default: shipped)")
+    log: Optional[str] = option(None, "Parquet log (default FOLDER/deployments/deployment_NNNNN.parquet, the "
+                                      "next free)")
+    seed: int = option(0, "sim: the initial configuration (--studio: of run 1)")
+    page: PageOptions = group(PageOptions)
+    realtime: bool = option(False, "sim: keep to the control period in wall time")
+    sim: SimOptions = group(SimOptions)
+    rosbridge: RosbridgeOptions = group(RosbridgeOptions)
+
+    def budget(self) -> TakeoverBudget:
+        count = self.interventions if self.interventions is not None else (
+            TakeoverBudget.count if self.page.studio else 0)
+        if count < 0 or not self.intervention_seconds > 0:
+            raise ValueError("--interventions must be >= 0 and --intervention-seconds > 0")
+        return TakeoverBudget(count, self.intervention_seconds)
+
+
+def _link_factory(options: DeployOptions, task):
+    """seed -> a link: a fresh simulated arena per run (``--seed`` + run), or the one rosbridge connection."""
+    if options.link == "sim":
+        return lambda seed: SimLink(task, seed, options.sim.perturbations(seed))
+    ros = options.rosbridge
+    profile = load_profile(ros.profile or task.robot)
+    goals = np.array(ros.goals, dtype=float).reshape(-1, 2) if ros.goals else None
+    link = RosbridgeLink(ros.url, list(ros.robot_ids), profile,
+                         goals=goals if task.name == "robot_navigation" else None, box_topic=ros.box_topic,
+                         box_goal=goals[0] if goals is not None and task.name == "block_pushing" else None)
+    return lambda seed: link
+
+
+def run_deploy(options: DeployOptions) -> None:
+    controller = load(options.folder)
+    task = get_task(controller.contract["task"])
+    if task.robot is None:
+        raise ValueError(f"{options.folder} holds {task.name} policies; deployment is for the robot tasks")
+    steps = options.steps or task.horizon
+    budget = options.budget()
+    make_link = _link_factory(options, task)
+    with signals_interrupt():
+        if options.page.studio:
+            _deploy_in_studio(options, controller, task, steps, budget, make_link)
+            return
+        drive = None
+        if budget.count:
+            expert = load_expert(task, options.expert, obs_dim=observation_size(task))
+            drive = lambda obs: expert(torch.tensor(obs)).numpy()
+        supervisor = Supervisor(budget, drive) if budget.count else None
+        link = make_link(options.seed)
+        log = Path(options.log) if options.log else next_log(Path(options.folder) / "deployments")
+        record = {"seed": options.seed, "link": options.link,
+                  "supervisor": "scripted (the expert)" if supervisor else None,
+                  "budget": {"interventions": budget.count, "seconds": budget.seconds}}
+        try:
+            result = deploy(controller, link, task, steps, supervisor,
+                            realtime=options.link != "sim" or options.realtime, log=log, record=record)
+        except LinkLost as exc:
+            raise ValueError(f"the link to the robots was lost ({exc}); zeros were sent to every robot that could "
+                             f"still be reached; the log is {log}") from None
+        finally:
+            link.close()
+    print(f"deployed {task.name} for {result.ticks} ticks ({result.ended}); {len(result.takeovers)} interventions"
+          + (f"; cumulative reward {result.returns:.3f}" if result.returns is not None else "") + f"; log {log}")
+
+
+def _deploy_in_studio(options: DeployOptions, controller, task, steps: int, budget: TakeoverBudget,
+                      make_link) -> None:
+    from r2bc.robot.page import DeploymentStudio, serve_deployment  # the studio extra: FastAPI and uvicorn
+
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
+    studio = DeploymentStudio(controller, task, make_link, Path(options.folder), steps, budget, seed=options.seed,
+                              link_name=options.link, runs=options.page.runs)
+    try:
+        asyncio.run(serve_deployment(studio, options.page))
+    except KeyboardInterrupt as stop:
+        why = f" ({stop})" if str(stop) else " (Ctrl-C)"
+        print(f"\nr2bc deploy: stopped{why}; every robot was sent zeros; logs in {studio.logs}", file=sys.stderr)
+    finally:
+        if options.link != "sim":
+            make_link(0).close()

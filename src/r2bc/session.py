@@ -1,0 +1,365 @@
+"""A teaching session: Algorithm 1 run one live episode at a time, in a folder that survives any crash.
+
+The session owns everything that must not be lost — the schedule, the demonstrations, the policies — and the
+studio (r2bc.studio) only shows it and feeds it input; ``r2bc train --demos`` reads a joint session's
+demonstrations. Folder layout (every file written atomically, r2bc.storage):
+
+    session.json                     schema, r2bc version, the settings (task, mode, seed, k, networks, ...)
+    manifest.jsonl                   append-only: one line per finished or discarded episode, refit and score
+    episodes/episode_00012.parquet   each kept demonstration episode (r2bc.storage.episodes), written at its end
+    watch/watch_00003.parquet        each watch-and-intervene episode, with its takeovers
+    deployments/deployment_00000.parquet  deployment logs imported (r2bc teach --import-deployment): their
+                                     takeovers are demonstrations, in every refit from the next one on
+    policies/policy_v0004.pt         the policies after each refit (r2bc.policies.save_policy)
+    reference.json                   random and expert returns on the 50 evaluation episodes (the score's 0, 1)
+    meta/info.json                   what the episode files hold
+
+Schedule: ``r2bc.methods.Schedule``, the one r2bc train's methods follow. Demonstration e of a session with
+training seed s starts from the initial state of ``r2bc train``'s episode e of seed s; after every refit due
+the policies are refit on their agents' buffers with the same ``fit`` (warm-started, fit index = refits so
+far). Joint mode (the demonstrator drives every agent): a decentralized team is refit after every k-th episode
+to chart progress. A discarded episode is dropped and its plan repeats: same index, same agent, same start.
+
+Resume: rerunning the command reads the manifest and the files. An episode file without its manifest line
+(a crash between the two writes) is recovered; the episode that was in flight is lost and is the next one
+played; missing refits are redone (a refit is a deterministic function of the buffer and the previous policy).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import torch
+
+from r2bc.buffer import Demos
+from r2bc.demonstrators import DemonstratorSpec
+from r2bc.fit import FitSettings
+from r2bc.methods import Schedule
+from r2bc.policies import DECENTRALIZED, HIDDEN, Team, TeamShape, load_policy, save_policy
+from r2bc.storage import deployments, episodes
+from r2bc.storage.files import (
+    FolderKind,
+    append_line,
+    open_versioned,
+    read_manifest,
+    read_marker,
+    repair_manifest,
+    write_bytes,
+)
+from r2bc.takeovers import TakeoverBudget
+from r2bc.tasks import TRAIN_NAMESPACE, WATCH_NAMESPACE, Task, episode_seed, get_task, observation_size
+
+SESSION = FolderKind("session", "session.json", "r2bc-session/1", "--session")
+ROUND_ROBIN, JOINT = "round-robin", "joint"
+MODES = (ROUND_ROBIN, JOINT)
+#: Settings a later run on the same session may change: the supervisor's budget (each watch episode records
+#: the budget it had).
+PER_RUN = ("interventions", "intervention_seconds")
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    task: str = "navigation"
+    mode: str = ROUND_ROBIN
+    """round-robin (R2BC: one agent per episode, in turn) or joint (the demonstrator drives every agent)."""
+    seed: int = 0
+    """The training seed: initial states, network initialisation and minibatches are those of r2bc train's
+    seed ``seed``."""
+    k: int = 1
+    """Update frequency: refit after every k-th round (round-robin) or episode (joint)."""
+    hidden: tuple = HIDDEN
+    fit: FitSettings = field(default_factory=FitSettings)
+    expert: Optional[str] = None
+    """Expert checkpoint: the score's 1 (default: the one shipped for the task)."""
+    demonstrator: DemonstratorSpec = field(default_factory=lambda: DemonstratorSpec("person"))
+    interventions: int = TakeoverBudget.count
+    """Watch and intervene: takeovers allowed per episode (the paper's deployments: 0, 1 or 2)."""
+    intervention_seconds: float = TakeoverBudget.seconds
+    """... each lasting at most this long."""
+    keep_interventions: bool = False
+    """Watch and intervene: the intervened steps join that robot's buffer (flagged as interventions)."""
+
+    def __post_init__(self):
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+        get_task(self.task)
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r}; expected one of {', '.join(MODES)}")
+        if not self.hidden or any(int(h) != h or h < 1 for h in self.hidden):
+            raise ValueError(f"hidden sizes must be whole numbers >= 1, got {list(self.hidden)}")
+        self.budget  # checks the takeover budget
+        Schedule(1, self.k)  # checks k
+
+    @property
+    def budget(self) -> TakeoverBudget:
+        return TakeoverBudget(self.interventions, self.intervention_seconds)
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        d["demonstrator"] = self.demonstrator.to_json()
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "SessionConfig":
+        d = dict(d)
+        d["fit"] = FitSettings(**d["fit"])
+        d["demonstrator"] = DemonstratorSpec.from_json(d.get("demonstrator"))
+        return cls(**d)
+
+    @classmethod
+    def of_folder(cls, folder: Path) -> "SessionConfig":
+        """The settings an existing session was made with."""
+        return cls.from_json(read_marker(folder, SESSION)["config"])
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The next episode to play."""
+
+    kind: str
+    """demonstration or watch"""
+    index: int
+    """Demonstration index e (or watch index w): fixes the initial state."""
+    round: int
+    drives: tuple
+    """Agents the demonstrator drives (all of them in joint mode; none in watch mode)."""
+    seed: int
+    """The initial-state seed (r2bc.tasks.episode_seed)."""
+    policy_version: int
+    """The policies this episode must be played with (it waits for that refit)."""
+
+
+@dataclass(frozen=True)
+class RefitJob:
+    """What a refit worker needs: the team to warm-start from and the buffer it is fit on."""
+
+    version: int
+    fit_index: int
+    demos: int
+    shape: TeamShape
+    seed: int
+    hidden: tuple
+    team: dict
+    buffer: dict
+    fit: FitSettings
+
+
+@dataclass(frozen=True)
+class RefitResult:
+    version: int
+    demos: int
+    team: dict
+    steps: int
+    train_loss: float
+    holdout_loss: float
+    seconds: float
+
+
+class Session:
+    """A session folder and the state of Algorithm 1 in it (see the module docstring)."""
+
+    def __init__(self, folder: Path, config: SessionConfig):
+        self.folder, self.config = Path(folder), config
+        self.task: Task = get_task(config.task)
+        self.obs_dim = observation_size(self.task)
+        self.schedule = Schedule(self.task.n_agents, config.k, round_robin=config.mode == ROUND_ROBIN)
+        if open_versioned(self.folder, SESSION, config.to_json(), may_differ=PER_RUN) is None:
+            for sub in ("episodes", "policies"):
+                (self.folder / sub).mkdir(exist_ok=True)
+            episodes.write_info(self.folder, self.task, self.obs_dim, {"session": config.to_json()})
+        self.team = self._new_team()
+        self.version = 0
+        self.episodes: list[episodes.StoredEpisode] = []  # kept demonstrations, read back, in order
+        self.watched = 0
+        self.scores: dict[int, dict] = {}
+        self._resume()
+
+    @classmethod
+    def open(cls, folder: Path, config: Optional[SessionConfig] = None) -> "Session":
+        """The session in ``folder``: created with ``config``, or resumed (``config`` None: as it was made)."""
+        return cls(folder, config if config is not None else SessionConfig.of_folder(folder))
+
+    # ---- folder -----------------------------------------------------------------------------------------
+    @property
+    def manifest_path(self) -> Path:
+        return self.folder / "manifest.jsonl"
+
+    def _new_team(self) -> Team:
+        return Team(DECENTRALIZED, [self.config.seed], TeamShape.of(self.task), self.config.hidden)
+
+    def episode_path(self, index: int) -> Path:
+        return self.folder / "episodes" / f"episode_{index:05d}.parquet"
+
+    def watch_path(self, index: int) -> Path:
+        return self.folder / "watch" / f"watch_{index:05d}.parquet"
+
+    def policy_path(self, version: int) -> Path:
+        return self.folder / "policies" / f"policy_v{version:04d}.pt"
+
+    def _resume(self) -> None:
+        repair_manifest(self.manifest_path)
+        records = read_manifest(self.manifest_path)
+        kept = {r["index"] for r in records if r.get("event") == "episode" and r.get("kind") == "demonstration"
+                and r.get("kept")}
+        for path in sorted((self.folder / "episodes").glob("episode_*.parquet")):
+            index = int(path.stem.split("_")[1])
+            if index not in kept:  # written, then the process died before the manifest line
+                record = episodes.episode_record(path)
+                append_line(self.manifest_path, {**record, "event": "episode", "kept": True, "recovered": True})
+                kept.add(index)
+        for index in range(len(kept)):
+            if index not in kept or not self.episode_path(index).exists():
+                raise ValueError(f"session {self.folder}: demonstration {index} is missing "
+                                 f"({self.episode_path(index).name}); the folder was changed by hand")
+            self.episodes.append(episodes.read_episode(self.episode_path(index), self.task))
+        self.watched = len(list((self.folder / "watch").glob("watch_*.parquet")))
+        self.scores = {r["version"]: r for r in read_manifest(self.manifest_path) if r.get("event") == "score"}
+        versions = sorted(int(p.stem.split("_v")[1]) for p in (self.folder / "policies").glob("policy_v*.pt"))
+        usable = [v for v in versions if v <= self.schedule.refits_due(self.demos)]
+        if usable:
+            team, _ = load_policy(self.policy_path(usable[-1]))
+            self.team.load_state_dict(team.state_dict())
+            self.version = usable[-1]
+
+    # ---- the schedule -----------------------------------------------------------------------------------
+    @property
+    def demos(self) -> int:
+        return len(self.episodes)
+
+    def demos_per_agent(self) -> list[int]:
+        counts = [0] * self.task.n_agents
+        for ep in self.episodes:
+            for a in ep.record["agents"]:
+                counts[a] += 1
+        return counts
+
+    @property
+    def refits_due(self) -> int:
+        """Refits Algorithm 1 has made once the session's demonstrations are in."""
+        return self.schedule.refits_due(self.demos)
+
+    def next_plan(self, watch: bool = False) -> Plan:
+        """The episode to play next (a demonstration, or with ``watch`` a watch-and-intervene episode)."""
+        s = self.config.seed
+        if watch:
+            w = self.watched
+            return Plan("watch", w, self.version, (), episode_seed(WATCH_NAMESPACE, s, w), self.version)
+        e = self.demos
+        return Plan("demonstration", e, self.schedule.round_of(e), self.schedule.drives(e),
+                    episode_seed(TRAIN_NAMESPACE, s, e), self.schedule.refits_due(e))
+
+    # ---- recording --------------------------------------------------------------------------------------
+    def record(self, plan: Plan, recorded, source: torch.Tensor, policy_action: torch.Tensor, started: float,
+               interventions: list | None = None, demonstrator: str = "", timing: dict | None = None) -> dict:
+        """Save a finished episode (r2bc.rollout.Episodes of one; atomically, then its manifest line) and add it
+        to the buffers."""
+        record = {"kind": plan.kind, "index": plan.index, "round": plan.round, "agents": list(plan.drives),
+                  "mode": self.config.mode if plan.kind == "demonstration" else "watch",
+                  "policy_version": self.version, "seed": plan.seed, "task": self.task.name,
+                  "demonstrator": demonstrator, "started": started, "ended": time.time(),
+                  "steps": int(recorded.alive[0, 0].sum()), "return": float(recorded.returns[0, 0]),
+                  "success": bool(recorded.success[0, 0]), "interventions": interventions or [],
+                  "timing": timing or {}}
+        if plan.kind == "watch":
+            record["budget"] = {"interventions": self.config.interventions,
+                                "seconds": self.config.intervention_seconds}
+        table = episodes.episode_table(recorded, plan.index, record, source, policy_action)
+        path = self.episode_path(plan.index) if plan.kind == "demonstration" else self.watch_path(plan.index)
+        episodes.write_table(path, table)
+        append_line(self.manifest_path, {"event": "episode", **record, "kept": True,
+                                         "file": str(path.relative_to(self.folder))})
+        if plan.kind == "demonstration":
+            self.episodes.append(episodes.read_episode(path, self.task))
+        else:
+            self.watched += 1
+        return record
+
+    def discard(self, plan: Plan, started: float, steps: int, reason: str) -> None:
+        """Drop the episode in flight: nothing of it enters a buffer, and the same plan is played again."""
+        append_line(self.manifest_path, {"event": "episode", "kind": plan.kind, "index": plan.index,
+                                         "round": plan.round, "agents": list(plan.drives), "seed": plan.seed,
+                                         "kept": False, "reason": reason, "started": started,
+                                         "ended": time.time(), "steps": steps})
+
+    def buffer(self, demos: Optional[int] = None) -> Demos:
+        """The first ``demos`` demonstrations (default: all) as every agent's buffer (Demos of one seed), with
+        the takeovers of imported deployments (and of watch episodes with ``keep_interventions``)."""
+        chosen = self.episodes[: self.demos if demos is None else demos]
+        if self.config.keep_interventions:
+            chosen = chosen + self._kept_interventions()
+        return episodes.to_demos(chosen + self._deployment_takeovers(), self.task, self.obs_dim)
+
+    def deployments(self) -> list[Path]:
+        return deployments.logs(self.folder / "deployments")
+
+    def import_deployment(self, log: Path) -> dict:
+        """Copy an ``r2bc deploy`` log into the session: the supervisor's takeovers (executed actions in the
+        states the robots were in) become demonstrations of the robots taken over."""
+        log = Path(log)
+        if not log.is_file():
+            raise FileNotFoundError(f"no deployment log {log}")
+        meta = episodes.episode_record(log)
+        if meta.get("format") != deployments.DEPLOYMENT_FORMAT:
+            raise ValueError(f"{log} is not an r2bc deployment log (format {meta.get('format')!r})")
+        if meta.get("task") != self.task.name:
+            raise ValueError(f"{log} is a deployment of {meta.get('task')}, session {self.folder} teaches "
+                             f"{self.task.name}")
+        episode = episodes.read_episode(log, self.task)
+        if episode.obs.shape[-1] != self.obs_dim:
+            raise ValueError(f"{log} holds observations of size {episode.obs.shape[-1]}, the session's are "
+                             f"{self.obs_dim}")
+        path = write_bytes(deployments.next_log(self.folder / "deployments"), log.read_bytes())
+        entry = {"event": "deployment", "file": str(path.relative_to(self.folder)), "source": str(log),
+                 "takeovers": len(meta.get("interventions", [])), "steps": int(episode.kept.shape[0]),
+                 "kept_steps_per_robot": episode.kept.sum(0).tolist(), "time": time.time()}
+        append_line(self.manifest_path, entry)
+        return entry
+
+    def _deployment_takeovers(self) -> list[episodes.StoredEpisode]:
+        """Imported deployments as episodes of at most the task's horizon (a deployment may run longer), those
+        with a takeover only."""
+        out, T = [], self.task.horizon
+        for path in self.deployments():
+            ep = episodes.read_episode(path, self.task)
+            out += [ep.steps(start, start + T) for start in range(0, ep.kept.shape[0], T)
+                    if ep.kept[start : start + T].any()]
+        return out
+
+    def _kept_interventions(self) -> list[episodes.StoredEpisode]:
+        found = (episodes.read_episode(p, self.task) for p in sorted((self.folder / "watch").glob("watch_*.parquet")))
+        return [ep for ep in found if ep.kept.any()]
+
+    # ---- refits and scores ------------------------------------------------------------------------------
+    def refit_job(self) -> Optional[RefitJob]:
+        """What the refit worker needs for the next refit that is due, or None when the policies are current."""
+        if self.version >= self.refits_due:
+            return None
+        v = self.version + 1
+        demos = self.schedule.demos_for_refit(v)
+        return RefitJob(version=v, fit_index=self.version, demos=demos, shape=self.team.shape, seed=self.config.seed,
+                        hidden=self.config.hidden, team=self.team.state_dict(),
+                        buffer=self.buffer(demos).state_dict(), fit=self.config.fit)
+
+    def apply_refit(self, result: RefitResult) -> None:
+        """Swap in the refitted policies (between episodes) and save them."""
+        if result.version != self.version + 1:
+            raise ValueError(f"refit {result.version} arrived while the session is at version {self.version}")
+        team = self._new_team()
+        team.load_state_dict(result.team)
+        save_policy(self.policy_path(result.version), team, self.task,
+                    method="r2bc" if self.config.mode == ROUND_ROBIN else "dec_jbc", version=result.version,
+                    demos=result.demos, session=str(self.folder))
+        self.team, self.version = team, result.version
+        append_line(self.manifest_path, {"event": "refit", "version": self.version, "demos": result.demos,
+                                         "steps": result.steps, "seconds": result.seconds,
+                                         "train_loss": result.train_loss, "holdout_loss": result.holdout_loss})
+
+    def record_score(self, score: dict) -> None:
+        self.scores[score["version"]] = score
+        append_line(self.manifest_path, {"event": "score", **score})
+
+    def unscored_versions(self) -> list[int]:
+        return [v for v in range(1, self.version + 1) if v not in self.scores]

@@ -1,0 +1,147 @@
+"""``r2bc teach``: the teaching studio on a session folder, until its budget is in or Ctrl-C (or SIGTERM,
+SIGHUP) stops it; a stop loses at most the episode in flight, and the same command resumes."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+from r2bc.experts import load_expert
+from r2bc.options import TASK_HELP, DemonstratorOptions, ScenarioOptions, ServerOptions, group, option
+from r2bc.policies import HIDDEN
+from r2bc.processes import signals_interrupt
+from r2bc.session import ROUND_ROBIN, Session, SessionConfig
+from r2bc.studio.studio import Studio
+from r2bc.studio.timing import StudioOptions
+from r2bc.takeovers import TakeoverBudget
+from r2bc.tasks import get_task, task_slug
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+@dataclass(frozen=True)
+class PersonOrSimulated(DemonstratorOptions):
+    """who demonstrates (you, or a simulated person through the page's own messages)"""
+
+    demonstrator: str = option("person", "person (default: you, at the page), or expert / heuristic: a simulated "
+                                         "person that drives through the page's own messages")
+
+
+@dataclass(frozen=True)
+class TeachOptions:
+    """the teaching studio: teach the team in the browser, one robot at a time"""
+
+    task: str = option("navigation", TASK_HELP)
+    scenario: ScenarioOptions = group(ScenarioOptions)
+    session: Optional[str] = option(None, "session folder (default sessions/<task>-<mode>); rerun the same command "
+                                          "to resume it")
+    mode: str = option(ROUND_ROBIN, "round-robin (R2BC: one robot per episode, in turn) or joint (drive every "
+                                    "robot: the demonstrations JBC and decentralized JBC train on)")
+    seed: int = option(SessionConfig.seed, "training seed: the initial states of r2bc train's seed")
+    k: int = option(SessionConfig.k, "refit every k rounds")
+    hidden: tuple[int, ...] = option(HIDDEN, "MLP hidden sizes", many=True)
+    server: ServerOptions = group(ServerOptions)
+    speed: str = option("1", "simulated seconds per second: 1 real time, 0.5 slow motion; max: as fast as a "
+                             "simulated demonstrator answers")
+    countdown: Optional[float] = option(None, "seconds of 3-2-1 before each episode (default 3; 0 at --speed max)")
+    budget: Optional[int] = option(None, "stop once the session holds this many demonstrations (refit and scored)")
+    async_refits: bool = option(False, "do not wait for refits: continue on the current policies (not Algorithm 1)")
+    interventions: int = option(TakeoverBudget.count, "watch and intervene: takeovers per episode")
+    intervention_seconds: float = option(TakeoverBudget.seconds, "... each at most this long")
+    keep_interventions: bool = option(False, "intervened steps join that robot's buffer (flagged as interventions)")
+    import_deployment: tuple[str, ...] = option((), "r2bc deploy logs (DIR/deployments/deployment_NNNNN.parquet) whose "
+                                          "takeovers become demonstrations of the robots taken over, then teach on",
+                                      many=True, metavar="LOG")
+    demonstrator: PersonOrSimulated = group(PersonOrSimulated)
+
+    def session_config(self, task: str) -> SessionConfig:
+        d = self.demonstrator
+        return SessionConfig(task=task, mode=self.mode, seed=self.seed, k=self.k, hidden=tuple(self.hidden),
+                             expert=d.expert, demonstrator=d.spec(), interventions=self.interventions,
+                             intervention_seconds=self.intervention_seconds,
+                             keep_interventions=self.keep_interventions)
+
+    def studio_options(self) -> StudioOptions:
+        speed = 0.0 if self.speed == "max" else float(self.speed)
+        if speed < 0:
+            raise ValueError(f"speed must be > 0 (or max), got {self.speed}")
+        if speed == 0 and self.demonstrator.demonstrator == "person":
+            raise ValueError("--speed max waits for each answer: it is for a simulated demonstrator "
+                             "(--demonstrator expert); a person needs real time or slow motion (e.g. --speed 0.5)")
+        countdown = self.countdown if self.countdown is not None else (0.0 if speed == 0 else StudioOptions.countdown)
+        return StudioOptions(countdown=countdown, speed=speed, wait_for_refit=not self.async_refits,
+                             stop_after=self.budget)
+
+
+async def serve(session: Session, options: StudioOptions, server_options: ServerOptions = ServerOptions(),
+                on_ready=None) -> Session:
+    """Run the studio until it is done (``options.stop_after``) or cancelled (Ctrl-C); a simulated
+    demonstrator (the session's, unless a person) drives it through the websocket."""
+    try:  # the studio extra: FastAPI, uvicorn, websockets
+        from r2bc.studio.simulated import drive
+        from r2bc.web.server import PageServer
+    except ImportError as exc:
+        raise ValueError(f"the studio needs the studio extra ({exc.name} is missing): pip install -e '.[studio]'") \
+            from None
+
+    studio = Studio(session, options)
+    server = PageServer(studio, host=server_options.host, port=server_options.port)
+    await server.start()
+    driver = None
+    try:
+        await studio.start()
+        if server_options.host not in LOOPBACK:
+            print("\n" + "!" * 78 + f"\nWARNING: the studio listens on {server_options.host}: anyone on this "
+                  "network who has the link below can\ndrive the session. Share the link only with the person "
+                  "teaching.\n" + "!" * 78, file=sys.stderr)
+        print(f"r2bc studio: {session.task.name}, {session.config.mode}, session {session.folder}")
+        print(f"open {server.url}", flush=True)
+        if server_options.open:
+            import webbrowser
+
+            webbrowser.open(server.url)
+        if on_ready is not None:
+            on_ready(server)
+        spec = session.config.demonstrator
+        if spec.kind != "person":
+            expert = load_expert(session.task, session.config.expert, obs_dim=session.obs_dim)
+            demonstrator = spec.build(session.task, expert)
+            studio.demonstrator_name = demonstrator.name
+            driver = asyncio.create_task(drive(server.ws_url, server.origin, server.token, demonstrator,
+                                               session.task))
+        await studio.done.wait()
+    finally:
+        if driver is not None:
+            driver.cancel()
+        await server.stop()
+        await studio.close()
+    return session
+
+
+def run_teach(options: TeachOptions) -> None:
+    task = options.scenario.resolve(options.task)
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
+    folder = Path(options.session or f"sessions/{task_slug(get_task(task))}-{options.mode}")
+    studio_options = options.studio_options()
+    session = Session(folder, options.session_config(task))
+    if session.demos:
+        print(f"resuming {folder}: {session.demos} demonstrations, policies v{session.version}")
+    for log in options.import_deployment:
+        entry = session.import_deployment(Path(log))
+        print(f"imported {log}: {entry['takeovers']} takeovers, {sum(entry['kept_steps_per_robot'])} steps "
+              f"(per robot {entry['kept_steps_per_robot']}) join the buffers from the next refit on")
+    try:
+        with signals_interrupt():
+            asyncio.run(serve(session, studio_options, options.server))
+    except KeyboardInterrupt as stop:
+        why = f" ({stop})" if str(stop) else ""
+        print(f"\nr2bc teach: stopped{why}; {session.demos} demonstrations are safe in {folder}. "
+              "Rerun the same command to go on.", file=sys.stderr)
+        return
+    scores = session.scores.get(session.version)
+    summary = f"; normalized score {scores['normalized_score']:.3f}" if scores else ""
+    print(f"session {folder}: {session.demos} demonstrations, policies v{session.version}{summary}")

@@ -1,0 +1,91 @@
+"""Refits and background evaluation, in processes of their own.
+
+The live loop never fits or evaluates on its own thread: a fit is a Python loop of thousands of small torch
+ops, which would hold the GIL between them and delay ticks. Each job is a typed record in and one out (they
+pickle across processes), run by a one-process ``r2bc.processes.Worker`` with one torch thread that ends with
+its parent. The loop fits nothing in place: the worker fits a copy and the session swaps whole policies in
+between episodes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Optional
+
+import torch
+
+from r2bc.buffer import Demos
+from r2bc.evaluate import Reference, evaluate, reference
+from r2bc.experts import load_expert
+from r2bc.fit import fit
+from r2bc.policies import DECENTRALIZED, Team, TeamShape
+from r2bc.processes import Worker
+from r2bc.session import RefitJob, RefitResult
+from r2bc.tasks import get_task, observation_size
+
+
+@dataclass(frozen=True)
+class ScoreJob:
+    """Score one version of a session's policies on the 50 evaluation episodes."""
+
+    task: str
+    version: int
+    demos: Optional[int]
+    shape: TeamShape
+    seed: int
+    hidden: tuple
+    team: dict
+    reference: dict
+    """The score's 0 and 1 (r2bc.evaluate.Reference as a dict)."""
+
+
+@dataclass(frozen=True)
+class ReferenceJob:
+    task: str
+    expert: Optional[str]
+
+
+def _team(shape: TeamShape, seed: int, hidden: tuple, state: dict) -> Team:
+    team = Team(DECENTRALIZED, [seed], shape, hidden)
+    team.load_state_dict(state)
+    return team
+
+
+def refit(job: RefitJob) -> RefitResult:
+    """Fit a copy of the session's team on its buffer (r2bc.fit.fit, warm start, the session's fit index)."""
+    start = time.perf_counter()
+    team = _team(job.shape, job.seed, job.hidden, job.team)
+    report = fit(team, Demos.from_state_dict(job.buffer), job.fit, fit_index=job.fit_index)
+    return RefitResult(version=job.version, demos=job.demos, team=team.state_dict(), steps=report.steps,
+                       train_loss=report.train_loss.mean().item(), holdout_loss=report.holdout_loss.mean().item(),
+                       seconds=round(time.perf_counter() - start, 3))
+
+
+def measure_reference(job: ReferenceJob) -> dict:
+    """The random and expert returns on the 50 evaluation episodes (the normalized score's 0 and 1)."""
+    task = get_task(job.task)
+    expert = load_expert(task, job.expert, obs_dim=observation_size(task))
+    return asdict(reference(task, expert))
+
+
+def score(job: ScoreJob) -> dict:
+    """The team's return, success and normalized score on the 50 evaluation episodes (a manifest line)."""
+    start = time.perf_counter()
+    task = get_task(job.task)
+    episodes = evaluate(task, _team(job.shape, job.seed, job.hidden, job.team).act)
+    ret = episodes.returns.mean().item()
+    ref = Reference(**job.reference)
+    return {"version": job.version, "demos": job.demos, "return": ret,
+            "normalized_score": float(ref.normalize(ret)), "success": episodes.success.float().mean().item(),
+            "seconds": round(time.perf_counter() - start, 3)}
+
+
+def _warm_up() -> None:
+    """Import torch and VMAS in the worker before the first real job needs them."""
+    torch.zeros(1)
+
+
+def background_worker() -> Worker:
+    """A worker process for refits or scores (it ends with this process)."""
+    return Worker(warm_up=_warm_up)

@@ -1,0 +1,377 @@
+"""The studio's loop: cards, countdowns, deadline ticks, pauses and discards around a Session.
+
+Everything here runs on one asyncio event loop. A tick applies the person's latest input, steps the episode
+(r2bc.studio.live), records it and sends the state to every page; ticks follow a deadline schedule
+(``t_next += period``), so the mean rate is exact and a late tick does not shift the ones after it. Fits and
+evaluations run in worker processes (r2bc.studio.background); their results are swapped in between episodes.
+
+Phases: ready (a card: who you control; press A) -> countdown -> waiting for the refit (only if it has not
+finished) -> running -> ready for the next episode. Pause (Start / Esc, a hidden tab, a closed page, or input
+older than the deadman time) stops the clock; A resumes after a countdown. B discards the episode in flight
+and replays the same agent from the same initial state. The views besides teaching — watch and intervene,
+replay — are r2bc.studio.views.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from dataclasses import asdict
+from typing import Optional
+
+import torch
+
+from r2bc.demonstrators import Person
+from r2bc.session import Plan, Session
+from r2bc.storage.episodes import episode_record
+from r2bc.studio.background import BackgroundJobs
+from r2bc.studio.controls import Controls
+from r2bc.studio.live import DEMONSTRATOR, INTERVENTION, LiveEpisode
+from r2bc.studio.timing import Clock, StudioOptions, tick_timing
+from r2bc.studio.views import Watch, replay
+from r2bc.tasks import make_env
+from r2bc.web import protocol
+from r2bc.web.pages import Pages, Send, agents_on_page
+from r2bc.web.world import VIEW, agent_colour, geometry, lidar_rays, poses
+
+log = logging.getLogger("r2bc.studio")
+
+
+class Studio(Pages):
+    def __init__(self, session: Session, options: StudioOptions = StudioOptions(), refits=None, evaluations=None,
+                 clock: Clock | None = None):
+        super().__init__()
+        self.session, self.options = session, options
+        self.task = session.task
+        self.clock = clock or Clock()
+        self.jobs = BackgroundJobs(session, refits, evaluations)
+        self.controls = Controls(session.folder)
+        self.watch = Watch(session.config.budget, self.task.dt)
+        self.person = Person(self.task.n_agents, self.task.action_dim)
+        self.view = "teach"
+        self.phase = "ready"
+        self.plan: Plan = session.next_plan()
+        self.episode: Optional[LiveEpisode] = None
+        self.env = make_env(self.task, 1)
+        self.attempt = 0
+        """Counts episode starts; inputs name the attempt they answer, so a late one is not applied."""
+        self.last_input_at = -math.inf
+        self.last_input_tick = -1
+        self.applied_seq = self.last_seq = -1
+        self.last_sent = 0.0
+        self.pause_reason: Optional[str] = None
+        self._discard = False
+        self._wake = asyncio.Event()
+        self._input_event = asyncio.Event()
+        self.done = asyncio.Event()
+        self._main: Optional[asyncio.Task] = None
+
+    demonstrator_name = "person"
+    """Recorded with each episode: who demonstrated (the teach command names a simulated person)."""
+
+    # ---- lifecycle --------------------------------------------------------------------------------------
+    async def start(self) -> None:
+        await self.jobs.start()
+        self._main = asyncio.create_task(self._run())
+
+    async def close(self) -> None:
+        if self._main is not None:
+            self._main.cancel()
+            try:
+                await self._main
+            except (asyncio.CancelledError, Exception):
+                pass
+        self.jobs.close()
+
+    # ---- clients ----------------------------------------------------------------------------------------
+    async def connect(self, client: int, send: Send) -> None:
+        self.clients[client] = send
+        await send(self.hello())
+        await send(self.card())
+        if self.episode is not None:
+            await send(self._episode_start_message())
+
+    def unwatched(self, why: str) -> None:
+        self._pause(f"the page is {why}" if why == "hidden" else "the page was closed")
+
+    def hello(self) -> dict:
+        s = self.session
+        return {"type": "hello", "task": self.task.name, "mode": s.config.mode, "n_agents": self.task.n_agents,
+                "controls_layout": self.task.controls, "action_units": list(self.task.action_units),
+                "dt": self.task.dt, "horizon": self.task.horizon, "speed": self.options.speed,
+                "agents": agents_on_page(self.task.n_agents), "controls": self.controls.mapping,
+                "interventions": s.config.interventions, "intervention_seconds": s.config.intervention_seconds,
+                "deadman": self.options.deadman, "session": str(s.folder), **self._progress()}
+
+    def _progress(self) -> dict:
+        s = self.session
+        demonstrations = [{"kind": "demonstration", "index": ep.record["index"], "agents": ep.record["agents"],
+                           "return": ep.record["return"]} for ep in s.episodes]
+        deployments = []
+        for i, path in enumerate(s.deployments()):
+            meta = episode_record(path)
+            deployments.append({"kind": "deployment", "index": i, "return": meta.get("returns") or 0.0,
+                                "agents": sorted({it["robot"] for it in meta.get("interventions", [])})})
+        return {"demos": s.demos, "demos_per_agent": s.demos_per_agent(), "policy_version": s.version,
+                "refit": self.jobs.state(), "watched": s.watched,
+                "scores": [{"version": v, "demos": r["demos"], "normalized_score": r["normalized_score"]}
+                           for v, r in sorted(s.scores.items())],
+                "episodes": demonstrations[-200:] + deployments}
+
+    def card(self) -> dict:
+        plan = self.plan
+        if self.phase == "done":
+            title = f"Done: {self.session.demos} demonstrations in {self.session.folder}"
+        elif plan.kind == "watch":
+            title = "Watch the team; hold RB (or Shift) to take over the selected robot"
+        elif len(plan.drives) == 1:
+            i = plan.drives[0]
+            title = f"You control robot {i + 1} ({agent_colour(i)[0]})"
+        else:
+            title = "You control every robot: " + ", ".join(
+                f"robot {i + 1} ({agent_colour(i)[0]})" for i in plan.drives)
+        return {"type": "card", "phase": self.phase, "title": title, "plan": asdict(plan), "view": self.view,
+                "pause_reason": self.pause_reason, **self._progress()}
+
+    # ---- messages ---------------------------------------------------------------------------------------
+    async def handle(self, client: int, msg: protocol.AnyMessage) -> None:
+        kind = msg.type
+        if kind == "input":
+            self._on_input(msg)
+        elif kind == "start":
+            if self.phase in ("ready", "paused"):
+                self._wake.set()
+        elif kind == "discard":
+            if self.phase in ("running", "paused", "countdown") and self.episode is not None:
+                self._discard = True
+                self._wake.set()
+                self._input_event.set()
+        elif kind == "pause":
+            self._pause("paused (Start / Esc)")
+        elif kind == "visibility":
+            self.visibility(client, msg.hidden)
+        elif kind == "select":
+            self.watch.selected = msg.robot
+        elif kind == "view":
+            await self._set_view(msg.view)
+        elif kind == "replay":
+            send = self.clients.get(client)
+            if send is not None:
+                await send(replay(self.session, msg.kind, msg.index))
+        elif kind == "mapping":
+            await self.broadcast({"type": "controls", "controls": self.controls.remap(msg.mapping)})
+        elif kind == "ping":
+            await self.pong(client)
+
+    def _on_input(self, msg: protocol.Input) -> None:
+        if msg.attempt is not None and msg.attempt != self.attempt:
+            return  # an answer to an earlier episode's state, arriving late
+        self.last_input_at = self.clock.now()
+        self.last_seq, self.last_sent = msg.seq, msg.sent
+        self.last_input_tick = max(self.last_input_tick, msg.tick)
+        if self.plan.kind == "watch":
+            robot = self.watch.on_input(msg.hold, msg.robot)
+            if msg.actions:
+                self.person.set_input(robot, self.task.from_unit(torch.tensor(msg.actions[0])))
+        else:  # sticks arrive in the unit box; the robots take the task's units
+            for agent, action in zip(self.plan.drives, msg.actions):
+                self.person.set_input(agent, self.task.from_unit(torch.tensor(action, dtype=torch.float32)))
+        self._input_event.set()
+
+    def _pause(self, reason: str) -> None:
+        if self.phase in ("running", "countdown"):
+            self.phase = "paused"
+            self.pause_reason = reason
+            self.person.release()
+            self._wake.clear()
+            self._input_event.set()
+            asyncio.ensure_future(self.broadcast(self.card()))
+
+    async def _set_view(self, view: str) -> None:
+        if self.episode is not None or self.phase != "ready":
+            return  # switch between episodes only
+        self.view = view
+        if view in ("teach", "watch"):
+            self.plan = self.session.next_plan(watch=view == "watch")
+        await self.broadcast(self.card())
+
+    # ---- the main loop ----------------------------------------------------------------------------------
+    async def _run(self) -> None:
+        try:
+            while True:
+                self.phase, self.pause_reason = "ready", None
+                self._wake.clear()
+                await self.broadcast(self.card())
+                await self._wait_wake()
+                if self._stop_reached():
+                    while not self._finished():
+                        await self._poll_jobs(block=True)
+                    self.phase = "done"
+                    await self.broadcast(self.card())
+                    self.done.set()
+                    return
+                if not await self._countdown():
+                    continue
+                if self.options.wait_for_refit and self.session.version < self.plan.policy_version:
+                    self.phase = "waiting for refit"
+                    await self.broadcast(self.card())
+                    while self.session.version < self.plan.policy_version:
+                        await self._poll_jobs(block=True)
+                await self._run_episode(self.plan)
+                self.plan = self.session.next_plan(watch=self.view == "watch")
+        except asyncio.CancelledError:
+            raise
+        except Exception:
+            log.exception("the studio loop failed")
+            await self.broadcast({"type": "error", "message": "the studio loop failed; see the server log"})
+            raise
+
+    def _stop_reached(self) -> bool:
+        stop = self.options.stop_after
+        return stop is not None and self.session.demos >= stop
+
+    def _finished(self) -> bool:
+        """The session has its demonstrations, and their refit and score are in."""
+        return (self._stop_reached() and self.jobs.idle and self.session.version >= self.session.refits_due
+                and not self.session.unscored_versions())
+
+    async def _poll_jobs(self, block: bool = False) -> None:
+        await self.jobs.poll(self.episode is None, self.broadcast, self._progress, block=block)
+
+    async def _wait_wake(self) -> None:
+        """Until the person presses A (``_wake`` is cleared by the caller before it shows the card), taking in
+        finished jobs meanwhile; returns early once a stopping session is finished."""
+        while not self._wake.is_set():
+            try:
+                await asyncio.wait_for(self._wake.wait(), timeout=0.05)
+            except asyncio.TimeoutError:
+                pass
+            await self._poll_jobs()
+            if self._stop_reached():
+                return
+
+    async def _countdown(self) -> bool:
+        """3-2-1; False if a discard or pause came in meanwhile."""
+        self.phase = "countdown"
+        end = self.clock.now() + self.options.countdown
+        while True:
+            left = end - self.clock.now()
+            await self.broadcast({**self.card(), "countdown": max(0.0, round(left, 1))})
+            if left <= 0:
+                break
+            await self.clock.sleep_until(self.clock.now() + min(left, 1.0 if left > 1 else left))
+            await self._poll_jobs()
+            if self.phase != "countdown":
+                return False
+        return True
+
+    # ---- one episode ------------------------------------------------------------------------------------
+    def _episode_start_message(self) -> dict:
+        ep = self.episode
+        return {"type": "episode_start", "attempt": self.attempt, "plan": asdict(self.plan),
+                "geometry": geometry(ep.env, self.task), "poses": poses(ep.env), "obs": ep.obs.tolist(),
+                "tick": ep.t, "view": VIEW}
+
+    async def _run_episode(self, plan: Plan) -> None:
+        s, opts = self.session, self.options
+        ep = LiveEpisode(self.task, plan.seed, self.person, s.team, env=self.env)
+        self.episode, self._discard = ep, False
+        self.attempt += 1
+        self.last_input_tick = -1
+        self.person.release()
+        self.watch.start_episode()
+        started = time.time()
+        self.phase = "running"
+        await self.broadcast(self._episode_start_message())
+        await self.broadcast(self.card())
+        period = self.task.dt / opts.speed if opts.speed > 0 else 0.0
+        lockstep = opts.speed <= 0
+        # the first tick comes one period after the initial state is shown, as every later tick does after the
+        # state it answers: a person (or a simulated one) has that period to respond
+        t_next = self.clock.now() + period
+        self.last_input_at = self.clock.now()
+        late, step_seconds = [], []
+        try:
+            while not ep.finished and not self._discard:
+                if self.phase == "paused":
+                    await self._wait_wake()
+                    if self._discard:
+                        break
+                    if not await self._countdown():
+                        continue
+                    self.phase = "running"
+                    await self.broadcast(self.card())
+                    t_next = self.clock.now()
+                    self.last_input_at = self.clock.now()  # a fresh start: the deadman counts from here
+                if lockstep:
+                    if not await self._await_input(ep.t):
+                        continue
+                else:
+                    await self.clock.sleep_until(t_next)
+                    late.append(self.clock.now() - t_next)
+                if self.phase != "running" or self._discard:
+                    continue
+                taken = self.watch.tick(ep.t) if plan.kind == "watch" else None
+                if (plan.drives or taken is not None) and not lockstep and \
+                        self.clock.now() - self.last_input_at > opts.deadman:
+                    self._pause(f"no input for {opts.deadman:.1f} s (controller unplugged or page frozen?)")
+                    continue
+                tick_start = time.perf_counter()
+                self._tick(ep, plan, taken)
+                step_seconds.append(time.perf_counter() - tick_start)
+                await self.broadcast(self._state_message(ep, plan))
+                await self._poll_jobs()
+                t_next += period
+        finally:
+            self.episode = None
+        if self._discard:
+            s.discard(plan, started, ep.t, reason="discarded by the demonstrator (B)")
+            await self.broadcast({"type": "episode_end", "kept": False, "reason": "discarded: the same robot and "
+                                  "start again", **self._progress()})
+            return
+        takeovers = self.watch.end(ep.t, "the episode ended") if plan.kind == "watch" else []
+        episodes, source, policy = ep.recorded()
+        record = s.record(plan, episodes, source, policy, started, takeovers, demonstrator=self.demonstrator_name,
+                          timing=tick_timing(late, step_seconds))
+        await self.broadcast({"type": "episode_end", "kept": True, "return": record["return"],
+                              "success": record["success"], "steps": record["steps"], **self._progress()})
+        self.jobs.maybe_refit()
+        await self._poll_jobs()
+
+    def _tick(self, ep: LiveEpisode, plan: Plan, taken: Optional[int]) -> None:
+        """One control period: the person drives the plan's agents, or the robot taken over (watch)."""
+        drives = torch.zeros(self.task.n_agents, dtype=torch.bool)
+        if plan.kind == "watch":
+            if taken is not None:
+                drives[taken] = True
+            keep = drives if self.session.config.keep_interventions else torch.zeros_like(drives)
+            ep.tick(drives, keep, source=INTERVENTION)
+        else:
+            drives[list(plan.drives)] = True
+            ep.tick(drives, source=DEMONSTRATOR)
+        self.applied_seq = self.last_seq
+
+    async def _await_input(self, tick: int) -> bool:
+        """Lockstep: wait for the answer to the state of ``tick``."""
+        deadline = time.monotonic() + self.options.lockstep_timeout
+        while self.last_input_tick < tick and self.phase == "running" and not self._discard:
+            self._input_event.clear()
+            try:
+                await asyncio.wait_for(self._input_event.wait(), timeout=max(0.0, deadline - time.monotonic()))
+            except asyncio.TimeoutError:
+                self._pause(f"no answer for {self.options.lockstep_timeout:.0f} s")
+                return False
+        return self.phase == "running" and not self._discard
+
+    def _state_message(self, ep: LiveEpisode, plan: Plan) -> dict:
+        msg = {"type": "state", "attempt": self.attempt, "tick": ep.t,
+               "time_left": round((self.task.horizon - ep.t) * self.task.dt, 2), "poses": poses(ep.env),
+               "obs": ep.obs.tolist(), "applied_seq": self.applied_seq, "applied_sent": self.last_sent,
+               "finished": ep.finished}
+        if plan.drives and len(plan.drives) == 1:
+            msg["lidar"] = lidar_rays(self.task, ep.obs, plan.drives[0])
+        if plan.kind == "watch":
+            msg["intervention"] = self.watch.status(ep.t)
+        return msg

@@ -1,0 +1,52 @@
+"""How a live session keeps time: its options (real time, slow motion or lockstep; the countdown; the deadman),
+the clock of the deadline schedule, and the record of how an episode's ticks kept time."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+from r2bc.web.pages import COUNTDOWN, DEADMAN
+
+
+@dataclass(frozen=True)
+class StudioOptions:
+    countdown: float = COUNTDOWN
+    """Seconds of 3-2-1 before each episode (and after a pause)."""
+    speed: float = 1.0
+    """Simulated seconds per wall second: 1 real time, 0.5 slow motion for beginners. 0: lockstep, each tick
+    waits for the demonstrator's answer to the previous state (a simulated person at full speed)."""
+    deadman: float = DEADMAN
+    """Input older than this (seconds) gives zero action and pauses the episode."""
+    lockstep_timeout: float = 10.0
+    wait_for_refit: bool = True
+    """Algorithm 1: the next episode waits for the refit. False: episodes continue on the current policies
+    and refits are swapped in when they arrive (an explicit option, never the default)."""
+    stop_after: Optional[int] = None
+    """Stop (and close the studio) once the session holds this many demonstrations and their refit and score
+    are in."""
+
+
+class Clock:
+    """Wall time for the deadline schedule; tests replace it with a fake one."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    async def sleep_until(self, t: float) -> None:
+        await asyncio.sleep(max(0.0, t - self.now()))
+
+
+def tick_timing(late: list[float], step_seconds: list[float]) -> dict:
+    """How the episode's ticks kept time: lateness against the deadline schedule (real time only) and the
+    time one tick's step took (policies, physics, recording)."""
+    def ms(values, q):
+        if not values:
+            return None
+        ordered = sorted(values)
+        return round(1000 * ordered[min(len(ordered) - 1, int(q * len(ordered)))], 3)
+
+    return {"tick_late_max_ms": ms(late, 1.0), "tick_late_p99_ms": ms(late, 0.99),
+            "step_ms_median": ms(step_seconds, 0.5), "step_ms_max": ms(step_seconds, 1.0), "ticks": len(step_seconds)}

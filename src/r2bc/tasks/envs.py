@@ -1,0 +1,106 @@
+"""Batched VMAS envs for a task, seeded per episode, and where each episode's initial state comes from."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import torch
+import vmas
+from vmas.simulator.environment import Environment
+
+from r2bc.tasks.task import Task
+
+#: Namespaces of initial-state seeds (``episode_seed``): the 50 evaluation episodes, the validation episodes
+#: an expert's checkpoints are chosen on, training demonstrations (every method's e-th episode of seed s
+#: starts from the same state) and the studio's watch-and-intervene episodes.
+EVAL_NAMESPACE, VALIDATION_NAMESPACE, TRAIN_NAMESPACE, WATCH_NAMESPACE = 1, 2, 3, 4
+
+
+def check_device(device: str) -> str:
+    """``device`` if torch can run on it here, else a clear error (``cpu``, ``cuda``, ``cuda:1``)."""
+    try:
+        dev = torch.device(device)
+    except RuntimeError as e:
+        raise ValueError(f"unknown device {device!r}: give cpu, cuda or cuda:<index>") from e
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r}: this torch ({torch.__version__}) sees no CUDA GPU; install a CUDA "
+                             "build of torch on a machine with one, or leave --device at cpu")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r}: only {torch.cuda.device_count()} CUDA device(s) here")
+    elif dev.type != "cpu":
+        raise ValueError(f"device {device!r}: r2bc runs on cpu or cuda")
+    return device
+
+
+def make_env(task: Task, num_envs: int, device: str = "cpu") -> Environment:
+    """One batched VMAS env holding ``num_envs`` episodes of ``task``, simulated on ``device``.
+
+    Actions are clamped to [-1, 1] (VMAS raises on out-of-range actions otherwise). ``max_steps`` is left to
+    the rollout loop, which cuts every episode at ``task.horizon`` and masks everything after ``done``.
+    The env's initial states are meaningless until ``reset_episodes`` sets them.
+    """
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+    return vmas.make_env(
+        task.make_scenario() if task.make_scenario is not None else task.scenario,
+        num_envs=num_envs,
+        device=device,
+        continuous_actions=True,
+        clamp_actions=True,
+        seed=0,
+        **task.scenario_kwargs(),
+    )
+
+
+_OBS_SIZES: dict = {}
+
+
+def observation_size(task: Task) -> int:
+    """The size of each agent's local observation in ``task`` (read from VMAS once per process)."""
+    key = (task.scenario, repr(sorted(task.scenario_kwargs().items())))
+    if key not in _OBS_SIZES:
+        _OBS_SIZES[key] = reset_episodes(make_env(task, 1), [0])[0].shape[-1]
+    return _OBS_SIZES[key]
+
+
+def episode_seed(namespace: int, train_seed: int, episode: int) -> int:
+    """The seed of one episode's initial state: a function of (namespace, training seed, episode index) alone."""
+    return int(np.random.SeedSequence([namespace, train_seed, episode]).generate_state(1)[0])
+
+
+def reset_episodes(env: Environment, seeds: list[int] | np.ndarray) -> list[torch.Tensor]:
+    """Reset env i to the initial state drawn from ``seeds[i]`` and return the observations.
+
+    VMAS draws initial states from one random state shared by every env in the process (``Environment.
+    vmas_random_state``), so a plain ``reset(seed=...)`` makes episode i depend on the batch size and on what
+    ran before. Seeding VMAS's random state before each ``reset_at(i)`` makes episode i's initial state depend
+    on ``seeds[i]`` alone — in any batch, in any order — which is what lets R2BC run the episodes between two
+    policy updates, and several training seeds, as one batch (the same algorithm, not an approximation: the
+    episodes between two policy updates are independent given the policies).
+
+    Returns the observations: a list over agents of [num_envs, obs_dim].
+    """
+    seeds = [int(s) for s in seeds]
+    if len(seeds) != env.num_envs:
+        raise ValueError(f"got {len(seeds)} seeds for an env of {env.num_envs} episodes")
+    state = Environment.vmas_random_state
+    saved = list(state)
+    # On a GPU VMAS draws initial states from the device's generator, which its random state does not hold: seed
+    # that one too (same seeds, other draws than the CPU's, so a GPU run's episodes are other samples of the same
+    # distributions), and leave it as it was.
+    cuda = torch.device(env.device).type == "cuda"
+    with torch.random.fork_rng(devices=[env.device] if cuda else [], enabled=cuda):
+        for i, seed in enumerate(seeds):
+            state[0] = torch.Generator().manual_seed(seed).get_state()
+            state[1] = np.random.RandomState(seed % 2**32).get_state()
+            rng = random.Random(seed)
+            state[2] = rng.getstate()
+            if cuda:
+                with torch.cuda.device(env.device):
+                    torch.cuda.manual_seed(seed)
+            env.reset_at(i, return_observations=False)
+    state[:] = saved  # leave VMAS's shared random state as we found it
+    obs = env.get_from_scenario(get_observations=True, get_rewards=False, get_infos=False, get_dones=False)[0]
+    return [o.cpu() for o in obs]  # r2bc's own tensors (policies, buffers, masks) stay on the CPU
