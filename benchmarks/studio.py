@@ -42,7 +42,7 @@ def refit_forever(stop) -> None:
     priority of the studio's refit worker)."""
     import torch
 
-    from r2bc.buffer import Demos
+    from r2bc.buffer import Buffers
     from r2bc.collect import Roles, collect
     from r2bc.demonstrators import ExpertDemonstrator
     from r2bc.experts import load_expert
@@ -56,7 +56,7 @@ def refit_forever(stop) -> None:
     task = get_task("navigation")
     expert = ExpertDemonstrator(load_expert(task))
     batch = collect(task, torch.arange(48).view(1, 48) + 500, Roles(expert))
-    demos = Demos.empty(1, task.horizon, 3, 18, 2).add(batch)
+    demos = Buffers.empty(1, task.horizon, 3, 18, 2).add(batch)
     i = 0
     while not stop.is_set():
         fit(Team("decentralized", [i], TeamShape(3, 18, 2)), demos, FitSettings(), fit_index=i)

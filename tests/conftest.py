@@ -1,4 +1,7 @@
+import os
+
 import pytest
+from process_table import descendants, orphans, processes, wait_gone
 
 from r2bc.demonstrators import ExpertDemonstrator
 from r2bc.experts import load_expert
@@ -25,3 +28,23 @@ def nav_demonstrator(nav_expert):
 
 def obs_dim(task):
     return reset_episodes(make_env(task, 1), [0])[0].shape[-1]
+
+
+def pytest_sessionstart(session):
+    session.config.processes_before = set(processes())
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The suite leaves no process behind: everything a test started has ended (after a grace of 5 s), and no
+    worker, Ray or browser process was orphaned on the way."""
+    table = processes()  # multiprocessing's resource tracker is this interpreter's own: it ends with pytest
+    left = wait_gone({p for p in descendants(os.getpid(), table) if "resource_tracker" not in table[p][1]}, 5.0)
+    stray = orphans(session.config.processes_before)
+    stray = {p: c for p, c in stray.items() if p in wait_gone(stray, 5.0)}
+    if left or stray:
+        table = processes()
+        lines = [f"  {p}: {table.get(p, (0, '?'))[1][:160]}" for p in sorted(left | set(stray))]
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None:
+            reporter.write_line("the suite left processes behind:\n" + "\n".join(lines), red=True)
+        session.exitstatus = 1

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from r2bc.buffer import Demos
+from r2bc.buffer import Buffers
 from r2bc.collect import Roles, collect
 from r2bc.evaluate import eval_seeds
 from r2bc.fit import FitSettings, fit
@@ -22,10 +22,10 @@ from r2bc.tasks import TRAIN_NAMESPACE, Task, episode_seed, make_env
 
 def literal_r2bc(task: Task, demonstrator, seed: int, budget: int, k: int = 1, hidden=HIDDEN,
                  fit_settings: FitSettings = FitSettings(), eval_points=()) -> dict:
-    """Returns {"demos": Demos of this seed, "team": Team, "returns": {demos: [50 returns]}}."""
+    """Returns {"demos": Buffers of this seed, "team": Team, "returns": {demos: [50 returns]}}."""
     N = task.n_agents
     team = Team.for_task(task, DECENTRALIZED, [seed], hidden)
-    demos = Demos.empty(1, task.horizon, N, team.O, task.action_dim)
+    demos = Buffers.empty(1, task.horizon, N, team.O, task.action_dim)
     env = make_env(task, 1)
     returns, fits = {}, 0
     for c in range(budget // N):

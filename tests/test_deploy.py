@@ -163,6 +163,7 @@ def test_the_supervisor_takes_over_the_pusher_that_is_not_pushing():
     assert supervisor.decide(31, 0.1, history) == 0
 
 
+@pytest.mark.slow
 def test_a_deployment_through_the_sim_link_replays_the_evaluation_episode(tmp_path):
     """No perturbations, a policy within the robots' limits: deploying through the sim link (tracked poses ->
     observation builder -> numpy runtime -> safety filter -> link) gives the return that r2bc's batched

@@ -1,7 +1,7 @@
 """--device: VMAS simulates and the fits train on a GPU; the policies, buffers and results stay on the CPU.
 
-On a machine without CUDA only the CPU side runs: the default is the CPU, a run folder written before --device
-existed still matches, and asking for a GPU that is not there is refused. With CUDA (the device tests), a GPU
+On a machine without CUDA only the CPU side runs: the default is the CPU, a run folder names the device it runs
+on, and asking for a GPU that is not there is refused. With CUDA (the device tests), a GPU
 run is deterministic and scores like the CPU run (its initial states are other draws of the same distributions).
 """
 
@@ -13,9 +13,9 @@ from r2bc.experiment.run import RunConfig, run_experiment
 SMALL = dict(task="navigation", methods=["r2bc", "jbc"], budget=6, seeds=2, eval_every=3)
 
 
-def test_the_cpu_is_the_default_and_folders_from_before_still_match():
+def test_the_cpu_is_the_default_and_the_folder_names_its_device():
     config = RunConfig(**SMALL)
-    assert config.device == "cpu" and "device" not in config.to_json()
+    assert config.device == "cpu" and config.to_json()["device"] == "cpu"
     assert RunConfig.from_json(config.to_json()) == config
 
 

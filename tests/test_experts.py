@@ -11,6 +11,7 @@ SHIPPED = [n for n in TASKS if expert_path(get_task(n)).exists()]
 from conftest import obs_dim
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_expert_beats_random_by_a_clear_margin(name):
     task = get_task(name)
@@ -23,6 +24,7 @@ def test_shipped_expert_beats_random_by_a_clear_margin(name):
     assert expert_ret > rand_ret + margin, (expert_ret, rand_ret)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n, t in TASKS.items() if t.has_heuristic])
 def test_shipped_expert_beats_vmas_heuristic(name):
     from r2bc.tasks.heuristics import heuristic_actor

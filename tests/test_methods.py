@@ -2,7 +2,7 @@ import pytest
 import torch
 from literal_r2bc import literal_r2bc
 
-from r2bc.buffer import Demos
+from r2bc.buffer import Buffers
 from r2bc.collect import collect
 from r2bc.evaluate import evaluate, reference
 from r2bc.methods import Context, get_method
@@ -18,6 +18,7 @@ def _run(ctx, name, target):
     return team, state
 
 
+@pytest.mark.slow
 def test_batched_r2bc_gives_the_buffers_of_the_literal_loop(nav, nav_expert, nav_demonstrator):
     """Rounds between two updates, and several training seeds, run as one VMAS batch: same buffers.
 
@@ -37,6 +38,7 @@ def test_batched_r2bc_gives_the_buffers_of_the_literal_loop(nav, nav_expert, nav
         torch.testing.assert_close(batched.label[i], lit.label[0], atol=1e-2, rtol=0)
 
 
+@pytest.mark.slow
 def test_k_rounds_between_updates_follow_algorithm_1(nav, nav_expert, nav_demonstrator):
     ctx = Context(nav, nav_demonstrator, [3], budget=12, k=2, **FAST)
     _, state = _run(ctx, "r2bc", 12)
@@ -68,6 +70,7 @@ def test_joint_methods_keep_every_agent_and_share_demonstrations(nav, nav_expert
     assert torch.equal(a.keep, alive[..., None].expand_as(a.keep))
 
 
+@pytest.mark.slow
 def test_r2bc_learns_navigation(nav, nav_expert, nav_demonstrator):
     """A method learns on a small task to a threshold: R2BC, 2 seeds, 24 demonstrations."""
     ctx = Context(nav, nav_demonstrator, [0, 1], budget=24)
@@ -86,7 +89,7 @@ def test_dart_executes_noisy_actions_and_stores_clean_labels(nav, nav_expert, na
     # the round that the noise drives: labels must be the expert's clean action in each visited state
     state = method.advance(ctx, state, team, 9)
     demos = state.buffer
-    new = Demos(demos.obs[:, 3:], demos.label[:, 3:], demos.keep[:, 3:])
+    new = Buffers(demos.obs[:, 3:], demos.label[:, 3:], demos.keep[:, 3:])
     kept = new.keep
     torch.testing.assert_close(new.label[kept], nav_expert(new.obs)[kept], rtol=0, atol=1e-5)
     # the executed actions were not the labels: the next observation's velocity shows the noise
@@ -127,6 +130,7 @@ def test_centralized_r2bc_uses_one_joint_network_and_masks_labels(nav, nav_exper
     assert (demos.keep.sum(-1) <= 1).all()  # one labelled agent per step
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,budget", [("dagger", 24), ("dart", 24), ("offline_random", 24), ("central_r2bc", 48)])
 def test_other_methods_learn_navigation(nav, nav_expert, nav_demonstrator, name, budget):
     """Centralized R2BC gets 48: its joint network sees only one agent's labels per step and learns slower
@@ -141,6 +145,7 @@ def test_other_methods_learn_navigation(nav, nav_expert, nav_demonstrator, name,
 ALL_METHODS = ["r2bc", "jbc", "dec_jbc", "dagger", "dart", "offline_noop", "offline_random", "central_r2bc"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ALL_METHODS)
 def test_a_seed_does_not_depend_on_the_seeds_beside_it(nav, nav_demonstrator, name):
     """Seed 1's buffers after two rounds are the same alone and beside seeds 0 and 2: each seed draws its

@@ -1,6 +1,6 @@
 import torch
 
-from r2bc.buffer import Demos
+from r2bc.buffer import Buffers
 from r2bc.collect import collect
 from r2bc.fit import FitSettings, fit, masked_mse, model_data
 from r2bc.policies import DECENTRALIZED, JOINT, Team, TeamShape
@@ -11,7 +11,7 @@ NAV_SHAPE = TeamShape(n_agents=3, obs_dim=18, action_dim=2)
 def _demos(task, expert, S=2, M=3):
     seeds = torch.arange(S * M).view(S, M) + 100
     ep = collect(task, seeds, expert)
-    return Demos.empty(S, task.horizon, task.n_agents, ep.obs.shape[-1], 2).add(ep)
+    return Buffers.empty(S, task.horizon, task.n_agents, ep.obs.shape[-1], 2).add(ep)
 
 
 def test_save_then_load_gives_the_same_policy(nav, tmp_path):
@@ -63,7 +63,7 @@ def test_models_fit_together_equal_models_fit_alone(nav, nav_expert):
     together = Team(DECENTRALIZED, [0, 1], NAV_SHAPE)
     fit(together, demos, FitSettings(max_steps=200))
     alone = Team(DECENTRALIZED, [1], NAV_SHAPE)
-    fit(alone, Demos(demos.obs[1:], demos.label[1:], demos.keep[1:]), FitSettings(max_steps=200))
+    fit(alone, Buffers(demos.obs[1:], demos.label[1:], demos.keep[1:]), FitSettings(max_steps=200))
     obs = torch.randn(1, 6, 3, 18)
     torch.testing.assert_close(together.act(obs.expand(2, -1, -1, -1))[1], alone.act(obs)[0], atol=1e-5, rtol=1e-4)
 
@@ -77,7 +77,7 @@ def test_bounded_actions_are_fit_in_the_unit_box_and_come_out_in_the_task_units(
 
     task = dataclasses.replace(nav, action_low=(-0.2, -8.0), action_high=(0.2, 8.0))
     demos = _demos(nav, nav_expert)
-    demos = Demos(demos.obs, task.from_unit(demos.label), demos.keep)  # the expert's labels in those units
+    demos = Buffers(demos.obs, task.from_unit(demos.label), demos.keep)  # the expert's labels in those units
     team = Team(DECENTRALIZED, [0, 1], TeamShape(3, 18, 2, task.action_low, task.action_high))
     fit(team, demos, FitSettings(max_steps=400))
     pred = team.act(demos.obs.flatten(1, 2))

@@ -43,6 +43,7 @@ def test_report_writes_figures_and_verdicts(tmp_path):
     assert re.search(r"\| buzz_wire \| r2bc \| 0\.\d{3} ± 0\.\d{3} \| 0\.500 ± 0\.000 \| 0\.1\d{2} ± 0\.\d{3} \|", report)
 
 
+@pytest.mark.slow
 def test_sweep_collects_every_task_into_one_table(tmp_path, monkeypatch):
     import r2bc.experiment.sweep as sweep
 

@@ -113,6 +113,7 @@ def test_robot_tasks_run_in_the_batched_rollout(name):
     assert torch.isfinite(episodes.returns).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ROBOT_TASKS)
 def test_the_scripted_controllers_beat_random(name):
     """r2bc's scripted controllers for the robot tasks (the start MAPPO's experts were trained from)."""

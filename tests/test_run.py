@@ -35,6 +35,7 @@ def _rows(results, name):
     return results[results.method == name].reset_index(drop=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(METHODS))
 def test_same_seed_same_results_for_every_method(every_method_run, tmp_path, name):
     alone = run_experiment(RunConfig(**{**EVERY, "methods": (name,)}), tmp_path / name, progress=False)
@@ -42,6 +43,7 @@ def test_same_seed_same_results_for_every_method(every_method_run, tmp_path, nam
     assert sorted(set(alone.eval_point)) == [3, 6] and (alone.demos <= 6).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(METHODS))
 def test_every_method_resumes_after_a_kill_to_identical_results(every_method_run, tmp_path, monkeypatch, name):
     config = RunConfig(**{**EVERY, "methods": (name,)})
@@ -63,6 +65,7 @@ def test_every_method_resumes_after_a_kill_to_identical_results(every_method_run
     pd.testing.assert_frame_equal(_rows(every_method_run[1], name), resumed)
 
 
+@pytest.mark.slow
 def test_same_seed_same_results(small_run, tmp_path):
     folder, a = small_run
     b = run_experiment(RunConfig(**SMALL), tmp_path / "b", progress=False)
@@ -99,6 +102,7 @@ def test_saved_policy_says_what_it_is_and_loads_to_the_same_policy(small_run):
         load_policy(folder / "r2bc" / "buffers.pt")
 
 
+@pytest.mark.slow
 def test_budgets_that_are_not_whole_rounds(tmp_path):
     """R2BC moves in rounds of 3 on navigation: at points 4, 8, 10 it is evaluated after 3, 6 and 9
     demonstrations, and says so; the joint methods stop exactly at each point; nobody runs past the budget."""

@@ -36,6 +36,7 @@ navigator.getGamepads = () => [window.__pad];
 window.__press = (b) => { window.__pad.buttons[b] = {pressed: true, touched: true, value: 1};
   setTimeout(() => { window.__pad.buttons[b] = {pressed: false, touched: false, value: 0}; }, 150); };
 """
+pytestmark = pytest.mark.slow
 LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                "--no-first-run", "--disable-sync", "--disable-quic"]
 

@@ -56,6 +56,7 @@ def six_demos(tmp_path_factory, nav, nav_demonstrator):
     return folder, studio.session, client
 
 
+@pytest.mark.slow
 def test_a_session_is_algorithm_1_one_episode_at_a_time(six_demos, nav, nav_demonstrator):
     folder, session, client = six_demos
     assert session.demos == 6 and session.version == 2 and sorted(session.scores) == [1, 2]
@@ -89,6 +90,7 @@ def test_episode_files_are_open_parquet_with_a_versioned_description(six_demos):
     assert record["agents"] == [1] and record["round"] == 0 and record["mode"] == "round-robin"
 
 
+@pytest.mark.slow
 def test_discard_drops_the_episode_and_replays_the_same_agent_and_start(tmp_path, six_demos, nav_demonstrator):
     """lerobot #2164 (re-record never fired), #1372 (wrong episode count after a re-record): B in the middle of
     demonstration 1 drops it, and the same robot replays it from the same initial state."""
@@ -111,6 +113,7 @@ def test_discard_drops_the_episode_and_replays_the_same_agent_and_start(tmp_path
     assert [m for m in client.of_type("episode_end") if not m["kept"]]
 
 
+@pytest.mark.slow
 def test_a_crash_mid_episode_resumes_at_that_episode_with_the_same_policies(tmp_path, six_demos, nav_demonstrator):
     """lerobot #564 (resume skipped the reset): the studio dies in the middle of demonstration 4; a new one on
     the same folder plays demonstration 4 again from its seeded initial state, and the session ends as an
@@ -240,6 +243,7 @@ def test_messages_are_validated():
             parse(text, 3)
 
 
+@pytest.mark.slow
 def test_joint_sessions_train_jbc_and_decentralized_jbc(tmp_path, nav_demonstrator, six_demos):
     """A joint session (the person drives every robot) is what JBC and Dec-JBC train on (r2bc train --demos)."""
     from r2bc.experiment.run import RunConfig, run_experiment
@@ -251,17 +255,17 @@ def test_joint_sessions_train_jbc_and_decentralized_jbc(tmp_path, nav_demonstrat
     assert "You control every robot: robot 1 (blue), robot 2 (orange), robot 3 (green)" in \
         [m["title"] for m in client.of_type("card")]
     assert studio.session.buffer().keep.any(-1).sum() == studio.session.buffer().keep.sum() / 3  # all agents kept
-    config = RunConfig(methods=("jbc", "dec_jbc"), budget=4, seeds=2, eval_every=2, hidden=(16, 16), demos=str(folder))
+    config = RunConfig(methods=("jbc", "dec_jbc"), budget=4, seeds=2, eval_every=2, hidden=(16, 16), session=str(folder))
     results = run_experiment(config, tmp_path / "run", progress=False)
     assert sorted(set(results.method)) == ["dec_jbc", "jbc"] and sorted(set(results.demos)) == [2, 4]
     buffers = torch.load(tmp_path / "run" / "jbc" / "state.pt", weights_only=True)["buffer"]
     torch.testing.assert_close(buffers["obs"][1], studio.session.buffer().obs[0])  # every seed, the same demos
     with pytest.raises(ValueError, match="holds round-robin demonstrations"):
-        run_experiment(RunConfig(methods=("jbc",), budget=3, seeds=1, demos=str(six_demos[0])), tmp_path / "x")
+        run_experiment(RunConfig(methods=("jbc",), budget=3, seeds=1, session=str(six_demos[0])), tmp_path / "x")
     with pytest.raises(ValueError, match="r2bc collect their demonstrations as they learn"):
-        RunConfig(methods=("r2bc", "jbc"), budget=3, demos=str(folder))
+        RunConfig(methods=("r2bc", "jbc"), budget=3, session=str(folder))
     with pytest.raises(ValueError, match="holds 4 demonstrations, budget asks for 6"):
-        run_experiment(RunConfig(methods=("jbc",), budget=6, seeds=1, eval_every=6, demos=str(folder)), tmp_path / "y")
+        run_experiment(RunConfig(methods=("jbc",), budget=6, seeds=1, eval_every=6, session=str(folder)), tmp_path / "y")
 
 
 def test_replay_resimulates_a_recorded_episode(six_demos, nav_demonstrator, tmp_path):

@@ -117,15 +117,16 @@ def test_bad_messages_are_refused_and_the_server_goes_on(tmp_path):
 
 def _assert_same_demonstrations(session, run_folder):
     """The session's buffers are, bitwise, those of the run folder's R2BC."""
-    from r2bc.buffer import Demos
+    from r2bc.buffer import Buffers
 
-    trained = Demos.from_state_dict(torch.load(run_folder / "r2bc" / "state.pt", weights_only=True)["buffer"])
+    trained = Buffers.from_state_dict(torch.load(run_folder / "r2bc" / "state.pt", weights_only=True)["buffer"])
     taught = session.buffer()
     assert torch.equal(taught.keep, trained.keep)
     assert torch.equal(taught.obs[trained.keep], trained.obs[trained.keep])
     assert torch.equal(taught.label[trained.keep], trained.label[trained.keep])
 
 
+@pytest.mark.slow
 def test_a_session_taught_through_the_websocket_is_r2bc_train(tmp_path, nav):
     """The simulated person without imperfections, navigation, seed 0, 24 demonstrations, through the page's
     own messages, gives the demonstrations and the score of r2bc train --method r2bc --budget 24 --seeds 1:
@@ -151,6 +152,7 @@ def _start_teach(folder, *extra):
     return proc
 
 
+@pytest.mark.slow
 def test_kill_9_mid_episode_loses_only_that_episode(tmp_path, nav):
     """The real command, killed with SIGKILL in the middle of demonstration 2, then started again: it resumes
     at demonstration 2 from its initial state, and the files written before the kill are intact."""
@@ -186,6 +188,7 @@ def test_kill_9_mid_episode_loses_only_that_episode(tmp_path, nav):
     assert not list(folder.rglob("*.tmp"))
 
 
+@pytest.mark.slow
 def test_a_simulated_person_gives_the_same_demonstrations_live_and_batched(tmp_path):
     """With a reaction delay and stick noise, the simulated person teaching through the websocket and the same
     simulated person in r2bc train's batched rollout give the same demonstrations."""
@@ -203,6 +206,7 @@ def test_a_simulated_person_gives_the_same_demonstrations_live_and_batched(tmp_p
     assert record["demonstrator"] == "simulated person (expert)"
 
 
+@pytest.mark.slow
 def test_the_studio_teaches_robots_with_forward_turn_sticks(tmp_path):
     """On a differential-drive task the page sends sticks in the unit box and the server scales them to the
     robot's velocities: the simulated person through the websocket still gives r2bc train's demonstrations."""
@@ -214,9 +218,9 @@ def test_the_studio_teaches_robots_with_forward_turn_sticks(tmp_path):
     asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=3), ServerOptions(port=0)))
     run_experiment(RunConfig(task="robot_navigation", methods=("r2bc",), budget=3, seeds=1, eval_every=3,
                              hidden=(16, 16)), tmp_path / "run", progress=False)
-    from r2bc.buffer import Demos
+    from r2bc.buffer import Buffers
 
-    trained = Demos.from_state_dict(torch.load(tmp_path / "run" / "r2bc" / "state.pt", weights_only=True)["buffer"])
+    trained = Buffers.from_state_dict(torch.load(tmp_path / "run" / "r2bc" / "state.pt", weights_only=True)["buffer"])
     taught = session.buffer()
     assert torch.equal(taught.keep, trained.keep)
     # the unit-box round trip (x / half * half) may move a velocity by one float32 step

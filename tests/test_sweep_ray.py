@@ -24,6 +24,7 @@ def tiny(monkeypatch):
     monkeypatch.setitem(sweep.PROFILES, "tiny", TINY)  # the driver reads profiles; units get their configs
 
 
+@pytest.mark.slow
 def test_a_sweep_on_a_local_ray_gives_the_local_engines_rows(tiny, tmp_path):
     local = sweep.run_sweep("tiny", tmp_path / "local", tasks=["navigation"], progress=False)
     on_ray = sweep.run_sweep("tiny", tmp_path / "ray", tasks=["navigation"], progress=False, engine="ray")

@@ -57,6 +57,7 @@ def test_probe_records_the_env_state_behind_each_observation(nav):
     torch.testing.assert_close(episodes.probe[alive], episodes.obs[..., 0:2][alive])
 
 
+@pytest.mark.slow
 def test_the_final_distance_is_where_the_episode_ended():
     """buzz wire: the ball's distance to its goal at the first done (a random policy collides early), frozen
     after it; the probe reads the same distance before each step."""

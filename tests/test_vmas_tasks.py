@@ -46,6 +46,7 @@ def test_bad_scenarios_arguments_and_missing_experts_are_one_line_errors(args, m
     assert message in err and len(err.strip().splitlines()) == 1, err
 
 
+@pytest.mark.slow
 def test_a_scenario_no_named_task_uses_trains_an_expert_then_r2bc_and_jbc(tmp_path):
     """The command line alone: a MAPPO expert for VMAS's dispersion, then R2BC and JBC from it."""
     run = lambda *a: subprocess.run([sys.executable, "-m", "r2bc.cli", *a], cwd=tmp_path, capture_output=True,

@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import signal
 import sys
 import typing
 from typing import Callable, Optional
 
 from r2bc.experiment import commands as experiment
-from r2bc.processes import set_threads
+from r2bc.processes import set_threads, signals_interrupt
 from r2bc.robot import commands as robot
 from r2bc.studio import commands as studio
 
@@ -126,21 +127,23 @@ def main(argv: Optional[list[str]] = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     try:
-        if args.command is None:  # the default job: small, meaningful, needs nothing else
-            experiment.train(experiment.DEFAULT_JOB)
-            return 0
-        cls, run = COMMANDS[args.command_name]
-        options = to_options(cls, vars(args))
-        if cls is experiment.SweepOptions:
-            run(options, tuple(argv))  # the report names the command that made it
-        else:
-            run(options)
+        with signals_interrupt():  # SIGTERM and SIGHUP stop a command as Ctrl-C does: its finally blocks run
+            if args.command is None:  # the default job: small, meaningful, needs nothing else
+                experiment.train(experiment.DEFAULT_JOB)
+                return 0
+            cls, run = COMMANDS[args.command_name]
+            options = to_options(cls, vars(args))
+            if cls is experiment.SweepOptions:
+                run(options, tuple(argv))  # the report names the command that made it
+            else:
+                run(options)
     except (ValueError, FileNotFoundError) as exc:
         print(f"r2bc: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("\nr2bc: interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as stop:
+        why = f" ({stop})" if str(stop) else ""
+        print(f"\nr2bc: interrupted{why}; rerun the same command to resume", file=sys.stderr)
+        return 128 + (signal.Signals[str(stop)].value if str(stop) in signal.Signals.__members__ else signal.SIGINT)
     return 0
 
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import torch
 
-from r2bc.buffer import Demos
+from r2bc.buffer import Buffers
 from r2bc.policies import DECENTRALIZED, Team
 from r2bc.randomness import hash_uniform
 
@@ -72,34 +72,34 @@ def holdout_mask(seeds: list[int], E: int, T: int, fraction: float) -> torch.Ten
     return hash_uniform(torch.tensor(0xB00C), s, e, t) < fraction
 
 
-def model_data(team: Team, demos: Demos, holdout: float) -> tuple[ModelData, ModelData]:
+def model_data(team: Team, buffer: Buffers, holdout: float) -> tuple[ModelData, ModelData]:
     """Split the buffers into each model's (training, held-out) data, labels in the networks' unit box."""
-    demos = Demos(demos.obs, team.to_unit(demos.label), demos.keep)
-    S, E, T, N, O = demos.obs.shape
+    buffer = Buffers(buffer.obs, team.to_unit(buffer.label), buffer.keep)
+    S, E, T, N, O = buffer.obs.shape
     held = holdout_mask(team.seeds, E, T, holdout)[..., None].expand(S, E, T, N)
-    train_keep, val_keep = demos.keep & ~held, demos.keep & held
+    train_keep, val_keep = buffer.keep & ~held, buffer.keep & held
     # A model with too few demonstrations to hold any out watches its training loss instead.
     per_model = (1, 2) if team.kind == DECENTRALIZED else (1, 2, 3)
     empty = val_keep.sum(per_model, keepdim=True) == 0
     val_keep = torch.where(empty, train_keep, val_keep)
-    return _gather(team, demos, train_keep), _gather(team, demos, val_keep)
+    return _gather(team, buffer, train_keep), _gather(team, buffer, val_keep)
 
 
-def _gather(team: Team, demos: Demos, keep: torch.Tensor) -> ModelData:
-    S, E, T, N, O = demos.obs.shape
-    A = demos.label.shape[-1]
+def _gather(team: Team, buffer: Buffers, keep: torch.Tensor) -> ModelData:
+    S, E, T, N, O = buffer.obs.shape
+    A = buffer.label.shape[-1]
     xs, ys, ws = [], [], []
     for s in range(S):
         if team.kind == DECENTRALIZED:
             for n in range(N):
                 rows = keep[s, :, :, n]
-                xs.append(demos.obs[s, :, :, n][rows])
-                ys.append(demos.label[s, :, :, n][rows])
+                xs.append(buffer.obs[s, :, :, n][rows])
+                ys.append(buffer.label[s, :, :, n][rows])
                 ws.append(torch.ones(int(rows.sum()), A))
         else:
             rows = keep[s].any(-1)  # a step enters a joint model if any agent's label is kept
-            xs.append(demos.obs[s][rows].reshape(-1, N * O))
-            ys.append(demos.label[s][rows].reshape(-1, N * A))
+            xs.append(buffer.obs[s][rows].reshape(-1, N * O))
+            ys.append(buffer.label[s][rows].reshape(-1, N * A))
             ws.append(keep[s][rows].float().repeat_interleave(A, dim=-1))
     count = torch.tensor([len(x) for x in xs])
     K = max(1, int(count.max()))
@@ -115,12 +115,12 @@ def masked_mse(pred: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> torch.Te
     return (w * (pred - y) ** 2).sum((1, 2)) / w.sum((1, 2)).clamp(min=1.0)
 
 
-def fit(team: Team, demos: Demos, settings: FitSettings = FitSettings(), fit_index: int = 0,
+def fit(team: Team, buffer: Buffers, settings: FitSettings = FitSettings(), fit_index: int = 0,
         device: str = "cpu") -> FitReport:
     """Train every model of ``team`` on its buffer until its held-out loss plateaus (warm start).
 
     ``device``: where the training runs (``cuda`` on a GPU); the team's networks are back on the CPU after."""
-    train, val = (_to(d, device) for d in model_data(team, demos, settings.holdout))
+    train, val = (_to(d, device) for d in model_data(team, buffer, settings.holdout))
     team.net.to(device)
     try:
         return _fit(team, train, val, settings, fit_index, device)

@@ -1,7 +1,7 @@
 """The paper's methods, each a short schedule over the one rollout loop (collect) and the one fit.
 
-A method is ``MethodState()`` (its initial state: nothing demonstrated) and ``advance`` (collect and fit until the
-next evaluation point or the next policy update, whichever comes first). The run loop (r2bc.experiment.run)
+A method starts from ``Context.start()`` (a ``MethodState`` with nothing demonstrated) and ``advance``s (collect
+and fit until the next evaluation point or the next policy update, whichever comes first). The run loop (r2bc.experiment.run)
 evaluates, records and checkpoints between two calls, so every method resumes after a kill from its last state
 and ends where it would have.
 
@@ -30,7 +30,7 @@ from typing import Callable, Optional
 
 import torch
 
-from r2bc.buffer import Demos
+from r2bc.buffer import Buffers
 from r2bc.collect import Roles, collect, random_actor, zero_actor
 from r2bc.demonstrators import Demonstrator
 from r2bc.fit import FitSettings, fit
@@ -95,7 +95,7 @@ class Schedule:
 class MethodState:
     """Where a method is: demonstrations given, rounds and refits done, every agent's buffer."""
 
-    buffer: Demos
+    buffer: Buffers
     """Every seed's demonstrations so far (r2bc.buffer)."""
     demos: int = 0
     """Demonstration episodes given per training seed."""
@@ -113,7 +113,7 @@ class MethodState:
 
     @classmethod
     def from_dict(cls, d: dict) -> "MethodState":
-        return cls(Demos.from_state_dict(d["buffer"]), d["demos"], d["round"], d["fits"], d.get("dart_sigma2"))
+        return cls(Buffers.from_state_dict(d["buffer"]), d["demos"], d["round"], d["fits"], d.get("dart_sigma2"))
 
 
 @dataclass
@@ -147,7 +147,7 @@ class Context:
     def start(self) -> MethodState:
         """The initial state of every method: no demonstrations yet."""
         S, T, N, A = len(self.seeds), self.task.horizon, self.task.n_agents, self.task.action_dim
-        return MethodState(Demos.empty(S, T, N, observation_size(self.task), A))
+        return MethodState(Buffers.empty(S, T, N, observation_size(self.task), A))
 
     def train_seeds(self, episodes: range) -> torch.Tensor:
         """Initial-state seeds [S, len(episodes)] of the given demonstration episodes of every training seed."""
@@ -213,7 +213,7 @@ def _advance_r2bc(ctx: Context, state: MethodState, team: Team, target: int) -> 
     return _refit(ctx, state, team) if ctx.schedule.refit_after(c - 1) else state
 
 
-def _joint_demos(ctx: Context, n_episodes: int) -> Demos:
+def _joint_demos(ctx: Context, n_episodes: int) -> Buffers:
     """The demonstrator's joint demonstrations, episodes 0..n_episodes-1 of every seed (collected once per run)."""
     cached = ctx.cache.get("joint_demos")
     if cached is None or cached.n_episodes < n_episodes:

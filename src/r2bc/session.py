@@ -34,7 +34,7 @@ from typing import Optional
 
 import torch
 
-from r2bc.buffer import Demos
+from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec
 from r2bc.fit import FitSettings
 from r2bc.methods import Schedule
@@ -284,8 +284,8 @@ class Session:
                                          "kept": False, "reason": reason, "started": started,
                                          "ended": time.time(), "steps": steps})
 
-    def buffer(self, demos: Optional[int] = None) -> Demos:
-        """The first ``demos`` demonstrations (default: all) as every agent's buffer (Demos of one seed), with
+    def buffer(self, demos: Optional[int] = None) -> Buffers:
+        """The first ``demos`` demonstrations (default: all) as every agent's buffer (Buffers of one seed), with
         the takeovers of imported deployments (and of watch episodes with ``keep_interventions``)."""
         chosen = self.episodes[: self.demos if demos is None else demos]
         if self.config.keep_interventions:

@@ -44,19 +44,20 @@ class TrainOptions:
     out: Optional[str] = option(None, "run folder (default runs/<task>-<methods>-b<budget>-s<seeds>)")
     quiet: bool = option(False, "no progress bars")
     device: str = option(RunConfig.device, DEVICE_HELP)
-    demos: Optional[str] = option(None, "a joint studio session: train jbc / dec_jbc on its recorded demonstrations")
+    session: Optional[str] = option(None, "a joint studio session: train jbc / dec_jbc on its recorded demonstrations",
+                                    flag="--demos", metavar="SESSION")
     demonstrator: DemonstratorOptions = group(DemonstratorOptions)
 
 
 def train(options: TrainOptions) -> None:
     task, expert, budget = options.scenario.resolve(options.task), options.demonstrator.expert, options.budget
-    if options.demos:
-        session = session_run(Path(options.demos))
+    if options.session:
+        session = session_run(Path(options.session))
         task, expert = session["task"], expert or session["expert"]
         budget = budget or session["budget"]
     config = RunConfig(task=task, methods=options.method, budget=budget or RunConfig.budget, seeds=options.seeds,
                        eval_every=options.eval_every, k=options.k, hidden=tuple(options.hidden), fit=FitSettings(),
-                       expert=expert, demonstrator=options.demonstrator.spec(), demos=options.demos,
+                       expert=expert, demonstrator=options.demonstrator.spec(), session=options.session,
                        device=options.device)
     out = Path(options.out) if options.out else Path("runs") / config.default_name()
     run_experiment(config, out, progress=not options.quiet)

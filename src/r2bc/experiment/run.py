@@ -31,7 +31,7 @@ import torch
 from tqdm import tqdm
 
 from r2bc import __version__
-from r2bc.buffer import Demos
+from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec, ExpertDemonstrator
 from r2bc.evaluate import Reference, evaluate, reference
 from r2bc.experiment.table import conclusion, format_table
@@ -58,7 +58,7 @@ class RunConfig:
     methods: tuple = ("r2bc", "jbc", "dec_jbc")
     budget: int = 96
     """Demonstration episodes per training seed (an R2BC episode demonstrates one agent, a JBC one all; default
-    96, or with ``demos`` every demonstration of the session)."""
+    96, or with ``session`` every demonstration of the session)."""
     seeds: int = 3
     """Training seeds 0..seeds-1, run as one batch."""
     eval_every: int = 24
@@ -73,7 +73,7 @@ class RunConfig:
     demonstrator: DemonstratorSpec = field(default_factory=DemonstratorSpec)
     """Who demonstrates: the expert (default), VMAS's heuristic, either seen through a simulated person's
     imperfections."""
-    demos: Optional[str] = None
+    session: Optional[str] = None
     """A joint studio session (r2bc teach --mode joint) whose recorded demonstrations JBC and decentralized
     JBC train on, instead of demonstrations collected now; every training seed trains on the same ones."""
     device: str = "cpu"
@@ -102,7 +102,7 @@ class RunConfig:
         if self.demonstrator.kind == "person":
             raise ValueError("a person demonstrates in the studio (r2bc teach); r2bc train runs the expert, the "
                              "heuristic or a simulated person")
-        if self.demos is not None:
+        if self.session is not None:
             online = [m for m in self.methods if m not in OFFLINE_METHODS]
             if online:
                 raise ValueError(f"{', '.join(online)} collect their demonstrations as they learn; with --demos give "
@@ -131,8 +131,6 @@ class RunConfig:
         d = asdict(self)
         d["methods"], d["hidden"] = list(self.methods), list(self.hidden)
         d["demonstrator"] = self.demonstrator.to_json()
-        if d["device"] == "cpu":  # a CPU run's folder does not name its device (they did not before --device)
-            del d["device"]
         return d
 
     @classmethod
@@ -180,8 +178,8 @@ def _context(config: RunConfig, task, expert, demonstrator) -> Context:
     ctx = Context(task, demonstrator, list(range(config.seeds)), budget=config.budget,
                   k=config.k, hidden=config.hidden, fit_settings=config.fit, expert=ExpertDemonstrator(expert),
                   device=config.device)
-    if config.demos is not None:
-        ctx.cache["joint_demos"] = recorded_joint_demos(Path(config.demos), task, config.budget, config.seeds)
+    if config.session is not None:
+        ctx.cache["joint_demos"] = recorded_joint_demos(Path(config.session), task, config.budget, config.seeds)
     return ctx
 
 
@@ -227,7 +225,7 @@ def collect_results(config: RunConfig, folder: Path) -> pd.DataFrame:
     return results
 
 
-def recorded_joint_demos(folder: Path, task, budget: int, n_seeds: int) -> Demos:
+def recorded_joint_demos(folder: Path, task, budget: int, n_seeds: int) -> Buffers:
     """The first ``budget`` demonstrations of a joint studio session, as every training seed's buffer."""
     session = Session.open(folder)
     if session.config.task != task.name:
@@ -237,9 +235,9 @@ def recorded_joint_demos(folder: Path, task, budget: int, n_seeds: int) -> Demos
                          f"decentralized JBC need joint ones (r2bc teach --mode joint)")
     if session.demos < budget:
         raise ValueError(f"session {folder} holds {session.demos} demonstrations, budget asks for {budget}")
-    demos = session.buffer(budget)
+    buffer = session.buffer(budget)
     expand = lambda t: t.expand(n_seeds, *t.shape[1:]).clone()
-    return Demos(expand(demos.obs), expand(demos.label), expand(demos.keep))
+    return Buffers(expand(buffer.obs), expand(buffer.label), expand(buffer.keep))
 
 
 def session_run(folder: Path) -> dict:
@@ -293,9 +291,9 @@ def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Refer
     (lower is better: how much worse the policies imitate where they go than where they were taught).
     """
     episodes = evaluate(ctx.task, team.act, groups=len(ctx.seeds), labeller=ctx.expert, device=ctx.device)
-    demos = state.buffer
-    labelled = demos.labelled_steps()
-    train_loss = _mse(team.act(demos.obs.flatten(1, 2)), demos.label.flatten(1, 2), demos.keep.flatten(1, 2))
+    buffer = state.buffer
+    labelled = buffer.labelled_steps()
+    train_loss = _mse(team.act(buffer.obs.flatten(1, 2)), buffer.label.flatten(1, 2), buffer.keep.flatten(1, 2))
     test_loss = _mse(episodes.action.flatten(1, 2), episodes.label.flatten(1, 2), episodes.keep.flatten(1, 2))
     rows = []
     for i, seed in enumerate(ctx.seeds):
@@ -317,12 +315,12 @@ def _mse(pred: torch.Tensor, label: torch.Tensor, keep: torch.Tensor) -> torch.T
     return err.sum((1, 2)) / keep.sum((1, 2)).clamp(min=1)
 
 
-def _agent_buffers(ctx: Context, demos: Demos) -> dict:
+def _agent_buffers(ctx: Context, buffer: Buffers) -> dict:
     out = {}
     for i, seed in enumerate(ctx.seeds):
         for n in range(ctx.task.n_agents):
-            obs, label = demos.agent_buffer(i, n)
+            obs, label = buffer.agent_buffer(i, n)
             out[f"seed{seed}/agent{n}"] = {"obs": obs, "label": label}
     return {"schema": "r2bc-buffers/2", "r2bc_version": __version__, "task": ctx.task.name,
-            "n_agents": ctx.task.n_agents, "obs_dim": demos.obs.shape[-1], "action_dim": ctx.task.action_dim,
+            "n_agents": ctx.task.n_agents, "obs_dim": buffer.obs.shape[-1], "action_dim": ctx.task.action_dim,
             "buffers": out}

@@ -15,7 +15,6 @@ import torch
 
 from r2bc.experts import load_expert
 from r2bc.options import ServerOptions, group, option
-from r2bc.processes import signals_interrupt
 from r2bc.robot.deploy import Supervisor, deploy
 from r2bc.robot.export import export
 from r2bc.robot.links import LinkLost, Perturbations, RosbridgeLink, SimLink
@@ -130,28 +129,27 @@ def run_deploy(options: DeployOptions) -> None:
     steps = options.steps or task.horizon
     budget = options.budget()
     make_link = _link_factory(options, task)
-    with signals_interrupt():
-        if options.page.studio:
-            _deploy_in_studio(options, controller, task, steps, budget, make_link)
-            return
-        drive = None
-        if budget.count:
-            expert = load_expert(task, options.expert, obs_dim=observation_size(task))
-            drive = lambda obs: expert(torch.tensor(obs)).numpy()
-        supervisor = Supervisor(budget, drive) if budget.count else None
-        link = make_link(options.seed)
-        log = Path(options.log) if options.log else next_log(Path(options.folder) / "deployments")
-        record = {"seed": options.seed, "link": options.link,
-                  "supervisor": "scripted (the expert)" if supervisor else None,
-                  "budget": {"interventions": budget.count, "seconds": budget.seconds}}
-        try:
-            result = deploy(controller, link, task, steps, supervisor,
-                            realtime=options.link != "sim" or options.realtime, log=log, record=record)
-        except LinkLost as exc:
-            raise ValueError(f"the link to the robots was lost ({exc}); zeros were sent to every robot that could "
-                             f"still be reached; the log is {log}") from None
-        finally:
-            link.close()
+    if options.page.studio:
+        _deploy_in_studio(options, controller, task, steps, budget, make_link)
+        return
+    drive = None
+    if budget.count:
+        expert = load_expert(task, options.expert, obs_dim=observation_size(task))
+        drive = lambda obs: expert(torch.tensor(obs)).numpy()
+    supervisor = Supervisor(budget, drive) if budget.count else None
+    link = make_link(options.seed)
+    log = Path(options.log) if options.log else next_log(Path(options.folder) / "deployments")
+    record = {"seed": options.seed, "link": options.link,
+              "supervisor": "scripted (the expert)" if supervisor else None,
+              "budget": {"interventions": budget.count, "seconds": budget.seconds}}
+    try:
+        result = deploy(controller, link, task, steps, supervisor,
+                        realtime=options.link != "sim" or options.realtime, log=log, record=record)
+    except LinkLost as exc:
+        raise ValueError(f"the link to the robots was lost ({exc}); zeros were sent to every robot that could "
+                         f"still be reached; the log is {log}") from None
+    finally:
+        link.close()
     print(f"deployed {task.name} for {result.ticks} ticks ({result.ended}); {len(result.takeovers)} interventions"
           + (f"; cumulative reward {result.returns:.3f}" if result.returns is not None else "") + f"; log {log}")
 
@@ -165,7 +163,7 @@ def _deploy_in_studio(options: DeployOptions, controller, task, steps: int, budg
                               link_name=options.link, runs=options.page.runs)
     try:
         asyncio.run(serve_deployment(studio, options.page))
-    except KeyboardInterrupt as stop:
+    except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM / SIGHUP (r2bc.cli)
         why = f" ({stop})" if str(stop) else " (Ctrl-C)"
         print(f"\nr2bc deploy: stopped{why}; every robot was sent zeros; logs in {studio.logs}", file=sys.stderr)
     finally:

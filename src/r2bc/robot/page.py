@@ -37,7 +37,7 @@ from r2bc.takeovers import TakeoverBudget, Takeovers
 from r2bc.tasks import make_env, reset_episodes
 from r2bc.tasks.robots.profiles import ARENA
 from r2bc.web import protocol
-from r2bc.web.pages import COUNTDOWN, DEADMAN, DEFAULT_CONTROLS, Pages, agents_on_page
+from r2bc.web.pages import COUNTDOWN, DEADMAN, DEFAULT_CONTROLS, Pages, agents_on_page, cancel
 from r2bc.web.server import PageServer
 from r2bc.web.world import VIEW, geometry, replay_message, show_reading
 
@@ -132,12 +132,7 @@ class DeploymentStudio(Pages):
     async def close(self) -> None:
         if self.stop_signal is not None:
             self.stop_signal.stop("the studio was closed")
-        if self._main is not None:
-            self._main.cancel()
-            try:
-                await self._main
-            except (asyncio.CancelledError, Exception):
-                pass
+        await cancel(self._main)
 
     # ---- clients ----------------------------------------------------------------------------------------
     async def connect(self, client: int, send) -> None:
@@ -262,7 +257,8 @@ class DeploymentStudio(Pages):
         def on_tick(tick: Tick) -> None:  # the deployment thread
             t = tick.tick
             msg = {"type": "state", "attempt": attempt, "tick": t + 1,
-                   "poses": show_reading(display, tick.reading, mpu), "time_left": round((self.steps - t - 1) * period, 2), "applied_seq": supervisor.applied_seq,
+                   "poses": show_reading(display, tick.reading, mpu),
+                   "time_left": round((self.steps - t - 1) * period, 2), "applied_seq": supervisor.applied_seq,
                    "applied_sent": supervisor.sent, "finished": t + 1 >= self.steps,
                    "command": np.round(tick.command, 3).tolist(), "intervention": supervisor.status(t)}
             loop.call_soon_threadsafe(lambda: asyncio.ensure_future(self.broadcast(msg)))

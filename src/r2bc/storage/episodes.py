@@ -25,7 +25,7 @@ import pyarrow.parquet as pq
 import torch
 
 from r2bc import __version__
-from r2bc.buffer import Demos
+from r2bc.buffer import Buffers
 from r2bc.rollout import Episodes
 from r2bc.storage.files import atomic_write, write_json
 from r2bc.tasks import Task
@@ -151,15 +151,15 @@ def read_episode(path: Path, task: Task) -> StoredEpisode:
         reward=torch.from_numpy(table.column("reward").to_numpy().reshape(T, N)[:, 0].copy()), record=record)
 
 
-def to_demos(episodes: list[StoredEpisode], task: Task, obs_dim: int) -> Demos:
-    """Stored episodes as one buffer of one seed: Demos [1, E, horizon, ...]."""
+def to_demos(episodes: list[StoredEpisode], task: Task, obs_dim: int) -> Buffers:
+    """Stored episodes as one buffer of one seed: Buffers [1, E, horizon, ...]."""
     E, T, N, A = len(episodes), task.horizon, task.n_agents, task.action_dim
     obs, label = torch.zeros(1, E, T, N, obs_dim), torch.zeros(1, E, T, N, A)
     keep = torch.zeros(1, E, T, N, dtype=torch.bool)
     for e, ep in enumerate(episodes):
         steps = ep.obs.shape[0]
         obs[0, e, :steps], label[0, e, :steps], keep[0, e, :steps] = ep.obs, ep.label, ep.kept
-    return Demos(obs, label, keep)
+    return Buffers(obs, label, keep)
 
 
 def write_info(folder: Path, task: Task, obs_dim: int, extra: dict | None = None) -> None:

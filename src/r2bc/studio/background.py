@@ -86,7 +86,7 @@ class BackgroundJobs:
             self.maybe_refit()
         for fut in [f for f in self._scores if f.done()]:
             self._scores.remove(fut)
-            score = fut.result()
+            score = fut.result().to_json()
             self.session.record_score(score)
             await broadcast({"type": "score", **score, **progress()})
         if block and self._refit is None and not self.pending:

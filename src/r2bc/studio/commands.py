@@ -13,7 +13,6 @@ from typing import Optional
 from r2bc.experts import load_expert
 from r2bc.options import TASK_HELP, DemonstratorOptions, ScenarioOptions, ServerOptions, group, option
 from r2bc.policies import HIDDEN
-from r2bc.processes import signals_interrupt
 from r2bc.session import ROUND_ROBIN, Session, SessionConfig
 from r2bc.studio.studio import Studio
 from r2bc.studio.timing import StudioOptions
@@ -113,7 +112,7 @@ async def serve(session: Session, options: StudioOptions, server_options: Server
             studio.demonstrator_name = demonstrator.name
             driver = asyncio.create_task(drive(server.ws_url, server.origin, server.token, demonstrator,
                                                session.task))
-        await studio.done.wait()
+        await studio.finished()
     finally:
         if driver is not None:
             driver.cancel()
@@ -135,9 +134,8 @@ def run_teach(options: TeachOptions) -> None:
         print(f"imported {log}: {entry['takeovers']} takeovers, {sum(entry['kept_steps_per_robot'])} steps "
               f"(per robot {entry['kept_steps_per_robot']}) join the buffers from the next refit on")
     try:
-        with signals_interrupt():
-            asyncio.run(serve(session, studio_options, options.server))
-    except KeyboardInterrupt as stop:
+        asyncio.run(serve(session, studio_options, options.server))
+    except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM / SIGHUP (r2bc.cli)
         why = f" ({stop})" if str(stop) else ""
         print(f"\nr2bc teach: stopped{why}; {session.demos} demonstrations are safe in {folder}. "
               "Rerun the same command to go on.", file=sys.stderr)

@@ -15,7 +15,7 @@ from typing import Optional
 
 import torch
 
-from r2bc.buffer import Demos
+from r2bc.buffer import Buffers
 from r2bc.evaluate import Reference, evaluate, reference
 from r2bc.experts import load_expert
 from r2bc.fit import fit
@@ -41,6 +41,22 @@ class ScoreJob:
 
 
 @dataclass(frozen=True)
+class ScoreResult:
+    """A version's score on the 50 evaluation episodes: a manifest line and the page's chart point."""
+
+    version: int
+    demos: Optional[int]
+    returns: float
+    normalized_score: float
+    success: float
+    seconds: float
+
+    def to_json(self) -> dict:
+        return {"version": self.version, "demos": self.demos, "return": self.returns,
+                "normalized_score": self.normalized_score, "success": self.success, "seconds": self.seconds}
+
+
+@dataclass(frozen=True)
 class ReferenceJob:
     task: str
     expert: Optional[str]
@@ -56,7 +72,7 @@ def refit(job: RefitJob) -> RefitResult:
     """Fit a copy of the session's team on its buffer (r2bc.fit.fit, warm start, the session's fit index)."""
     start = time.perf_counter()
     team = _team(job.shape, job.seed, job.hidden, job.team)
-    report = fit(team, Demos.from_state_dict(job.buffer), job.fit, fit_index=job.fit_index)
+    report = fit(team, Buffers.from_state_dict(job.buffer), job.fit, fit_index=job.fit_index)
     return RefitResult(version=job.version, demos=job.demos, team=team.state_dict(), steps=report.steps,
                        train_loss=report.train_loss.mean().item(), holdout_loss=report.holdout_loss.mean().item(),
                        seconds=round(time.perf_counter() - start, 3))
@@ -69,16 +85,15 @@ def measure_reference(job: ReferenceJob) -> dict:
     return asdict(reference(task, expert))
 
 
-def score(job: ScoreJob) -> dict:
-    """The team's return, success and normalized score on the 50 evaluation episodes (a manifest line)."""
+def score(job: ScoreJob) -> ScoreResult:
+    """The team's return, success and normalized score on the 50 evaluation episodes."""
     start = time.perf_counter()
     task = get_task(job.task)
     episodes = evaluate(task, _team(job.shape, job.seed, job.hidden, job.team).act)
     ret = episodes.returns.mean().item()
-    ref = Reference(**job.reference)
-    return {"version": job.version, "demos": job.demos, "return": ret,
-            "normalized_score": float(ref.normalize(ret)), "success": episodes.success.float().mean().item(),
-            "seconds": round(time.perf_counter() - start, 3)}
+    return ScoreResult(version=job.version, demos=job.demos, returns=ret,
+                       normalized_score=float(Reference(**job.reference).normalize(ret)),
+                       success=episodes.success.float().mean().item(), seconds=round(time.perf_counter() - start, 3))
 
 
 def _warm_up() -> None:

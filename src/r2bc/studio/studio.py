@@ -33,7 +33,7 @@ from r2bc.studio.timing import Clock, StudioOptions, tick_timing
 from r2bc.studio.views import Watch, replay
 from r2bc.tasks import make_env
 from r2bc.web import protocol
-from r2bc.web.pages import Pages, Send, agents_on_page
+from r2bc.web.pages import Pages, Send, agents_on_page, cancel
 from r2bc.web.world import VIEW, agent_colour, geometry, lidar_rays, poses
 
 log = logging.getLogger("r2bc.studio")
@@ -76,13 +76,18 @@ class Studio(Pages):
         await self.jobs.start()
         self._main = asyncio.create_task(self._run())
 
+    async def finished(self) -> None:
+        """Until the session is done (``options.stop_after``); raises what ended the loop if it failed."""
+        done = asyncio.ensure_future(self.done.wait())
+        try:
+            await asyncio.wait({done, self._main}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            done.cancel()
+        if self._main.done() and not self._main.cancelled() and self._main.exception() is not None:
+            raise self._main.exception()
+
     async def close(self) -> None:
-        if self._main is not None:
-            self._main.cancel()
-            try:
-                await self._main
-            except (asyncio.CancelledError, Exception):
-                pass
+        await cancel(self._main)
         self.jobs.close()
 
     # ---- clients ----------------------------------------------------------------------------------------

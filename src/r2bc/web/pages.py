@@ -6,7 +6,8 @@ The page (``static/``) is served for teaching (r2bc.studio) and for deploying (r
 
 from __future__ import annotations
 
-from typing import Awaitable, Callable
+import asyncio
+from typing import Awaitable, Callable, Optional
 
 from r2bc.web.world import agent_colour
 
@@ -90,3 +91,14 @@ class Pages:
         send = self.clients.get(client)
         if send:
             await send({"type": "pong"})
+
+
+async def cancel(task: Optional[asyncio.Task]) -> None:
+    """Cancel a host's loop and wait until it has ended (whatever it ended with)."""
+    if task is None:
+        return
+    task.cancel()
+    try:
+        await task
+    except (asyncio.CancelledError, Exception):
+        pass

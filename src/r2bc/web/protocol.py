@@ -42,6 +42,16 @@ def _whole_field(name: str):
     return BeforeValidator(lambda v: _whole(v, name))
 
 
+def _one_of(values: tuple, reason: str):
+    """A field whose value must be one of ``values`` (refused with ``reason`` otherwise)."""
+    def check(v):
+        if v not in values:
+            raise ValueError(reason)
+        return v
+
+    return BeforeValidator(check)
+
+
 class Message(BaseModel):
     model_config = ConfigDict(frozen=True, extra="ignore")
 
@@ -90,27 +100,14 @@ class Select(Message):
 
 class View(Message):
     type: Literal["view"]
-    view: str = Field(None, validate_default=True)
-
-    @field_validator("view", mode="before")
-    @classmethod
-    def _view(cls, v):
-        if v not in VIEWS:
-            raise ValueError(f"view must be one of {', '.join(VIEWS)}")
-        return v
+    view: Annotated[str, _one_of(VIEWS, f"view must be one of {', '.join(VIEWS)}")] = Field(None, validate_default=True)
 
 
 class Replay(Message):
     type: Literal["replay"]
-    kind: str = Field(None, validate_default=True)
+    kind: Annotated[str, _one_of(REPLAYS, f"replay needs kind: {', '.join(REPLAYS)}")] = Field(
+        None, validate_default=True)
     index: Annotated[int, _whole_field("index")] = Field(None, validate_default=True)
-
-    @field_validator("kind", mode="before")
-    @classmethod
-    def _kind(cls, v):
-        if v not in REPLAYS:
-            raise ValueError(f"replay needs kind: {', '.join(REPLAYS)}")
-        return v
 
 
 class Mapping(Message):

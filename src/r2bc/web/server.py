@@ -107,7 +107,8 @@ def build_app(pages: Pages, token: str, port_of, bind_host: str) -> FastAPI:
 
     @app.get("/static/{name}")
     async def static(name: str, request: Request):
-        if name not in STATIC or not authorised(request.cookies.get(COOKIE)) or not host_ok(request.headers.get("host")):
+        if name not in STATIC or not authorised(request.cookies.get(COOKIE)) or \
+                not host_ok(request.headers.get("host")):
             return Response(status_code=404)
         return Response(_static(name), media_type=STATIC[name], headers={"Cache-Control": "no-store"})
 
