@@ -49,6 +49,7 @@ def deploy_all(task_name: str, folders: dict, configs: int) -> list[dict]:
     from r2bc.robot.deploy import Supervisor, deploy
     from r2bc.robot.links import Perturbations, SimLink
     from r2bc.robot.runtime import load
+    from r2bc.takeovers import TakeoverBudget
     from r2bc.tasks import episode_seed, get_task, observation_size
 
     task = get_task(task_name)
@@ -63,10 +64,10 @@ def deploy_all(task_name: str, folders: dict, configs: int) -> list[dict]:
                 perturb = Perturbations(actuation_noise=0.1, actuation_lag=1, tracking_noise=0.005,
                                         dropped_frames=0.05, box_drag=0.35, seed=c)
                 link = SimLink(task, seed, perturb)
-                supervisor = Supervisor(budget, 3.0, drive) if budget else None
+                supervisor = Supervisor(TakeoverBudget(budget, 3.0), drive) if budget else None
                 result = deploy(controller, link, task, task.horizon, supervisor)
                 rows.append({"task": task_name, "method": method, "interventions": budget, "config": c,
-                             "reward": result["returns"], "used": len(result["interventions"])})
+                             "reward": result.returns, "used": len(result.takeovers)})
     return rows
 
 

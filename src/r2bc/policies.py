@@ -20,7 +20,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from r2bc import __version__, scaling
+from r2bc import __version__
+from r2bc.scaling import Bounds
 from r2bc.storage.files import save_torch
 from r2bc.tasks import Task, observation_size
 
@@ -105,7 +106,7 @@ class Team:
         self.S, self.N, self.O, self.A = len(seeds), n_agents, obs_dim, action_dim
         # the networks act in the unit box (tanh); actions leave it scaled to the task's bounds per element
         self.action_low, self.action_high = shape.action_low, shape.action_high
-        self.low, self.high = torch.tensor(self.action_low), torch.tensor(self.action_high)
+        self.bounds = Bounds(torch.tensor(self.action_low), torch.tensor(self.action_high))
         if kind == DECENTRALIZED:
             init = [_model_seed(s, agent) for s in seeds for agent in range(n_agents)]
             self.net = EnsembleMLP(init, obs_dim, action_dim, hidden)
@@ -145,10 +146,10 @@ class Team:
 
     def to_unit(self, action: torch.Tensor) -> torch.Tensor:
         """Actions [..., A] in the task's units -> the networks' unit box (what the fit trains on)."""
-        return scaling.to_unit(action, self.low, self.high)
+        return self.bounds.to_unit(action)
 
     def from_unit(self, u: torch.Tensor) -> torch.Tensor:
-        return scaling.from_unit(u, self.low, self.high)
+        return self.bounds.from_unit(u)
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:

@@ -13,7 +13,7 @@ from typing import Optional
 import torch
 from torch import nn
 
-from r2bc import scaling
+from r2bc.scaling import Bounds
 from r2bc.storage.files import save_torch
 from r2bc.tasks import TASKS, Task, task_slug
 
@@ -35,8 +35,7 @@ class Expert(nn.Module):
         # BenchMARL's TanhNormal maps tanh(loc) from [-1, 1] onto the action spec's bounds the same way
         self.action_low = tuple(action_low) if action_low is not None else (-1.0,) * action_dim
         self.action_high = tuple(action_high) if action_high is not None else (1.0,) * action_dim
-        self.register_buffer("_low", torch.tensor(self.action_low), persistent=False)
-        self.register_buffer("_high", torch.tensor(self.action_high), persistent=False)
+        self.bounds = Bounds(torch.tensor(self.action_low), torch.tensor(self.action_high))
         layers: list[nn.Module] = []
         width = obs_dim
         for h in hidden:
@@ -49,7 +48,7 @@ class Expert(nn.Module):
 
     @torch.no_grad()
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return scaling.from_unit(torch.tanh(self.net(obs)[..., : self.action_dim]), self._low, self._high)
+        return self.bounds.from_unit(torch.tanh(self.net(obs)[..., : self.action_dim]))
 
     def save(self, path: Path, task: Task) -> None:
         payload = {

@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from r2bc import __version__, scaling
+from r2bc import __version__
 from r2bc.policies import DECENTRALIZED, Team, load_policy
 from r2bc.robot.runtime import CONTRACT
+from r2bc.scaling import Bounds
 from r2bc.storage.files import atomic_write, write_json
 from r2bc.tasks import get_task
 from r2bc.tasks.robots.profiles import ARENA, PROFILES
@@ -122,15 +123,14 @@ class _One(torch.nn.Module):
         self.weights = torch.nn.ParameterList([torch.nn.Parameter(w[model].detach().clone()) for w in net.weights])
         self.biases = torch.nn.ParameterList([torch.nn.Parameter(b[model].detach().clone()) for b in net.biases])
         reps = team.N if joint else 1
-        self.register_buffer("action_low", team.low.repeat(reps))
-        self.register_buffer("action_high", team.high.repeat(reps))
+        self.bounds = Bounds(team.bounds.low.repeat(reps), team.bounds.high.repeat(reps))
 
     def forward(self, x):
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = x @ w + b
             x = torch.relu(x) if i < last else torch.tanh(x)
-        return scaling.from_unit(x, self.action_low, self.action_high)
+        return self.bounds.from_unit(x)
 
 
 def _export_onnx(team: Team, seed_index: int, out: Path, files: list) -> list:

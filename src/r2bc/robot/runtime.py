@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from r2bc import scaling
+from r2bc.scaling import Bounds
 
 CONTRACT = "contract.json"
 
@@ -30,14 +30,14 @@ class Network:
         n = len([k for k in arrays if k.startswith("w")])
         self.weights = [arrays[f"w{i}"].astype(np.float32) for i in range(n)]
         self.biases = [arrays[f"b{i}"].astype(np.float32) for i in range(n)]
-        self.low, self.high = low.astype(np.float32), high.astype(np.float32)
+        self.bounds = Bounds(low.astype(np.float32), high.astype(np.float32))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float32)
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = x @ w + b
             x = np.maximum(x, 0) if i < len(self.weights) - 1 else np.tanh(x)
-        return scaling.from_unit(x, self.low, self.high)
+        return self.bounds.from_unit(x)
 
 
 class Controller:

@@ -15,7 +15,7 @@ from typing import Callable, Optional
 
 import torch
 
-from r2bc import scaling
+from r2bc.scaling import Bounds
 
 #: Horizon of every task: BenchMARL's VMAS configs use max_steps 100 for all four.
 HORIZON = 100
@@ -99,28 +99,29 @@ class Task:
             raise ValueError(f"task {self.name}: every action_low must be below its action_high")
 
     @property
-    def bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(low, high) [A] as tensors, for r2bc.scaling (made once per pair of bounds: read them, never write)."""
+    def bounds(self) -> Bounds:
+        """The action bounds as tensors, with the scaling to and from the unit box (r2bc.scaling; made once per
+        pair of bounds: read them, never write)."""
         return _bounds(tuple(self.action_low), tuple(self.action_high))
 
     @property
     def unit_bounds(self) -> bool:
         """Every action element is bounded by [-1, 1]: scaling to and from the unit box is the identity."""
-        return scaling.is_unit(*self.bounds)
+        return self.bounds.unit
 
     def clamp(self, action: torch.Tensor) -> torch.Tensor:
-        if self.unit_bounds:
+        bounds = self.bounds
+        if bounds.unit:
             return action.clamp(-1.0, 1.0)
-        low, high = self.bounds
-        return torch.maximum(torch.minimum(action, high), low)
+        return torch.maximum(torch.minimum(action, bounds.high), bounds.low)
 
     def from_unit(self, u: torch.Tensor) -> torch.Tensor:
-        """[-1, 1] per element (a tanh output, a stick) -> the task's action units (r2bc.scaling)."""
-        return scaling.from_unit(u, *self.bounds)
+        """[-1, 1] per element (a tanh output, a stick) -> the task's action units."""
+        return self.bounds.from_unit(u)
 
     def to_unit(self, action: torch.Tensor) -> torch.Tensor:
         """The task's action units -> [-1, 1] per element; the inverse of ``from_unit``."""
-        return scaling.to_unit(action, *self.bounds)
+        return self.bounds.to_unit(action)
 
     @property
     def episode_seconds(self) -> float:
@@ -134,5 +135,5 @@ class Task:
 
 
 @lru_cache(maxsize=None)
-def _bounds(low: tuple, high: tuple) -> tuple[torch.Tensor, torch.Tensor]:
-    return torch.tensor(low), torch.tensor(high)
+def _bounds(low: tuple, high: tuple) -> Bounds:
+    return Bounds(torch.tensor(low), torch.tensor(high))
