@@ -13,7 +13,7 @@ from r2bc.web.protocol import validate
 
 async def send(host, client: int, message: dict) -> None:
     """What the server does with a page's message: validate it (r2bc.web.protocol), then hand it to the host."""
-    await host.handle(client, validate(message, host.task.n_agents, host.task.action_dim)[0])
+    await host.receive(client, validate(message, host.task.n_agents, host.task.action_dim)[0])
 
 
 class InlineWorker:

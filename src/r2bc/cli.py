@@ -15,14 +15,16 @@ fields — defaults, help, groups — and the parsed arguments become the record
 from __future__ import annotations
 
 import argparse
+import atexit
 import dataclasses
+import os
 import signal
 import sys
 import typing
 from typing import Callable, Optional
 
 from r2bc.experiment import commands as experiment
-from r2bc.processes import set_threads, signals_interrupt
+from r2bc.processes import set_threads, signals_interrupt, stop_reason
 from r2bc.robot import commands as robot
 from r2bc.studio import commands as studio
 
@@ -122,10 +124,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The commands a person waits on to end (a server, robots): once their own cleanup is done they leave without
+#: the interpreter's teardown, which with torch loaded takes up to 1.5 s on a busy 2-core machine.
+QUICK_EXIT = {"teach", "deploy"}
+
+
 def main(argv: Optional[list[str]] = None) -> int:
+    command, code = run_command(sys.argv[1:] if argv is None else list(argv))
+    if argv is None and command in QUICK_EXIT:
+        atexit._run_exitfuncs()  # what the interpreter would run at exit (logging, multiprocessing), then go
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
+def run_command(argv: list[str]) -> tuple[Optional[str], int]:
+    """(the command's name, its exit status)."""
     set_threads()
-    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    return args.command_name if args.command is not None else None, _run(args, argv)
+
+
+def _run(args, argv: list[str]) -> int:
     try:
         with signals_interrupt():  # SIGTERM and SIGHUP stop a command as Ctrl-C does: its finally blocks run
             if args.command is None:  # the default job: small, meaningful, needs nothing else
@@ -141,9 +162,10 @@ def main(argv: Optional[list[str]] = None) -> int:
         print(f"r2bc: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as stop:
-        why = f" ({stop})" if str(stop) else ""
+        name = stop_reason(stop)
+        why = f" ({name})" if name else ""
         print(f"\nr2bc: interrupted{why}; rerun the same command to resume", file=sys.stderr)
-        return 128 + (signal.Signals[str(stop)].value if str(stop) in signal.Signals.__members__ else signal.SIGINT)
+        return 128 + (signal.Signals[name].value if name in signal.Signals.__members__ else signal.SIGINT)
     return 0
 
 

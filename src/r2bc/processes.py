@@ -90,16 +90,34 @@ class Interrupted(KeyboardInterrupt):
     """A stop asked for by a signal other than SIGINT (its name in ``str``)."""
 
 
+_received: list[str] = []  # the signals that asked this process to stop, in the order they came
+
+
+def stop_reason(stop: KeyboardInterrupt) -> str:
+    """The signal behind a KeyboardInterrupt: its name for SIGTERM / SIGHUP, '' for Ctrl-C."""
+    return str(stop) or (_received[-1] if _received else "")
+
+
 @contextlib.contextmanager
 def signals_interrupt(signals=(signal.SIGTERM, signal.SIGHUP)):
-    """Within the block, these signals raise ``Interrupted`` (a KeyboardInterrupt) as Ctrl-C does; outside it,
-    the previous handlers are back. In the main thread only (where Python delivers signals)."""
+    """Within the block, these signals stop the command as Ctrl-C does; outside it, the previous handlers are
+    back. In the main thread only (where Python delivers signals).
+
+    Inside ``asyncio.run`` the signal takes Ctrl-C's own path there — the main task is cancelled, so every
+    ``finally`` of the coroutines runs and the servers close in order — and the KeyboardInterrupt that
+    ``asyncio.run`` raises names the signal through ``stop_reason``. Elsewhere it raises ``Interrupted``."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def raise_interrupted(signum, frame):
-        raise Interrupted(signal.Signals(signum).name)
+        name = signal.Signals(signum).name
+        _received.append(name)
+        on_sigint = signal.getsignal(signal.SIGINT)
+        if callable(on_sigint) and on_sigint is not signal.default_int_handler:
+            on_sigint(signal.SIGINT, frame)  # asyncio.run's handler: cancel the main task
+            return
+        raise Interrupted(name)
 
     previous = {s: signal.signal(s, raise_interrupted) for s in signals}
     try:

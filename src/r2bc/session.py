@@ -13,6 +13,7 @@ demonstrations. Folder layout (every file written atomically, r2bc.storage):
     policies/policy_v0004.pt         the policies after each refit (r2bc.policies.save_policy)
     reference.json                   random and expert returns on the 50 evaluation episodes (the score's 0, 1)
     meta/info.json                   what the episode files hold
+    .page-token                      the page's token (mode 0600): the same link across reruns
 
 Schedule: ``r2bc.methods.Schedule``, the one r2bc train's methods follow. Demonstration e of a session with
 training seed s starts from the initial state of ``r2bc train``'s episode e of seed s; after every refit due
@@ -58,6 +59,11 @@ MODES = (ROUND_ROBIN, JOINT)
 #: Settings a later run on the same session may change: the supervisor's budget (each watch episode records
 #: the budget it had).
 PER_RUN = ("interventions", "intervention_seconds")
+
+
+def demonstrations(n: int) -> str:
+    """'1 demonstration', '3 demonstrations'."""
+    return f"{n} demonstration{'' if n == 1 else 's'}"
 
 
 @dataclass(frozen=True)
@@ -360,6 +366,10 @@ class Session:
     def record_score(self, score: dict) -> None:
         self.scores[score["version"]] = score
         append_line(self.manifest_path, {"event": "score", **score})
+
+    def note(self, event: str, **fields) -> None:
+        """A line in the manifest about the session itself (which page drives, ...)."""
+        append_line(self.manifest_path, {"event": event, "time": time.time(), **fields})
 
     def unscored_versions(self) -> list[int]:
         return [v for v in range(1, self.version + 1) if v not in self.scores]

@@ -15,6 +15,7 @@ import torch
 
 from r2bc.experts import load_expert
 from r2bc.options import ServerOptions, group, option
+from r2bc.processes import stop_reason
 from r2bc.robot.deploy import Supervisor, deploy
 from r2bc.robot.export import export
 from r2bc.robot.links import LinkLost, Perturbations, RosbridgeLink, SimLink
@@ -164,7 +165,7 @@ def _deploy_in_studio(options: DeployOptions, controller, task, steps: int, budg
     try:
         asyncio.run(serve_deployment(studio, options.page))
     except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM / SIGHUP (r2bc.cli)
-        why = f" ({stop})" if str(stop) else " (Ctrl-C)"
+        why = f" ({stop_reason(stop) or 'Ctrl-C'})"
         print(f"\nr2bc deploy: stopped{why}; every robot was sent zeros; logs in {studio.logs}", file=sys.stderr)
     finally:
         if options.link != "sim":

@@ -38,7 +38,7 @@ from r2bc.tasks import make_env, reset_episodes
 from r2bc.tasks.robots.profiles import ARENA
 from r2bc.web import protocol
 from r2bc.web.pages import COUNTDOWN, DEADMAN, DEFAULT_CONTROLS, Pages, agents_on_page, cancel
-from r2bc.web.server import PageServer
+from r2bc.web.server import PageServer, folder_token
 from r2bc.web.world import VIEW, geometry, replay_message, show_reading
 
 log = logging.getLogger("r2bc.deploy")
@@ -135,12 +135,11 @@ class DeploymentStudio(Pages):
         await cancel(self._main)
 
     # ---- clients ----------------------------------------------------------------------------------------
-    async def connect(self, client: int, send) -> None:
-        self.clients[client] = send
-        await send(self.hello())
-        await send(self.card())
-        if self._episode_start is not None:
-            await send(self._episode_start)
+    def greeting(self) -> list[dict]:
+        return [self.hello(), self.card()] + ([self._episode_start] if self._episode_start is not None else [])
+
+    def on_driver(self, client: int, why: str) -> None:
+        log.info("page %d supervises the deployment (%s)", client, why)
 
     def unwatched(self, why: str) -> None:
         self._stop(f"the supervisor's page is {why}" if why == "hidden" else "the supervisor's page was closed")
@@ -190,7 +189,10 @@ class DeploymentStudio(Pages):
                 self.supervisor.set_input(msg.hold, msg.robot, msg.actions[0] if msg.actions else None, msg.seq,
                                           msg.sent)
         elif kind == "start":
-            if self.phase == "ready":
+            if self.view == "replay":
+                await self._send(client, {"type": "error", "message": "Replay shows logged deployments: switch to "
+                                                                      "Watch to start the robots"})
+            elif self.phase == "ready":
                 self._wake.set()
         elif kind in ("pause", "discard"):
             self._stop("stopped by the supervisor (Esc)")
@@ -208,8 +210,6 @@ class DeploymentStudio(Pages):
         elif kind == "mapping":
             self.controls = {**self.controls, **msg.mapping}
             await self.broadcast({"type": "controls", "controls": self.controls})
-        elif kind == "ping":
-            await self.pong(client)
 
     def _stop(self, reason: str) -> None:
         if self.stop_signal is not None and self.phase in ("running", "countdown"):
@@ -302,7 +302,7 @@ class DeploymentStudio(Pages):
 async def serve_deployment(studio: DeploymentStudio, options: ServerOptions = ServerOptions(),
                            on_ready=None) -> None:
     """Serve the page until the runs are done or Ctrl-C."""
-    server = PageServer(studio, host=options.host, port=options.port)
+    server = PageServer(studio, host=options.host, port=options.port, token=folder_token(studio.folder))
     await server.start()
     try:
         await studio.start()

@@ -13,7 +13,8 @@ from typing import Optional
 from r2bc.experts import load_expert
 from r2bc.options import TASK_HELP, DemonstratorOptions, ScenarioOptions, ServerOptions, group, option
 from r2bc.policies import HIDDEN
-from r2bc.session import ROUND_ROBIN, Session, SessionConfig
+from r2bc.processes import stop_reason
+from r2bc.session import ROUND_ROBIN, Session, SessionConfig, demonstrations
 from r2bc.studio.studio import Studio
 from r2bc.studio.timing import StudioOptions
 from r2bc.takeovers import TakeoverBudget
@@ -82,13 +83,14 @@ async def serve(session: Session, options: StudioOptions, server_options: Server
     demonstrator (the session's, unless a person) drives it through the websocket."""
     try:  # the studio extra: FastAPI, uvicorn, websockets
         from r2bc.studio.simulated import drive
-        from r2bc.web.server import PageServer
+        from r2bc.web.server import PageServer, folder_token
     except ImportError as exc:
         raise ValueError(f"the studio needs the studio extra ({exc.name} is missing): pip install -e '.[studio]'") \
             from None
 
     studio = Studio(session, options)
-    server = PageServer(studio, host=server_options.host, port=server_options.port)
+    server = PageServer(studio, host=server_options.host, port=server_options.port,
+                        token=folder_token(session.folder))
     await server.start()
     driver = None
     try:
@@ -128,7 +130,7 @@ def run_teach(options: TeachOptions) -> None:
     studio_options = options.studio_options()
     session = Session(folder, options.session_config(task))
     if session.demos:
-        print(f"resuming {folder}: {session.demos} demonstrations, policies v{session.version}")
+        print(f"resuming {folder}: {demonstrations(session.demos)}, policies v{session.version}")
     for log in options.import_deployment:
         entry = session.import_deployment(Path(log))
         print(f"imported {log}: {entry['takeovers']} takeovers, {sum(entry['kept_steps_per_robot'])} steps "
@@ -136,10 +138,11 @@ def run_teach(options: TeachOptions) -> None:
     try:
         asyncio.run(serve(session, studio_options, options.server))
     except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM / SIGHUP (r2bc.cli)
-        why = f" ({stop})" if str(stop) else ""
-        print(f"\nr2bc teach: stopped{why}; {session.demos} demonstrations are safe in {folder}. "
+        why = f" ({stop_reason(stop)})" if stop_reason(stop) else ""
+        print(f"\nr2bc teach: stopped{why}; {demonstrations(session.demos)} {'is' if session.demos == 1 else 'are'} "
+              f"safe in {folder}. "
               "Rerun the same command to go on.", file=sys.stderr)
         return
     scores = session.scores.get(session.version)
     summary = f"; normalized score {scores['normalized_score']:.3f}" if scores else ""
-    print(f"session {folder}: {session.demos} demonstrations, policies v{session.version}{summary}")
+    print(f"session {folder}: {demonstrations(session.demos)}, policies v{session.version}{summary}")

@@ -24,7 +24,7 @@ from typing import Optional
 import torch
 
 from r2bc.demonstrators import Person
-from r2bc.session import Plan, Session
+from r2bc.session import Plan, Session, demonstrations
 from r2bc.storage.episodes import episode_record
 from r2bc.studio.background import BackgroundJobs
 from r2bc.studio.controls import Controls
@@ -33,10 +33,11 @@ from r2bc.studio.timing import Clock, StudioOptions, tick_timing
 from r2bc.studio.views import Watch, replay
 from r2bc.tasks import make_env
 from r2bc.web import protocol
-from r2bc.web.pages import Pages, Send, agents_on_page, cancel
+from r2bc.web.pages import Pages, agents_on_page, cancel
 from r2bc.web.world import VIEW, agent_colour, geometry, lidar_rays, poses
 
 log = logging.getLogger("r2bc.studio")
+HIDDEN = "the page was hidden (another tab or window in front of it)"
 
 
 class Studio(Pages):
@@ -50,6 +51,8 @@ class Studio(Pages):
         self.controls = Controls(session.folder)
         self.watch = Watch(session.config.budget, self.task.dt)
         self.person = Person(self.task.n_agents, self.task.action_dim)
+        self.awaits_answers = session.config.demonstrator.kind != "person"
+        """A simulated demonstrator drives: every tick waits for its answer to the state it follows."""
         self.view = "teach"
         self.phase = "ready"
         self.plan: Plan = session.next_plan()
@@ -91,15 +94,18 @@ class Studio(Pages):
         self.jobs.close()
 
     # ---- clients ----------------------------------------------------------------------------------------
-    async def connect(self, client: int, send: Send) -> None:
-        self.clients[client] = send
-        await send(self.hello())
-        await send(self.card())
-        if self.episode is not None:
-            await send(self._episode_start_message())
+    def greeting(self) -> list[dict]:
+        return [self.hello(), self.card()] + ([self._episode_start_message()] if self.episode is not None else [])
+
+    def on_driver(self, client: int, why: str) -> None:
+        self.session.note("driver", page=client, why=why)
 
     def unwatched(self, why: str) -> None:
-        self._pause(f"the page is {why}" if why == "hidden" else "the page was closed")
+        if why == "closed" and self.phase == "paused" and self.pause_reason == HIDDEN:
+            self.pause_reason = "the page was closed"  # a closing tab hides first; a reopened one reads this
+            asyncio.ensure_future(self.broadcast(self.card()))
+            return
+        self._pause(HIDDEN if why == "hidden" else "the page was closed")
 
     def hello(self) -> dict:
         s = self.session
@@ -128,7 +134,7 @@ class Studio(Pages):
     def card(self) -> dict:
         plan = self.plan
         if self.phase == "done":
-            title = f"Done: {self.session.demos} demonstrations in {self.session.folder}"
+            title = f"Done: {demonstrations(self.session.demos)} in {self.session.folder}"
         elif plan.kind == "watch":
             title = "Watch the team; hold RB (or Shift) to take over the selected robot"
         elif len(plan.drives) == 1:
@@ -146,13 +152,17 @@ class Studio(Pages):
         if kind == "input":
             self._on_input(msg)
         elif kind == "start":
-            if self.phase in ("ready", "paused"):
+            if self.view == "replay":
+                await self._refuse(client, "Replay shows recorded episodes: switch to Teach (or Watch) to start one")
+            elif self.phase in ("ready", "paused"):
                 self._wake.set()
         elif kind == "discard":
             if self.phase in ("running", "paused", "countdown") and self.episode is not None:
                 self._discard = True
                 self._wake.set()
                 self._input_event.set()
+            elif self.phase == "countdown":  # before the episode: B cancels the countdown
+                self.phase = "ready"
         elif kind == "pause":
             self._pause("paused (Start / Esc)")
         elif kind == "visibility":
@@ -160,15 +170,13 @@ class Studio(Pages):
         elif kind == "select":
             self.watch.selected = msg.robot
         elif kind == "view":
-            await self._set_view(msg.view)
+            await self._set_view(client, msg.view)
         elif kind == "replay":
             send = self.clients.get(client)
             if send is not None:
                 await send(replay(self.session, msg.kind, msg.index))
         elif kind == "mapping":
             await self.broadcast({"type": "controls", "controls": self.controls.remap(msg.mapping)})
-        elif kind == "ping":
-            await self.pong(client)
 
     def _on_input(self, msg: protocol.Input) -> None:
         if msg.attempt is not None and msg.attempt != self.attempt:
@@ -194,9 +202,16 @@ class Studio(Pages):
             self._input_event.set()
             asyncio.ensure_future(self.broadcast(self.card()))
 
-    async def _set_view(self, view: str) -> None:
-        if self.episode is not None or self.phase != "ready":
-            return  # switch between episodes only
+    async def _refuse(self, client: int, reason: str) -> None:
+        """Tell the page why what it asked for was not done."""
+        await self._send(client, {"type": "error", "message": reason})
+
+    async def _set_view(self, client: int, view: str) -> None:
+        if view == self.view:
+            return
+        if self.episode is not None or self.phase != "ready":  # switch between episodes only
+            await self._refuse(client, "an episode is under way: finish it, or redo it with B, then switch views")
+            return
         self.view = view
         if view in ("teach", "watch"):
             self.plan = self.session.next_plan(watch=view == "watch")
@@ -310,16 +325,19 @@ class Studio(Pages):
                     await self.broadcast(self.card())
                     t_next = self.clock.now()
                     self.last_input_at = self.clock.now()  # a fresh start: the deadman counts from here
-                if lockstep:
-                    if not await self._await_input(ep.t):
-                        continue
-                else:
+                if not lockstep:
                     await self.clock.sleep_until(t_next)
+                # a simulated demonstrator's answer to this tick's state is waited for, at any speed: it never
+                # races the clock (the tick is late then, and counted), so its demonstrations are the same at
+                # any speed and any load; a person's input is applied as it is when the tick comes
+                if (lockstep or (self.awaits_answers and plan.drives)) and not await self._await_input(ep.t):
+                    continue
+                if not lockstep:
                     late.append(self.clock.now() - t_next)
                 if self.phase != "running" or self._discard:
                     continue
                 taken = self.watch.tick(ep.t) if plan.kind == "watch" else None
-                if (plan.drives or taken is not None) and not lockstep and \
+                if (plan.drives or taken is not None) and not (lockstep or self.awaits_answers) and \
                         self.clock.now() - self.last_input_at > opts.deadman:
                     self._pause(f"no input for {opts.deadman:.1f} s (controller unplugged or page frozen?)")
                     continue
@@ -333,8 +351,8 @@ class Studio(Pages):
             self.episode = None
         if self._discard:
             s.discard(plan, started, ep.t, reason="discarded by the demonstrator (B)")
-            await self.broadcast({"type": "episode_end", "kept": False, "reason": "discarded: the same robot and "
-                                  "start again", **self._progress()})
+            await self.broadcast({"type": "episode_end", "kept": False, "reason": "the same robot and start come "
+                                  "again", **self._progress()})
             return
         takeovers = self.watch.end(ep.t, "the episode ended") if plan.kind == "watch" else []
         episodes, source, policy = ep.recorded()

@@ -1,4 +1,5 @@
-"""What the page's two hosts share: the pages connected, the controls they show, the input deadman.
+"""What the page's two hosts share: the pages connected and which one drives, the controls they show, the input
+deadman.
 
 The page (``static/``) is served for teaching (r2bc.studio) and for deploying (r2bc.robot.page); both are a
 ``Pages``: the pages connected to them, which ones are hidden, and a ``handle`` for each validated message.
@@ -9,6 +10,7 @@ from __future__ import annotations
 import asyncio
 from typing import Awaitable, Callable, Optional
 
+from r2bc.web import protocol
 from r2bc.web.world import agent_colour
 
 Send = Callable[[dict], Awaitable[None]]
@@ -45,52 +47,100 @@ def agents_on_page(n_agents: int) -> list[dict]:
     return [{"name": agent_colour(i)[0], "color": agent_colour(i)[1]} for i in range(n_agents)]
 
 
-class Pages:
-    """Every connected page's send, and which pages are hidden. When nobody is left watching (the last page
-    closed, or every page hidden) ``unwatched(why)`` is called: the studio pauses, a deployment stops.
+VIEWER = ("this page watches: another page drives the session (press Take control to drive from here)")
 
-    A host also has ``task`` (the page's shapes), ``connect(client, send)`` and ``handle(client, message)``."""
+
+class Pages:
+    """Every connected page's send, which one drives, and which are hidden.
+
+    One page drives: the first to connect, or the one that took control last. Any other page is a viewer: it
+    is shown everything, but what it sends that acts (``protocol.DRIVING``: input, start, discard, pause, ...)
+    is refused — a second tab's idle sticks never reach a demonstration. When the driving page closes or hides
+    ``unwatched(why)`` is called: the studio pauses, a deployment stops.
+
+    A host also has ``task`` (the page's shapes), ``greeting()`` (what a page is sent when it connects),
+    ``handle(client, message)`` for the driver's messages, and may log ``on_driver(client, why)``."""
 
     def __init__(self):
         self.clients: dict[int, Send] = {}
         self.hidden: set[int] = set()
+        self.driver: Optional[int] = None
 
     def unwatched(self, why: str) -> None:
         raise NotImplementedError
 
-    async def connect(self, client: int, send: Send) -> None:
+    def greeting(self) -> list[dict]:
         raise NotImplementedError
 
     async def handle(self, client: int, msg) -> None:
-        """``msg``: a validated message (r2bc.web.protocol)."""
+        """A validated message (r2bc.web.protocol) from the driving page."""
         raise NotImplementedError
+
+    def on_driver(self, client: int, why: str) -> None:
+        """The page ``client`` drives from now on (``why``: first page, took control)."""
+
+    async def connect(self, client: int, send: Send) -> None:
+        self.clients[client] = send
+        if self.driver is None:
+            self._drive(client, "the first page to connect")
+        for msg in self.greeting():
+            await send(msg)
+        await send(self.role(client))
+
+    def role(self, client: int) -> dict:
+        return {"type": "role", "driving": client == self.driver, "pages": len(self.clients)}
+
+    def _drive(self, client: int, why: str) -> None:
+        self.driver = client
+        self.on_driver(client, why)
+
+    async def receive(self, client: int, msg) -> None:
+        """A validated message from page ``client``: the driver's go to ``handle``; a viewer's that would act
+        are refused (its input, 30 times a second, silently)."""
+        send = self.clients.get(client)
+        if msg.type == "ping":
+            if send:
+                await send({"type": "pong"})
+        elif msg.type == "take_control":
+            if client != self.driver:
+                self._drive(client, "took control")
+                await asyncio.gather(*(self._send(c, self.role(c)) for c in list(self.clients)))
+        elif msg.type in protocol.DRIVING and client != self.driver:
+            if msg.type not in ("input", "visibility") and send:
+                await send({"type": "error", "message": f"refused: {VIEWER}"})
+        else:
+            await self.handle(client, msg)
 
     async def disconnect(self, client: int) -> None:
         self.clients.pop(client, None)
         self.hidden.discard(client)
-        if not self.clients:
+        if client == self.driver:
+            self.driver = None
             self.unwatched("closed")
+            if self.clients:  # a page reopened before the old one's socket closed: the oldest left drives
+                successor = next(iter(self.clients))
+                self._drive(successor, "the page that drove closed")
+                await self._send(successor, self.role(successor))
 
     def visibility(self, client: int, hidden: bool) -> None:
         if hidden:
             self.hidden.add(client)
-            if self.hidden >= set(self.clients):
+            if client == self.driver:
                 self.unwatched("hidden")
         else:
             self.hidden.discard(client)
 
-    async def broadcast(self, msg: dict) -> None:
-        for send in list(self.clients.values()):
+    async def _send(self, client: int, msg: dict) -> None:
+        send = self.clients.get(client)
+        if send is not None:
             try:
                 await send(msg)
             except Exception:  # a page that went away mid-send is dropped by its own handler
                 pass
 
-    async def pong(self, client: int) -> None:
-        """Answer a page's ping (it measures the round trip)."""
-        send = self.clients.get(client)
-        if send:
-            await send({"type": "pong"})
+    async def broadcast(self, msg: dict) -> None:
+        for client in list(self.clients):
+            await self._send(client, msg)
 
 
 async def cancel(task: Optional[asyncio.Task]) -> None:

@@ -72,6 +72,12 @@ class Ping(Message):
     type: Literal["ping"]
 
 
+class TakeControl(Message):
+    """This page asks to drive: the page that drove until now becomes a viewer."""
+
+    type: Literal["take_control"]
+
+
 class Visibility(Message):
     type: Literal["visibility"]
     hidden: bool = Field(None, validate_default=True)
@@ -173,9 +179,11 @@ class Input(Message):
 
 
 MESSAGES: dict[str, type[Message]] = {"start": Start, "discard": Discard, "pause": Pause, "ping": Ping,
-                                      "visibility": Visibility, "select": Select, "view": View, "replay": Replay,
-                                      "mapping": Mapping, "input": Input}
-AnyMessage = Union[Start, Discard, Pause, Ping, Visibility, Select, View, Replay, Mapping, Input]
+                                      "take_control": TakeControl, "visibility": Visibility, "select": Select,
+                                      "view": View, "replay": Replay, "mapping": Mapping, "input": Input}
+AnyMessage = Union[Start, Discard, Pause, Ping, TakeControl, Visibility, Select, View, Replay, Mapping, Input]
+#: What only the page that drives may send: everything that acts on the session, the episode or the robots.
+DRIVING = frozenset({"input", "start", "discard", "pause", "select", "view", "mapping", "visibility"})
 
 
 def _refuse_constant(name: str):

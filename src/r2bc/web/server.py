@@ -5,7 +5,9 @@ Security of a server on localhost (any page the person visits can try ws://127.0
 defeats a check of the Host header alone):
 - binds 127.0.0.1 unless told otherwise (``--host 0.0.0.0`` prints a loud warning);
 - a random token in the printed URL is exchanged for an HttpOnly, SameSite=Strict cookie, and the URL is
-  redirected to drop it; every request and the websocket upgrade need the token;
+  redirected to drop it; every request and the websocket upgrade need the token. A session keeps its token
+  (``folder_token``: a file readable by its owner only), so a page left open across a restart reconnects;
+  ``/alive`` tells a page whose socket closed whether the server is down (retry) or refuses its token (stop);
 - the upgrade checks that Origin is this server's own origin and that Host names this server;
 - every message is validated (r2bc.web.protocol): a bad one is refused with its reason and logged, and
   the server goes on.
@@ -17,8 +19,10 @@ import asyncio
 import itertools
 import json
 import logging
+import os
 import secrets
 from importlib import resources
+from pathlib import Path
 from typing import Optional
 
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
@@ -36,6 +40,28 @@ FORBIDDEN = """<!doctype html><meta charset="utf-8"><title>r2bc studio</title>
 <h1>Open the link that <code>r2bc teach</code> printed</h1>
 <p>The studio only answers the page opened from the link printed in the terminal: it carries a secret token,
 so that other web pages cannot drive your robots.</p></body>"""
+
+
+TOKEN_FILE = ".page-token"
+
+
+def folder_token(folder: Path) -> str:
+    """The page's token of a session (or an export folder): made once, kept in ``folder`` with mode 0600, so a
+    rerun of the command serves the same link and an open page carries on."""
+    path = Path(folder) / TOKEN_FILE
+    if path.exists():
+        token = path.read_text().strip()
+        if token:
+            return token
+    path.parent.mkdir(parents=True, exist_ok=True)
+    token = secrets.token_urlsafe(24)
+    fd = os.open(path.with_name(path.name + ".tmp"), os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(token + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(path.with_name(path.name + ".tmp"), path)
+    return token
 
 
 def _static(name: str) -> str:
@@ -101,6 +127,12 @@ def build_app(pages: Pages, token: str, port_of, bind_host: str) -> FastAPI:
             return HTMLResponse(FORBIDDEN, status_code=403)
         return HTMLResponse(_static("index.html"), headers={"Cache-Control": "no-store"})
 
+    @app.get("/alive")
+    async def alive(request: Request):
+        """204 while this server accepts the page's cookie; 403 when it does not (another session's link)."""
+        ok = host_ok(request.headers.get("host")) and authorised(request.cookies.get(COOKIE))
+        return Response(status_code=204 if ok else 403)
+
     @app.get("/favicon.ico")
     async def favicon():
         return Response(status_code=204)
@@ -143,7 +175,7 @@ def build_app(pages: Pages, token: str, port_of, bind_host: str) -> FastAPI:
                 for note in notes:
                     log.info("input clamped: %s", note)
                 try:
-                    await pages.handle(client, msg)
+                    await pages.receive(client, msg)
                 except Exception as exc:  # a fault in one message never takes the server down
                     log.exception("handling %s failed", msg.type)
                     await channel.put({"type": "error", "message": f"{msg.type} failed: {exc}"})

@@ -10,7 +10,7 @@ const S = {
   hello: null, card: null, plan: null, attempt: null, geometry: null, view: [-1.25, 1.25, -1.25, 1.25],
   prev: null, cur: null, curAt: 0, period: 100, tick: 0, timeLeft: null, lidar: null, showLidar: false,
   obs: null, intervention: null, replay: null, controls: null, selected: 0, hold: false, scores: [],
-  episodes: [], paused: false, connected: false, viewName: "teach",
+  episodes: [], paused: false, connected: false, viewName: "teach", driving: true, refused: false,
 };
 // measurements a benchmark or a curious person can read: window.r2bc.stats
 const stats = { latencies: [], frames: [], states: 0, sent: 0 };
@@ -24,8 +24,22 @@ let measuredUpTo = 0;
 function connect() {
   ws = new WebSocket(`ws://${location.host}/ws`);
   ws.onopen = () => { S.connected = true; setConnection(true); };
-  ws.onclose = () => { S.connected = false; setConnection(false); setTimeout(connect, 1000); };
+  ws.onclose = () => { S.connected = false; setConnection(false); retry(); };
   ws.onmessage = (event) => onMessage(JSON.parse(event.data));
+}
+async function retry() {
+  // the server is down (retry every second, a restart keeps the session's link) or it refuses this page's
+  // token (another session's link): then retrying cannot help, so stop and say what to do
+  let status = 0;
+  try { status = (await fetch("/alive", { cache: "no-store" })).status; } catch (e) { status = 0; }
+  if (status === 403) {
+    S.refused = true;
+    showCard("This page belongs to another session",
+      `Open the link that <code>r2bc ${deploying() ? "deploy" : "teach"}</code> printed in the terminal ` +
+      "(it carries this session's token), and close this tab.");
+    $("connection").textContent = "refused: open the printed link"; return;
+  }
+  setTimeout(connect, 1000);
 }
 function send(msg) { if (ws && ws.readyState === WebSocket.OPEN) ws.send(JSON.stringify(msg)); }
 function setConnection(ok) {
@@ -44,6 +58,7 @@ function onMessage(msg) {
       if (msg.mode === "deploy") deployLayout();
       progress(msg); buildHelp(); break;
     case "card": onCard(msg); progress(msg); break;
+    case "role": setRole(msg.driving); break;
     case "episode_start":
       sentAt.clear(); measuredUpTo = seq;  // inputs sent before the episode were never meant to be applied
       S.attempt = msg.attempt; S.plan = msg.plan; S.geometry = msg.geometry; S.view = msg.view;
@@ -69,7 +84,7 @@ function onMessage(msg) {
       }
       S.lastEnd = msg.kept ? `Last episode saved (return ${msg.return.toFixed(2)}${msg.success ? ", goal reached" : ""}).` :
         `Last episode discarded: ${msg.reason}.`;
-      toast(msg.kept ? `Saved: return ${msg.return.toFixed(2)}${msg.success ? ", success" : ""}` : msg.reason);
+      toast(msg.kept ? `Saved: return ${msg.return.toFixed(2)}${msg.success ? ", success" : ""}` : `Discarded: ${msg.reason}`);
       break;
     case "refit": progress(msg); toast(`Policies refit (v${msg.version}, ${msg.seconds.toFixed(1)} s)`); break;
     case "score": progress(msg); break;
@@ -78,6 +93,14 @@ function onMessage(msg) {
     case "error": toast(msg.message, 4000); break;
   }
 }
+
+// one page drives a session; any other page watches (the server refuses what it would send that acts)
+function setRole(driving) {
+  S.driving = driving;
+  $("viewer").hidden = driving;
+  document.body.classList.toggle("viewer", !driving);
+}
+$("take-control").onclick = () => send({ type: "take_control" });
 
 function measure(appliedSeq) {
   // input -> applied: from sending an input to the first state showing it (or a newer one) applied
@@ -273,6 +296,8 @@ function draw() {
   const plan = S.replay ? { drives: S.replay.record.agents } : S.plan || { drives: [] };
   const controlled = new Set(plan.drives || []);
   if (S.intervention && S.intervention.active) controlled.add(S.intervention.robot);
+  const selected = S.plan && S.plan.kind === "watch" && !S.replay && !(S.intervention && S.intervention.active) ?
+    (S.intervention ? S.intervention.selected : S.selected) : null;
   // landmarks first (goals under agents), then agents
   const order = geometry.map((g, i) => i).sort((a, b) => (geometry[a].agent !== undefined) - (geometry[b].agent !== undefined));
   for (const i of order) {
@@ -285,6 +310,12 @@ function draw() {
         ctx.fillStyle = g.color; ctx.fill();
         if (S.hello && S.hello.controls_layout === "forward-turn") {  // a differential-drive robot: its heading
           ctx.beginPath(); ctx.moveTo(0, 0); ctx.lineTo(r * 1.6, 0); ctx.lineWidth = 3; ctx.strokeStyle = "#1d1d1f"; ctx.stroke();
+        }
+        if (g.agent === selected) {  // watch mode: the robot RB / Shift would take over
+          ctx.beginPath(); ctx.arc(0, 0, r + 7, 0, 2 * Math.PI); ctx.setLineDash([6, 4]); ctx.lineWidth = 2.5;
+          ctx.strokeStyle = "#1d1d1f"; ctx.stroke(); ctx.setLineDash([]);
+          ctx.save(); ctx.rotate(rot); ctx.fillStyle = "#1d1d1f"; ctx.font = "bold 12px system-ui"; ctx.textAlign = "center";
+          ctx.fillText("selected (hold RB / Shift)", 0, -r - 14); ctx.restore();
         }
         if (controlled.has(g.agent)) {  // the robot you drive: a thick ring, a pulsing halo and "you"
           const pulse = 4 + 3 * Math.sin(performance.now() / 180);
@@ -349,7 +380,7 @@ window.addEventListener("keydown", (e) => {
   if (e.target.tagName === "INPUT") return;
   if (GAME_KEYS.has(e.code)) e.preventDefault();
   if (!e.repeat) {
-    if (e.code === "Space" || e.code === "Enter") send({ type: "start" });
+    if (e.code === "Space" || e.code === "Enter") { if (helpOpen()) toggleHelp(false); else send({ type: "start" }); }
     else if (e.code === "Backspace") send({ type: "discard" });
     else if (e.code === "Escape") { if (!$("help").hidden) toggleHelp(false); else send({ type: "pause" }); }
     else if (e.code === "KeyH" || e.key === "?") toggleHelp();
@@ -395,7 +426,7 @@ function pressed(pad, b) { return pad && pad.buttons[b] && (pad.buttons[b].press
 function readButtons(list) {
   list.forEach((pad, p) => {
     const edge = (b) => { const now = pressed(pad, b), key = `${p}:${b}`, was = lastButtons[key]; lastButtons[key] = now; return now && !was; };
-    if (edge(0)) send({ type: "start" });       // A
+    if (edge(0) && !helpOpen()) send({ type: "start" });  // A (with the help open: nothing behind it)
     if (edge(1)) send({ type: "discard" });     // B
     if (edge(9)) send({ type: "pause" });       // Start / Menu
     if (edge(15)) selectRobot(1);               // d-pad right
@@ -445,7 +476,7 @@ function inputFrame(now) {
   S.hold = keys.has("ShiftLeft") || keys.has("ShiftRight") || (list[0] && pressed(list[0], 5)) || touch.active;
   setText("input-readout", actions.map((a) => `[${a[0].toFixed(2)}, ${a[1].toFixed(2)}]`).join(" ") + (S.hold ? " hold" : ""));
   // send at about 30 Hz while the page is visible: this is also the deadman's heartbeat
-  if (now - lastSend >= 30 && !document.hidden) {
+  if (now - lastSend >= 30 && !document.hidden && S.driving) {
     lastSend = now; seq++;
     sentAt.set(seq, now); stats.sent++;
     if (sentAt.size > 5000) sentAt.delete(sentAt.keys().next().value);
@@ -485,8 +516,11 @@ function setupTouch() {
 }
 
 // ---------------------------------------------------------------------------------------------- help ------
+const helpOpen = () => !$("help").hidden;
 function toggleHelp(show) {
   const el = $("help"); el.hidden = show === undefined ? !el.hidden : !show;
+  // the help covers the arena: an episode under way pauses rather than run on unseen
+  if (!el.hidden && S.card && ["running", "countdown"].includes(S.card.phase)) send({ type: "pause" });
 }
 function buildHelp() {
   if (!S.controls || !S.hello) return;

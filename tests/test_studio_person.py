@@ -1,0 +1,217 @@
+"""The studio in a person's hands, over real sockets: one page drives and the others watch; input acts only in
+a view that shows it; a simulated person never races the clock, however busy the machine is."""
+
+import asyncio
+import json
+import os
+import stat
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+pytest.importorskip("fastapi")
+websockets = pytest.importorskip("websockets")
+
+from studio_helpers import InlineWorker  # noqa: E402
+
+from r2bc.demonstrators import DemonstratorSpec, Imperfections  # noqa: E402
+from r2bc.options import ServerOptions  # noqa: E402
+from r2bc.session import Session, SessionConfig  # noqa: E402
+from r2bc.storage import episodes as storage  # noqa: E402
+from r2bc.storage.files import read_manifest  # noqa: E402
+from r2bc.studio.studio import Studio  # noqa: E402
+from r2bc.studio.timing import StudioOptions  # noqa: E402
+from r2bc.web.server import COOKIE, TOKEN_FILE, PageServer, folder_token  # noqa: E402
+
+
+def _with_server(folder, body, options):
+    async def main():
+        studio = Studio(Session(folder, SessionConfig(hidden=(16, 16))), options, refits=InlineWorker(),
+                        evaluations=InlineWorker())
+        server = PageServer(studio, port=0)
+        await server.start()
+        await studio.start()
+        try:
+            return await body(server, studio)
+        finally:
+            await server.stop()
+            await studio.close()
+
+    return asyncio.run(main())
+
+
+class Page:
+    """One browser tab, as the server sees it: a websocket with the session's cookie, and every message it got."""
+
+    def __init__(self, ws):
+        self.ws, self.got = ws, []
+
+    @classmethod
+    async def open(cls, server):
+        ws = await websockets.connect(server.ws_url, origin=server.origin,
+                                      additional_headers={"Cookie": f"{COOKIE}={server.token}"})
+        page = cls(ws)
+        page.reader = asyncio.ensure_future(page._read())
+        return page
+
+    async def _read(self):
+        try:
+            async for text in self.ws:
+                self.got.append(json.loads(text))
+        except websockets.ConnectionClosed:
+            pass
+
+    async def until(self, test, timeout=20.0):
+        """The first message (from now on or already received and not yet consumed) for which ``test`` holds."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for i, msg in enumerate(self.got):
+                if test(msg):
+                    del self.got[: i + 1]
+                    return msg
+            await asyncio.sleep(0.01)
+        raise AssertionError(f"no such message in {timeout} s; last: {self.got[-3:]}")
+
+    def send(self, msg: dict):
+        return self.ws.send(json.dumps(msg))
+
+    async def close(self):
+        await self.ws.close()
+        await self.reader
+
+
+def _is(kind, **fields):
+    return lambda m: m["type"] == kind and all(m.get(k) == v for k, v in fields.items())
+
+
+async def _sticks(page: Page, actions, stop: asyncio.Event):
+    """What a page does while it is open: its sticks, 30 times a second (also the deadman's heartbeat)."""
+    seq = 0
+    while not stop.is_set():
+        seq += 1
+        await page.send({"type": "input", "seq": seq, "actions": actions})
+        await asyncio.sleep(1 / 30)
+
+
+def test_a_second_page_watches_and_its_idle_sticks_never_reach_a_demonstration(tmp_path):
+    """Finding 1: a second tab's zero-input heartbeat overwrote half of the first tab's demonstration."""
+    async def body(server, studio):
+        first = await Page.open(server)
+        assert (await first.until(_is("role")))["driving"] is True
+        second = await Page.open(server)
+        assert (await second.until(_is("role")))["driving"] is False
+        await second.send({"type": "start"})  # a viewer's press of A
+        refused = await second.until(_is("error"))
+        assert "another page drives" in refused["message"]
+        assert studio.phase == "ready"
+        stop = asyncio.Event()
+        sticks = [asyncio.ensure_future(_sticks(first, [[0.8, -0.4]], stop)),
+                  asyncio.ensure_future(_sticks(second, [[0.0, 0.0]], stop))]
+        await first.send({"type": "start"})
+        assert (await second.until(_is("episode_start")))["plan"]["drives"] == [0]  # the viewer sees it too
+        await second.until(_is("state"))
+        end = await first.until(_is("episode_end"), timeout=30)
+        stop.set()
+        await asyncio.gather(*sticks)
+        assert end["kept"] is True
+        # handing over is explicit, and the manifest says who drove
+        await second.send({"type": "take_control"})
+        assert (await second.until(_is("role")))["driving"] is True
+        assert (await first.until(_is("role")))["driving"] is False
+        await first.send({"type": "start"})
+        assert "another page drives" in (await first.until(_is("error")))["message"]
+        await first.close()
+        await second.close()
+        return studio
+
+    studio = _with_server(tmp_path / "s", body, StudioOptions(countdown=0.0, speed=4.0))
+    manifest = read_manifest(tmp_path / "s" / "manifest.jsonl")
+    assert [(r["page"], r["why"]) for r in manifest if r["event"] == "driver"] == [
+        (0, "the first page to connect"), (1, "took control")]
+    record = next(r for r in manifest if r["event"] == "episode")
+    episode = storage.read_episode(tmp_path / "s" / record["file"], studio.task)
+    driven = studio.task.from_unit(torch.tensor([0.8, -0.4]))
+    same = (episode.label[:, 0] - driven).abs().max(-1).values < 1e-6
+    assert same.float().mean() >= 0.95, same.int().tolist()  # the first page's input on (nearly) every step
+
+
+def test_input_acts_only_in_a_view_that_shows_it(tmp_path):
+    """Finding 2: Space in Replay recorded an all-zero demonstration unseen; B could not cancel a countdown; a
+    view switch during an episode was silently ignored."""
+    async def body(server, studio):
+        page = await Page.open(server)
+        await page.until(_is("role"))
+        await page.send({"type": "view", "view": "replay"})
+        await page.until(_is("card", view="replay"))
+        await page.send({"type": "start"})
+        assert "switch to Teach" in (await page.until(_is("error")))["message"]
+        await asyncio.sleep(0.5)
+        assert studio.episode is None and studio.phase == "ready"
+        await page.send({"type": "view", "view": "teach"})
+        await page.until(_is("card", view="teach"))
+        await page.send({"type": "start"})
+        await page.until(_is("card", phase="countdown"))
+        await page.send({"type": "discard"})  # B cancels the countdown: no episode starts
+        await page.until(_is("card", phase="ready"))
+        await asyncio.sleep(2.5)  # longer than the countdown was
+        assert studio.episode is None
+        stop = asyncio.Event()
+        sticks = asyncio.ensure_future(_sticks(page, [[0.5, 0.5]], stop))
+        await page.send({"type": "start"})
+        await page.until(_is("episode_start"), timeout=10)
+        await page.send({"type": "view", "view": "watch"})
+        assert "an episode is under way" in (await page.until(_is("error")))["message"]
+        assert studio.view == "teach"
+        await page.send({"type": "discard"})
+        assert (await page.until(_is("episode_end")))["kept"] is False
+        stop.set()
+        await sticks
+        await page.close()
+        return studio
+
+    studio = _with_server(tmp_path / "s", body, StudioOptions(countdown=2.0, speed=4.0))
+    assert studio.session.demos == 0
+    episodes = [r for r in read_manifest(tmp_path / "s" / "manifest.jsonl") if r["event"] == "episode"]
+    assert [r["kept"] for r in episodes] == [False]  # the one episode started in Teach, discarded by B
+
+
+def test_a_session_keeps_its_page_token_readable_by_its_owner_only(tmp_path):
+    token = folder_token(tmp_path / "s")
+    assert folder_token(tmp_path / "s") == token and len(token) >= 32
+    assert stat.S_IMODE((tmp_path / "s" / TOKEN_FILE).stat().st_mode) == 0o600
+    assert folder_token(tmp_path / "other") != token
+
+
+@pytest.fixture
+def busy_machine():
+    """Both cores busy, as when a sweep runs beside the studio."""
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
+    yield
+    for hog in hogs:
+        hog.kill()
+        hog.wait()
+
+
+@pytest.mark.slow
+def test_a_simulated_person_at_speed_4_on_a_busy_machine_gives_the_speed_max_demonstrations(tmp_path,
+                                                                                          busy_machine):
+    """Finding 5: at real speed the simulated person raced the clock, so its demonstrations depended on the
+    machine's load. Its answer to each state is now waited for at any speed."""
+    from r2bc.studio.commands import serve
+
+    spec = DemonstratorSpec("expert", Imperfections(reaction_delay=0.1, stick_noise=0.05))
+    sessions = {}
+    for speed in (4.0, 0.0):
+        session = Session(tmp_path / f"speed-{speed}", SessionConfig(demonstrator=spec, hidden=(16, 16)))
+        asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=speed, stop_after=3), ServerOptions(port=0)))
+        sessions[speed] = session
+    real, fast = sessions[4.0], sessions[0.0]
+    for a, b in [(real.buffer().obs, fast.buffer().obs), (real.buffer().label, fast.buffer().label),
+                 (real.buffer().keep, fast.buffer().keep)]:
+        assert torch.equal(a, b)
+    assert real.scores[1]["normalized_score"] == fast.scores[1]["normalized_score"]
+    timing = [r["timing"] for r in read_manifest(real.manifest_path) if r["event"] == "episode"]
+    assert all(t["ticks"] > 0 for t in timing)
