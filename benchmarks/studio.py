@@ -14,6 +14,8 @@
 (2) The simulated person at real time: ``r2bc teach --demonstrator expert`` on 10 s navigation episodes with
     the default 3 s countdown; everything between two episodes counts (countdown, saving, waiting for a refit).
     - demos_per_hour: demonstrations finished per hour of wall time.
+With ``--load`` a sweep (``r2bc sweep --profile quick``, restarted whenever it finishes) runs beside both, as
+when a lab runs its experiments on the machine a person teaches on.
 Prints each figure on a line of its own at the end.
 """
 
@@ -140,20 +142,54 @@ def simulated_person_at_real_time(folder: Path, episodes: int) -> dict:
             "episode_seconds": sum(r["ended"] - r["started"] for r in records[1:]) / (len(records) - 1)}
 
 
+def sweep_forever(folder: Path, stop) -> None:
+    """``r2bc sweep --profile quick`` again and again (a fresh results folder each time) until ``stop``."""
+    n = 0
+    while not stop.is_set():
+        n += 1
+        proc = subprocess.Popen([sys.executable, "-m", "r2bc.cli", "sweep", "--profile", "quick", "--out",
+                                 str(folder / f"sweep-{n}")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        while proc.poll() is None and not stop.is_set():
+            time.sleep(0.2)
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=30)
+
+
+def measure(tmp: Path, args) -> tuple[dict, dict]:
+    """(1) and (2), each printed as it ends."""
+    page = person_at_the_page(tmp / "person", args.episodes)
+    print(f"(1) a person at the page, {page['episodes']} episodes, a refit running beside: ticks late by at "
+          f"most {page['tick_late_max_ms']:.2f} ms (p99 {page['tick_late_p99_ms']:.2f}), a tick's step "
+          f"{page['step_ms_median']:.1f} ms median; input -> applied p50 {page['input_to_applied_p50_ms']:.0f} "
+          f"ms over {page['inputs_measured']} inputs; {page['page_fps']:.0f} frames/s")
+    sim = simulated_person_at_real_time(tmp / "simulated", args.sim_episodes)
+    print(f"(2) the simulated person at real time: {sim['seconds_per_demo']:.1f} s per demonstration "
+          f"({sim['episode_seconds']:.1f} s of it in the episode)")
+    return page, sim
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--episodes", type=int, default=3, help="episodes a person drives in (1)")
     parser.add_argument("--sim-episodes", type=int, default=7, help="episodes the simulated person gives in (2)")
+    parser.add_argument("--load", action="store_true", help="a sweep runs beside the studio all along")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        page = person_at_the_page(Path(tmp) / "person", args.episodes)
-        print(f"(1) a person at the page, {page['episodes']} episodes, a refit running beside: ticks late by at "
-              f"most {page['tick_late_max_ms']:.2f} ms (p99 {page['tick_late_p99_ms']:.2f}), a tick's step "
-              f"{page['step_ms_median']:.1f} ms median; input -> applied p50 {page['input_to_applied_p50_ms']:.0f} "
-              f"ms over {page['inputs_measured']} inputs; {page['page_fps']:.0f} frames/s")
-        sim = simulated_person_at_real_time(Path(tmp) / "simulated", args.sim_episodes)
-        print(f"(2) the simulated person at real time: {sim['seconds_per_demo']:.1f} s per demonstration "
-              f"({sim['episode_seconds']:.1f} s of it in the episode)")
+        if args.load:
+            import threading
+
+            stop_sweep = threading.Event()
+            sweeper = threading.Thread(target=sweep_forever, args=(Path(tmp), stop_sweep))
+            sweeper.start()
+            time.sleep(20)  # the sweep past its start-up, into its experiments
+        try:
+            measured = measure(Path(tmp), args)
+        finally:
+            if args.load:
+                stop_sweep.set()
+                sweeper.join()
+    page, sim = measured
     print(f"tick_late_max_ms: {page['tick_late_max_ms']:.2f}")
     print(f"input_to_applied_p95_ms: {page['input_to_applied_p95_ms']:.1f}")
     print(f"page_fps: {page['page_fps']:.1f}")

@@ -24,7 +24,7 @@ import typing
 from typing import Callable, Optional
 
 from r2bc.experiment import commands as experiment
-from r2bc.processes import set_threads, signals_interrupt, stop_reason
+from r2bc.processes import run_as_batch_work, set_threads, signals_interrupt, stop_reason
 from r2bc.robot import commands as robot
 from r2bc.studio import commands as studio
 
@@ -124,14 +124,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-#: The commands a person waits on to end (a server, robots): once their own cleanup is done they leave without
-#: the interpreter's teardown, which with torch loaded takes up to 1.5 s on a busy 2-core machine.
-QUICK_EXIT = {"teach", "deploy"}
+#: The commands a person works with live (a page, robots): they keep the default priority, every other command
+#: is batch work and runs below it (r2bc.processes.run_as_batch_work); and once their own cleanup is done they
+#: leave without the interpreter's teardown, which with torch loaded takes up to 1.5 s on a busy 2-core machine.
+INTERACTIVE = {"teach", "deploy"}
 
 
 def main(argv: Optional[list[str]] = None) -> int:
-    command, code = run_command(sys.argv[1:] if argv is None else list(argv))
-    if argv is None and command in QUICK_EXIT:
+    as_program = argv is None  # not a test calling main([...]) in its own process
+    command, code = run_command(sys.argv[1:] if as_program else list(argv), as_program)
+    if as_program and command in INTERACTIVE:
         atexit._run_exitfuncs()  # what the interpreter would run at exit (logging, multiprocessing), then go
         sys.stdout.flush()
         sys.stderr.flush()
@@ -139,11 +141,14 @@ def main(argv: Optional[list[str]] = None) -> int:
     return code
 
 
-def run_command(argv: list[str]) -> tuple[Optional[str], int]:
-    """(the command's name, its exit status)."""
+def run_command(argv: list[str], as_program: bool = False) -> tuple[Optional[str], int]:
+    """(the command's name, its exit status); ``as_program``: batch commands lower this process's priority."""
     set_threads()
     args = build_parser().parse_args(argv)
-    return args.command_name if args.command is not None else None, _run(args, argv)
+    command = args.command_name if args.command is not None else None
+    if as_program and command not in INTERACTIVE:
+        run_as_batch_work()
+    return command, _run(args, argv)
 
 
 def _run(args, argv: list[str]) -> int:

@@ -25,6 +25,14 @@ from typing import Callable, Optional
 BACKGROUND_NICENESS = 10
 
 
+def run_as_batch_work() -> None:
+    """Lower this process's priority (and its children's) to the workers': batch commands (train, sweep,
+    experts, eval) yield the CPU to a live loop on the same machine — a person teaching while a sweep runs
+    (benchmarks/studio.py --load). Alone on a machine they run as fast as before. ``R2BC_NICENESS`` overrides
+    (0 keeps the default priority)."""
+    os.nice(int(os.environ.get("R2BC_NICENESS", BACKGROUND_NICENESS)))
+
+
 def set_threads() -> None:
     """One torch thread unless R2BC_THREADS says otherwise.
 

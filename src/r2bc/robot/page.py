@@ -190,8 +190,7 @@ class DeploymentStudio(Pages):
                                           msg.sent)
         elif kind == "start":
             if self.view == "replay":
-                await self._send(client, {"type": "error", "message": "Replay shows logged deployments: switch to "
-                                                                      "Watch to start the robots"})
+                await self.refuse(client, "Replay shows logged deployments: switch to Watch to start the robots")
             elif self.phase == "ready":
                 self._wake.set()
         elif kind in ("pause", "discard"):

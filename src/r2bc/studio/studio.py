@@ -34,7 +34,7 @@ from r2bc.studio.views import Watch, replay
 from r2bc.tasks import make_env
 from r2bc.web import protocol
 from r2bc.web.pages import Pages, agents_on_page, cancel
-from r2bc.web.world import VIEW, agent_colour, geometry, lidar_rays, poses
+from r2bc.web.world import VIEW, Preview, agent_colour, geometry, lidar_rays, poses
 
 log = logging.getLogger("r2bc.studio")
 HIDDEN = "the page was hidden (another tab or window in front of it)"
@@ -58,6 +58,7 @@ class Studio(Pages):
         self.plan: Plan = session.next_plan()
         self.episode: Optional[LiveEpisode] = None
         self.env = make_env(self.task, 1)
+        self.preview = Preview(self.task)
         self.attempt = 0
         """Counts episode starts; inputs name the attempt they answer, so a late one is not applied."""
         self.last_input_at = -math.inf
@@ -143,8 +144,11 @@ class Studio(Pages):
         else:
             title = "You control every robot: " + ", ".join(
                 f"robot {i + 1} ({agent_colour(i)[0]})" for i in plan.drives)
-        return {"type": "card", "phase": self.phase, "title": title, "plan": asdict(plan), "view": self.view,
+        card = {"type": "card", "phase": self.phase, "title": title, "plan": asdict(plan), "view": self.view,
                 "pause_reason": self.pause_reason, **self._progress()}
+        if self.episode is None and self.view != "replay" and self.phase != "done":
+            card["preview"] = self.preview(plan.seed)  # the next episode's start: your robot and its goal
+        return card
 
     # ---- messages ---------------------------------------------------------------------------------------
     async def handle(self, client: int, msg: protocol.AnyMessage) -> None:
@@ -153,7 +157,7 @@ class Studio(Pages):
             self._on_input(msg)
         elif kind == "start":
             if self.view == "replay":
-                await self._refuse(client, "Replay shows recorded episodes: switch to Teach (or Watch) to start one")
+                await self.refuse(client, "Replay shows recorded episodes: switch to Teach (or Watch) to start one")
             elif self.phase in ("ready", "paused"):
                 self._wake.set()
         elif kind == "discard":
@@ -202,15 +206,11 @@ class Studio(Pages):
             self._input_event.set()
             asyncio.ensure_future(self.broadcast(self.card()))
 
-    async def _refuse(self, client: int, reason: str) -> None:
-        """Tell the page why what it asked for was not done."""
-        await self._send(client, {"type": "error", "message": reason})
-
     async def _set_view(self, client: int, view: str) -> None:
         if view == self.view:
             return
         if self.episode is not None or self.phase != "ready":  # switch between episodes only
-            await self._refuse(client, "an episode is under way: finish it, or redo it with B, then switch views")
+            await self.refuse(client, "an episode is under way: finish it, or redo it with B, then switch views")
             return
         self.view = view
         if view in ("teach", "watch"):

@@ -130,6 +130,10 @@ class Pages:
         else:
             self.hidden.discard(client)
 
+    async def refuse(self, client: int, reason: str) -> None:
+        """Tell the page why what it asked for was not done."""
+        await self._send(client, {"type": "error", "message": reason})
+
     async def _send(self, client: int, msg: dict) -> None:
         send = self.clients.get(client)
         if send is not None:

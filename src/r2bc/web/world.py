@@ -67,6 +67,23 @@ def geometry(env, task: Task) -> list[dict]:
     return out
 
 
+class Preview:
+    """The arena at an episode's initial state, for the page to draw before the episode starts: the person sees
+    their robot and its goal where they will be (its own env, so the live one is left as it is)."""
+
+    def __init__(self, task: Task):
+        self.task, self._env, self._seed, self._message = task, None, None, None
+
+    def __call__(self, seed: int) -> dict:
+        if seed != self._seed:
+            if self._env is None:
+                self._env = make_env(self.task, 1)
+            reset_episodes(self._env, [seed])
+            self._seed = seed
+            self._message = {"geometry": geometry(self._env, self.task), "poses": poses(self._env), "view": VIEW}
+        return self._message
+
+
 def poses(env) -> list[list[float]]:
     """[x, y, rotation] of every entity (env of one), in the order of ``geometry``."""
     return [[round(float(e.state.pos[0, 0]), 5), round(float(e.state.pos[0, 1]), 5), round(float(e.state.rot[0, 0]), 5)]

@@ -154,27 +154,42 @@ function onCard(card) {
     showCard("Replay", "Choose a recorded episode on the right.");
     return;
   }
+  if (card.preview && !S.replay) {  // the next episode's start: your robot and its goal before it begins
+    S.geometry = card.preview.geometry; S.view = card.preview.view; S.prev = S.cur = card.preview.poses;
+    S.intervention = null; S.lidar = null; S.timeLeft = null;
+  }
   const last = S.lastEnd ? `<br><small>${S.lastEnd}</small>` : "";
-  const start = (deploying() ? "Press A (or Space) to start the robots" : "Press A (or Space) to start") + last;
+  const press = touchUI() ? "Tap <b>A start</b> (under the arena)" : "Press A (or Space)";
+  const start = press + (deploying() ? " to start the robots" : " to start") + last;
   if (card.phase === "ready") showCard(card.title, start, controlsFor(card.plan));
   else if (card.phase === "countdown") showCard(card.title, "Get ready…", controlsFor(card.plan), card.countdown);
   else if (card.phase === "waiting for refit") showCard(card.title, "The team is being refit on your demonstrations…");
-  else if (card.phase === "paused") showCard(`Paused: ${card.pause_reason || ""}`, "Press A (or Space) to go on · B (Backspace) to redo this episode");
+  else if (card.phase === "paused") showCard(`Paused: ${card.pause_reason || ""}`, touchUI() ?
+    "Tap <b>A start</b> to go on · <b>B redo</b> to redo this episode" : "Press A (or Space) to go on · B (Backspace) to redo this episode");
   else if (card.phase === "done") showCard(card.title, "The session is complete.");
   else hideCard();
 }
 
+// a phone or tablet: the on-screen stick and buttons are shown (setupTouch)
+const touchUI = () => !$("touch").hidden;
+const keyNames = (k) => k.every((c) => c.startsWith("Arrow")) ? "arrows" : k.map((c) => c.replace("Key", "")).join("");
+function robotControls(i) {  // joint mode: what drives robot i, short enough to draw beside it
+  const st = S.controls.sticks[i] || [0, 0, 1], keys = S.controls.keys[i] || [];
+  return `${keys.length ? keyNames(keys) + " · " : ""}pad ${st[0] + 1} ${st[1] < 2 ? "left" : "right"}`;
+}
 function controlsFor(plan) {
   if (!S.hello || !S.controls) return "";
-  if (plan.kind === "watch") return "Select a robot with Tab or the d-pad; hold RB or Shift to drive it.";
-  if (plan.drives.length === 1) return S.hello.controls_layout === "forward-turn" ?
-    "Left stick, WASD or the arrow keys: up drives forward, left and right turn." :
-    "Left stick, WASD or the arrow keys: push the robot (up is up on the screen).";
-  const names = (k) => k.every((c) => c.startsWith("Arrow")) ? "the arrow keys" : k.map((c) => c.replace("Key", "")).join("");
-  return plan.drives.map((i) => {
-    const st = S.controls.sticks[i] || [0, 0, 1], keys = S.controls.keys[i] || [];
-    return `${agentLabel(i)}: pad ${st[0] + 1} ${st[1] < 2 ? "left" : "right"} stick or ${names(keys)}`;
-  }).join("<br>");
+  const forwardTurn = S.hello.controls_layout === "forward-turn";
+  const how = forwardTurn ? "up drives forward, left and right turn" : "push the robot (up is up on the screen)";
+  if (plan.kind === "watch") return touchUI() ? "Choose the robot with the d-pad of a gamepad; touch and hold the on-screen stick to drive it." :
+    "Select a robot with Tab or the d-pad; hold RB or Shift to drive it.";
+  if (plan.drives.length === 1) return touchUI() ? `The on-screen stick under the arena: ${how}.` :
+    `Left stick, WASD or the arrow keys: ${how}.`;
+  const lines = plan.drives.map((i) => `${agentLabel(i)}: ${robotControls(i).replace("·", "or").replace("arrows", "the arrow keys")} stick`);
+  if (touchUI()) lines.unshift("<b>The on-screen stick drives one robot: joint demonstrations need gamepads or a keyboard.</b>");
+  else if (plan.drives.length > 2) lines.push("<small>Two key clusters take both hands: for three robots or more use two " +
+    "gamepads (each has two sticks), or a gamepad and WASD.</small>");
+  return lines.join("<br>");
 }
 
 function showCard(title, sub, keys = "", countdown = null) {
@@ -228,6 +243,11 @@ function drawChart() {
     chartCtx.fillText(v === 1 ? "expert 1" : "random 0", pad + 2, Y(v) - 3);
   }
   chartCtx.setLineDash([]);
+  if (lo < 0) {  // a score under random's: the band below 0, named
+    chartCtx.fillStyle = "rgba(213, 94, 0, 0.08)"; chartCtx.fillRect(pad, Y(0), w - 8 - pad, Y(lo) - Y(0));
+    chartCtx.fillStyle = "#8c1d10"; chartCtx.fillText("below 0: worse than random", pad + 2, Y(lo) - 3);
+    chartCtx.fillStyle = "#666";
+  }
   chartCtx.fillText("demonstrations", w / 2 - 40, h - 6);
   chartCtx.fillText(String(maxX), w - 24, h - pad + 14);
   if (!pts.length) { chartCtx.fillText("no refit scored yet", w / 2 - 50, h / 2); return; }
@@ -322,7 +342,8 @@ function draw() {
           ctx.lineWidth = 4; ctx.strokeStyle = "#1d1d1f"; ctx.stroke();
           ctx.beginPath(); ctx.arc(0, 0, r + 6 + pulse, 0, 2 * Math.PI); ctx.lineWidth = 2; ctx.strokeStyle = g.color; ctx.stroke();
           ctx.save(); ctx.rotate(rot); ctx.fillStyle = "#1d1d1f"; ctx.font = "bold 13px system-ui"; ctx.textAlign = "center";
-          ctx.fillText("you", 0, -r - 14); ctx.restore();
+          const joint = controlled.size > 1 && !S.replay && S.controls && plan.kind !== "watch";
+          ctx.fillText(joint ? robotControls(g.agent) : "you", 0, -r - 14); ctx.restore();
         }
         ctx.rotate(rot);
         ctx.fillStyle = "white"; ctx.font = `bold ${Math.max(10, Math.min(18, r))}px system-ui`;
@@ -332,6 +353,10 @@ function draw() {
       } else if (!g.collide) {  // a goal: a target ring in its agent's colour
         ctx.lineWidth = 3; ctx.strokeStyle = g.color; ctx.setLineDash([5, 3]); ctx.stroke(); ctx.setLineDash([]);
         ctx.beginPath(); ctx.arc(0, 0, Math.max(2, r * 0.35), 0, 2 * Math.PI); ctx.fillStyle = g.color; ctx.fill();
+        if (g.goal_of !== undefined && controlled.has(g.goal_of)) {  // say what the ring is
+          ctx.rotate(rot); ctx.fillStyle = "#1d1d1f"; ctx.font = "bold 12px system-ui"; ctx.textAlign = "center";
+          ctx.fillText(controlled.size > 1 ? `goal of ${g.goal_of + 1}` : "your goal", 0, -r - 8);
+        }
       } else { ctx.fillStyle = g.color; ctx.fill(); ctx.lineWidth = 1.5; ctx.strokeStyle = "#333"; ctx.stroke(); }
     } else if (g.shape === "box") {
       const l = g.length * scale, h = g.width * scale;
@@ -468,13 +493,18 @@ function setText(id, text) {  // touch the DOM only when the text changes: no la
 }
 function inputFrame(now) {
   const list = pads();
+  const joint = S.plan && S.plan.kind !== "watch" && S.plan.drives.length > 1 && S.controls;
+  const keyboard = joint ? "The keyboard works too: " + S.plan.drives.map((i) => `robot ${i + 1} ${keyNames(S.controls.keys[i] || [])}`).join(", ") + "." :
+    touchUI() ? "Or the on-screen stick under the arena." : "The keyboard works too: WASD or the arrow keys.";
   setText("pad-status", list.length ?
-    `Gamepad: ${list[0].id}${list[0].mapping === "standard" ? "" : " (not in the standard mapping: buttons may differ)"}` :
-    "No gamepad yet: press any button on it to connect (browsers show a gamepad to a page only after its first button press). The keyboard works too: WASD or the arrow keys.");
+    `Gamepad${list.length > 1 ? "s" : ""}: ${list.map((p) => p.id).join(", ")}${list[0].mapping === "standard" ? "" : " (not in the standard mapping: buttons may differ)"}` :
+    `No gamepad yet: press any button on it to connect (browsers show a gamepad to a page only after its first button press). ${keyboard}`);
   readButtons(list);
   const actions = currentActions(list);
   S.hold = keys.has("ShiftLeft") || keys.has("ShiftRight") || (list[0] && pressed(list[0], 5)) || touch.active;
-  setText("input-readout", actions.map((a) => `[${a[0].toFixed(2)}, ${a[1].toFixed(2)}]`).join(" ") + (S.hold ? " hold" : ""));
+  const who = S.plan && S.plan.kind !== "watch" ? S.plan.drives : [S.selected];
+  setText("input-readout", actions.map((a, n) => `robot ${(who[n] ?? n) + 1}: [${a[0].toFixed(2)}, ${a[1].toFixed(2)}]`).join("  ") +
+    (S.hold ? " hold" : ""));
   // send at about 30 Hz while the page is visible: this is also the deadman's heartbeat
   if (now - lastSend >= 30 && !document.hidden && S.driving) {
     lastSend = now; seq++;
