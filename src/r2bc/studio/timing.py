@@ -48,5 +48,7 @@ def tick_timing(late: list[float], step_seconds: list[float]) -> dict:
         ordered = sorted(values)
         return round(1000 * ordered[min(len(ordered) - 1, int(q * len(ordered)))], 3)
 
+    worst = sorted(range(len(late)), key=lambda t: -late[t])[:3]
     return {"tick_late_max_ms": ms(late, 1.0), "tick_late_p99_ms": ms(late, 0.99),
+            "tick_late_worst": [[t, round(1000 * late[t], 3)] for t in worst],  # [tick, ms]: where to look
             "step_ms_median": ms(step_seconds, 0.5), "step_ms_max": ms(step_seconds, 1.0), "ticks": len(step_seconds)}

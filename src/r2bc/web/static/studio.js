@@ -343,7 +343,10 @@ function draw() {
           ctx.beginPath(); ctx.arc(0, 0, r + 6 + pulse, 0, 2 * Math.PI); ctx.lineWidth = 2; ctx.strokeStyle = g.color; ctx.stroke();
           ctx.save(); ctx.rotate(rot); ctx.fillStyle = "#1d1d1f"; ctx.font = "bold 13px system-ui"; ctx.textAlign = "center";
           const joint = controlled.size > 1 && !S.replay && S.controls && plan.kind !== "watch";
-          ctx.fillText(joint ? robotControls(g.agent) : "you", 0, -r - 14); ctx.restore();
+          const text = joint ? robotControls(g.agent) : "you", half = ctx.measureText(text).width / 2 + 4;
+          // kept inside the canvas near its edges
+          const dx = Math.min(Math.max(X(x), half), w - half) - X(x);
+          ctx.fillText(text, dx, -r - 14); ctx.restore();
         }
         ctx.rotate(rot);
         ctx.fillStyle = "white"; ctx.font = `bold ${Math.max(10, Math.min(18, r))}px system-ui`;
@@ -503,7 +506,7 @@ function inputFrame(now) {
   const actions = currentActions(list);
   S.hold = keys.has("ShiftLeft") || keys.has("ShiftRight") || (list[0] && pressed(list[0], 5)) || touch.active;
   const who = S.plan && S.plan.kind !== "watch" ? S.plan.drives : [S.selected];
-  setText("input-readout", actions.map((a, n) => `robot ${(who[n] ?? n) + 1}: [${a[0].toFixed(2)}, ${a[1].toFixed(2)}]`).join("  ") +
+  setText("input-readout", actions.map((a, n) => `robot ${(who[n] ?? n) + 1}: [${a[0].toFixed(2)}, ${a[1].toFixed(2)}]`).join("\n") +
     (S.hold ? " hold" : ""));
   // send at about 30 Hz while the page is visible: this is also the deadman's heartbeat
   if (now - lastSend >= 30 && !document.hidden && S.driving) {
