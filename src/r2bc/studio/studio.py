@@ -8,9 +8,7 @@ evaluations run in worker processes (r2bc.studio.background); their results are 
 Phases: ready (a card: who you control; press A) -> countdown -> waiting for the refit (only if it has not
 finished) -> running -> ready for the next episode. Pause (Start / Esc, a hidden tab, a closed page, or input
 older than the deadman time) stops the clock; A resumes after a countdown. B discards the episode in flight
-and replays the same agent from the same initial state. The views besides teaching — watch and intervene,
-replay — are r2bc.studio.views.
-"""
+and replays the same agent from the same initial state. Watch and intervene, and replay: r2bc.studio.views."""
 
 from __future__ import annotations
 
@@ -29,7 +27,7 @@ from r2bc.storage.episodes import episode_record
 from r2bc.studio.background import BackgroundJobs
 from r2bc.studio.controls import Controls
 from r2bc.studio.live import DEMONSTRATOR, INTERVENTION, LiveEpisode
-from r2bc.studio.timing import Clock, StudioOptions, tick_timing
+from r2bc.studio.timing import Clock, StudioOptions, freeze_collector, hold_collections, tick_timing
 from r2bc.studio.views import Watch, replay
 from r2bc.tasks import make_env
 from r2bc.web import protocol
@@ -78,6 +76,7 @@ class Studio(Pages):
     # ---- lifecycle --------------------------------------------------------------------------------------
     async def start(self) -> None:
         await self.jobs.start()
+        freeze_collector()
         self._main = asyncio.create_task(self._run())
 
     async def finished(self) -> None:
@@ -302,8 +301,8 @@ class Studio(Pages):
         self.last_input_tick = -1
         self.person.release()
         self.watch.start_episode()
-        started = time.time()
-        self.phase = "running"
+        started, self.phase = time.time(), "running"
+        hold_collections(True)
         await self.broadcast(self._episode_start_message())
         await self.broadcast(self.card())
         period = self.task.dt / opts.speed if opts.speed > 0 else 0.0
@@ -349,6 +348,7 @@ class Studio(Pages):
                 t_next += period
         finally:
             self.episode = None
+            hold_collections(False)
         if self._discard:
             s.discard(plan, started, ep.t, reason="discarded by the demonstrator (B)")
             await self.broadcast({"type": "episode_end", "kept": False, "reason": "the same robot and start come "

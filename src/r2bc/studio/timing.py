@@ -4,6 +4,7 @@ the clock of the deadline schedule, and the record of how an episode's ticks kep
 from __future__ import annotations
 
 import asyncio
+import gc
 import time
 from dataclasses import dataclass
 from typing import Optional
@@ -52,3 +53,22 @@ def tick_timing(late: list[float], step_seconds: list[float]) -> dict:
     return {"tick_late_max_ms": ms(late, 1.0), "tick_late_p99_ms": ms(late, 0.99),
             "tick_late_worst": [[t, round(1000 * late[t], 3)] for t in worst],  # [tick, ms]: where to look
             "step_ms_median": ms(step_seconds, 0.5), "step_ms_max": ms(step_seconds, 1.0), "ticks": len(step_seconds)}
+
+
+def freeze_collector() -> None:
+    """Move start-up's objects (torch, VMAS, the web server: about 185,000) out of the cyclic collector's sight:
+    a full collection over them took 135 ms on a quiet machine — more than a tick's period — whenever Python
+    chose to run one, which made the rare very late tick."""
+    gc.collect()
+    gc.freeze()
+
+
+def hold_collections(hold: bool) -> None:
+    """Hold the cyclic collector during an episode and run it when the episode ends, at the card, where nothing
+    waits on a deadline (an episode's few hundred ticks make little cyclic garbage; reference counting frees
+    the rest as it goes)."""
+    if hold:
+        gc.disable()
+    else:
+        gc.enable()
+        gc.collect()
