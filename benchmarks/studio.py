@@ -128,7 +128,9 @@ def person_at_the_page(folder: Path, episodes: int) -> dict:
             "step_ms_median": sorted(r["timing"]["step_ms_median"] for r in records)[len(records) // 2],
             "input_to_applied_p50_ms": percentile(stats["lat"], 0.5),
             "input_to_applied_p95_ms": percentile(stats["lat"], 0.95), "inputs_measured": len(stats["lat"]),
-            "page_fps": (len(frames) - 1) / ((frames[-1] - frames[0]) / 1000), "episodes": len(records)}
+            "page_fps": (len(frames) - 1) / ((frames[-1] - frames[0]) / 1000), "episodes": len(records),
+            "latest_ticks": [r["timing"].get("tick_late_worst") for r in records],
+            "niceness": records[0]["timing"].get("niceness")}
 
 
 def simulated_person_at_real_time(folder: Path, episodes: int) -> dict:
@@ -162,7 +164,10 @@ def measure(tmp: Path, args) -> tuple[dict, dict]:
     print(f"(1) a person at the page, {page['episodes']} episodes, a refit running beside: ticks late by at "
           f"most {page['tick_late_max_ms']:.2f} ms (p99 {page['tick_late_p99_ms']:.2f}), a tick's step "
           f"{page['step_ms_median']:.1f} ms median; input -> applied p50 {page['input_to_applied_p50_ms']:.0f} "
-          f"ms over {page['inputs_measured']} inputs; {page['page_fps']:.0f} frames/s")
+          f"ms over {page['inputs_measured']} inputs; {page['page_fps']:.0f} frames/s; the latest ticks of each "
+          f"episode [tick, ms late]: {page['latest_ticks']}; the loop at niceness {page['niceness']}")
+    if args.person_only:
+        return page, None
     sim = simulated_person_at_real_time(tmp / "simulated", args.sim_episodes)
     print(f"(2) the simulated person at real time: {sim['seconds_per_demo']:.1f} s per demonstration "
           f"({sim['episode_seconds']:.1f} s of it in the episode)")
@@ -174,6 +179,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3, help="episodes a person drives in (1)")
     parser.add_argument("--sim-episodes", type=int, default=7, help="episodes the simulated person gives in (2)")
     parser.add_argument("--load", action="store_true", help="a sweep runs beside the studio all along")
+    parser.add_argument("--person-only", action="store_true", help="(1) only")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         if args.load:
@@ -193,7 +199,8 @@ def main() -> None:
     print(f"tick_late_max_ms: {page['tick_late_max_ms']:.2f}")
     print(f"input_to_applied_p95_ms: {page['input_to_applied_p95_ms']:.1f}")
     print(f"page_fps: {page['page_fps']:.1f}")
-    print(f"demos_per_hour: {sim['demos_per_hour']:.0f}")
+    if sim is not None:
+        print(f"demos_per_hour: {sim['demos_per_hour']:.0f}")
 
 
 if __name__ == "__main__":

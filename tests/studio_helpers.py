@@ -89,3 +89,26 @@ class Client:
 
     def of_type(self, kind: str) -> list[dict]:
         return [m for m in self.messages if m["type"] == kind]
+
+
+def with_server(folder, body, options=None):
+    """Run ``await body(server, studio)`` with a navigation studio (person, hidden 16x16, refits and scores
+    inline) served on a free port; the server and the studio are closed after it."""
+    from r2bc.session import Session, SessionConfig
+    from r2bc.studio.studio import Studio
+    from r2bc.studio.timing import StudioOptions
+    from r2bc.web.server import PageServer
+
+    async def main():
+        studio = Studio(Session(folder, SessionConfig(hidden=(16, 16))), options or StudioOptions(countdown=0.0),
+                        refits=InlineWorker(), evaluations=InlineWorker())
+        server = PageServer(studio, port=0)
+        await server.start()
+        await studio.start()
+        try:
+            return await body(server, studio)
+        finally:
+            await server.stop()
+            await studio.close()
+
+    return asyncio.run(main())

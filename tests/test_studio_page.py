@@ -27,6 +27,16 @@ def _shot(tmp_path, name: str) -> Path:
     return folder / name
 
 
+def _open(browser, url, gamepad=True, **context):
+    """A window of its own (1280x800 unless told), the gamepad stubbed in, at ``url``."""
+    context = browser.new_context(**{"viewport": {"width": 1280, "height": 800}, **context})
+    if gamepad:
+        context.add_init_script(GAMEPAD)
+    page = context.new_page()
+    page.goto(url)
+    return page
+
+
 def _episodes(folder):
     return [r for r in read_manifest(folder / "manifest.jsonl") if r["event"] == "episode"]
 
@@ -61,15 +71,10 @@ def test_two_tabs_one_drives_and_keys_act_only_where_they_are_seen(tmp_path):
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
-            pages = []
-            for _ in range(2):  # two windows side by side (two tabs of one window: only the front one is seen)
-                context = browser.new_context(viewport={"width": 1280, "height": 800})
-                context.add_init_script(GAMEPAD)
-                pages.append(context.new_page())
-            first, second = pages
-            first.goto(url)
+            # two windows side by side (two tabs of one window: only the front one is seen)
+            first = _open(browser, url)
             _wait_card(first, "You control robot 1")
-            second.goto(url)
+            second = _open(browser, url)
             second.wait_for_selector("#viewer", state="visible")
             assert "this one watches" in second.inner_text("#viewer") and first.is_hidden("#viewer")
             first.evaluate("window.__pad.axes = [0.8, 0.3, 0, 0]")  # the first tab's stick, held
@@ -130,10 +135,7 @@ def test_a_long_hold_in_watch_mode_spends_one_takeover(tmp_path):
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
-            context = browser.new_context(viewport={"width": 1280, "height": 800})
-            context.add_init_script(GAMEPAD)
-            page = context.new_page()
-            page.goto(url)
+            page = _open(browser, url)
             _wait_card(page, "You control robot 1")
             page.click('#views button[data-view="watch"]')
             _wait_card(page, "Watch the team")
@@ -167,10 +169,7 @@ def test_a_page_open_across_a_restart_carries_on_and_another_sessions_page_stops
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
-            context = browser.new_context(viewport={"width": 1280, "height": 800})
-            context.add_init_script(GAMEPAD)
-            page = context.new_page()
-            page.goto(url)
+            page = _open(browser, url)
             _wait_card(page, "You control robot 1")
             start = time.monotonic()
             proc.send_signal(signal.SIGTERM)
@@ -199,10 +198,7 @@ def test_a_phone_reaches_every_button_and_the_first_view_shows_the_arena(tmp_pat
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
-            desk = browser.new_context(viewport={"width": 1280, "height": 800})
-            desk.add_init_script(GAMEPAD)
-            page = desk.new_page()
-            page.goto(url)
+            page = _open(browser, url)
             _wait_card(page, "You control robot 1")
             page.wait_for_function("window.r2bc.state.geometry !== null && window.r2bc.state.cur !== null")
             bar = page.eval_on_selector("#timebar", "e => e.getBoundingClientRect().bottom")
@@ -213,10 +209,8 @@ def test_a_phone_reaches_every_button_and_the_first_view_shows_the_arena(tmp_pat
             page.screenshot(path=str(_shot(tmp_path, "studio-first-view.png")))
             page.close()
 
-            phone = browser.new_context(viewport={"width": 390, "height": 844}, has_touch=True, is_mobile=True,
-                                        device_scale_factor=2)
-            page = phone.new_page()
-            page.goto(url)
+            page = _open(browser, url, gamepad=False, viewport={"width": 390, "height": 844}, has_touch=True,
+                         is_mobile=True, device_scale_factor=2)
             _wait_card(page, "You control robot 1")
             assert page.is_visible("#touch")
             assert "on-screen stick" in page.inner_text("#card-keys") and "Tap" in page.inner_text("#card-sub")
@@ -252,8 +246,7 @@ def test_a_phone_reaches_every_button_and_the_first_view_shows_the_arena(tmp_pat
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
-            page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
-            page.goto(url)
+            page = _open(browser, url, gamepad=False)
             _wait_card(page, "You control every robot")
             assert "WASD" in page.inner_text("#card-keys") and "gamepads" in page.inner_text("#card-keys")
             page.keyboard.press("Space")

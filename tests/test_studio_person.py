@@ -7,6 +7,7 @@ import os
 import stat
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -15,32 +16,15 @@ import torch
 pytest.importorskip("fastapi")
 websockets = pytest.importorskip("websockets")
 
-from studio_helpers import InlineWorker  # noqa: E402
+from studio_helpers import with_server  # noqa: E402
 
 from r2bc.demonstrators import DemonstratorSpec, Imperfections  # noqa: E402
 from r2bc.options import ServerOptions  # noqa: E402
 from r2bc.session import Session, SessionConfig  # noqa: E402
 from r2bc.storage import episodes as storage  # noqa: E402
 from r2bc.storage.files import read_manifest  # noqa: E402
-from r2bc.studio.studio import Studio  # noqa: E402
 from r2bc.studio.timing import StudioOptions  # noqa: E402
-from r2bc.web.server import COOKIE, TOKEN_FILE, PageServer, folder_token  # noqa: E402
-
-
-def _with_server(folder, body, options):
-    async def main():
-        studio = Studio(Session(folder, SessionConfig(hidden=(16, 16))), options, refits=InlineWorker(),
-                        evaluations=InlineWorker())
-        server = PageServer(studio, port=0)
-        await server.start()
-        await studio.start()
-        try:
-            return await body(server, studio)
-        finally:
-            await server.stop()
-            await studio.close()
-
-    return asyncio.run(main())
+from r2bc.web.server import COOKIE, TOKEN_FILE, folder_token  # noqa: E402
 
 
 class Page:
@@ -127,7 +111,7 @@ def test_a_second_page_watches_and_its_idle_sticks_never_reach_a_demonstration(t
         await second.close()
         return studio
 
-    studio = _with_server(tmp_path / "s", body, StudioOptions(countdown=0.0, speed=4.0))
+    studio = with_server(tmp_path / "s", body, StudioOptions(countdown=0.0, speed=4.0))
     manifest = read_manifest(tmp_path / "s" / "manifest.jsonl")
     assert [(r["page"], r["why"]) for r in manifest if r["event"] == "driver"] == [
         (0, "the first page to connect"), (1, "took control")]
@@ -172,7 +156,7 @@ def test_input_acts_only_in_a_view_that_shows_it(tmp_path):
         await page.close()
         return studio
 
-    studio = _with_server(tmp_path / "s", body, StudioOptions(countdown=2.0, speed=4.0))
+    studio = with_server(tmp_path / "s", body, StudioOptions(countdown=2.0, speed=4.0))
     assert studio.session.demos == 0
     episodes = [r for r in read_manifest(tmp_path / "s" / "manifest.jsonl") if r["event"] == "episode"]
     assert [r["kept"] for r in episodes] == [False]  # the one episode started in Teach, discarded by B
@@ -187,12 +171,30 @@ def test_a_session_keeps_its_page_token_readable_by_its_owner_only(tmp_path):
 
 @pytest.fixture
 def busy_machine():
-    """Both cores busy, as when a sweep runs beside the studio."""
+    """Both cores busy, as when a sweep runs beside the studio, until ``quiet_once(folder, n)`` sees n kept
+    demonstrations in a session's manifest (the refit and score after them need no load to be compared, and
+    at the workers' low priority they would take minutes under it)."""
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 2)]
-    yield
-    for hog in hogs:
-        hog.kill()
-        hog.wait()
+    done = threading.Event()
+
+    def stop():
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+
+    def quiet_once(folder, n):
+        def watch():
+            while not done.is_set():
+                path = folder / "manifest.jsonl"
+                if path.exists() and sum(r["event"] == "episode" and r["kept"] for r in read_manifest(path)) >= n:
+                    break
+                time.sleep(0.1)
+            stop()
+        threading.Thread(target=watch, daemon=True).start()
+
+    yield quiet_once
+    done.set()
+    stop()
 
 
 @pytest.mark.slow
@@ -204,6 +206,7 @@ def test_a_simulated_person_at_speed_4_on_a_busy_machine_gives_the_speed_max_dem
 
     spec = DemonstratorSpec("expert", Imperfections(reaction_delay=0.1, stick_noise=0.05))
     sessions = {}
+    busy_machine(tmp_path / "speed-4.0", 3)
     for speed in (4.0, 0.0):
         session = Session(tmp_path / f"speed-{speed}", SessionConfig(demonstrator=spec, hidden=(16, 16)))
         asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=speed, stop_after=3), ServerOptions(port=0)))
@@ -215,3 +218,35 @@ def test_a_simulated_person_at_speed_4_on_a_busy_machine_gives_the_speed_max_dem
     assert real.scores[1]["normalized_score"] == fast.scores[1]["normalized_score"]
     timing = [r["timing"] for r in read_manifest(real.manifest_path) if r["event"] == "episode"]
     assert all(t["ticks"] > 0 for t in timing)
+
+
+@pytest.mark.slow
+def test_kill_9_inside_an_episode_on_a_busy_machine_then_a_rerun_equals_an_uninterrupted_session(tmp_path,
+                                                                                                busy_machine):
+    """The real command at --speed 4 with both cores busy, killed with SIGKILL inside demonstration 2 and run
+    again: the same demonstrations and the same score as one uninterrupted session at --speed max."""
+    from r2bc.studio.commands import serve
+
+    folder = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "r2bc.cli", "teach", "--session", str(folder), "--port", "0", "--demonstrator",
+           "expert", "--reaction-delay", "0.1", "--stick-noise", "0.05", "--speed", "4", "--countdown", "0",
+           "--hidden", "16", "16", "--budget", "3"]
+    busy_machine(folder, 3)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 240
+    while not (folder / "episodes" / "episode_00000.parquet").exists():
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    time.sleep(1.0)  # demonstration 2 is in flight (2.5 s long at --speed 4)
+    proc.kill()
+    proc.wait()
+    rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
+    assert rerun.returncode == 0 and "resuming" in rerun.stdout, rerun.stdout + rerun.stderr
+
+    spec = DemonstratorSpec("expert", Imperfections(reaction_delay=0.1, stick_noise=0.05))
+    straight = Session(tmp_path / "straight", SessionConfig(demonstrator=spec, hidden=(16, 16)))
+    asyncio.run(serve(straight, StudioOptions(countdown=0.0, speed=0.0, stop_after=3), ServerOptions(port=0)))
+    killed = Session.open(folder)
+    for name in ("obs", "label", "keep"):
+        assert torch.equal(getattr(killed.buffer(), name), getattr(straight.buffer(), name)), name
+    assert killed.scores[1]["normalized_score"] == straight.scores[1]["normalized_score"]

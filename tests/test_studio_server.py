@@ -15,31 +15,14 @@ pytest.importorskip("fastapi")
 httpx = pytest.importorskip("httpx")
 websockets = pytest.importorskip("websockets")
 
-from studio_helpers import InlineWorker  # noqa: E402
+from studio_helpers import with_server  # noqa: E402
 
 from r2bc.demonstrators import DemonstratorSpec  # noqa: E402
 from r2bc.options import ServerOptions  # noqa: E402
 from r2bc.session import Session, SessionConfig
 from r2bc.storage.files import read_manifest  # noqa: E402
-from r2bc.studio.studio import Studio  # noqa: E402
 from r2bc.studio.timing import StudioOptions  # noqa: E402
-from r2bc.web.server import COOKIE, PageServer  # noqa: E402
-
-
-def _with_server(folder, body, options=StudioOptions(countdown=0.0)):
-    async def main():
-        studio = Studio(Session(folder, SessionConfig(hidden=(16, 16))), options, refits=InlineWorker(),
-                        evaluations=InlineWorker())
-        server = PageServer(studio, port=0)
-        await server.start()
-        await studio.start()
-        try:
-            return await body(server, studio)
-        finally:
-            await server.stop()
-            await studio.close()
-
-    return asyncio.run(main())
+from r2bc.web.server import COOKIE  # noqa: E402
 
 
 async def _recv_until(ws, kind, timeout=10):
@@ -79,7 +62,7 @@ def test_the_page_needs_the_token_and_the_websocket_needs_origin_and_token(tmp_p
             hello = await _recv_until(ws, "hello")
             assert hello["task"] == "navigation" and hello["n_agents"] == 3
 
-    _with_server(tmp_path / "s", body)
+    with_server(tmp_path / "s", body)
 
 
 def test_bad_messages_are_refused_and_the_server_goes_on(tmp_path):
@@ -110,7 +93,7 @@ def test_bad_messages_are_refused_and_the_server_goes_on(tmp_path):
             assert (await _recv_until(ws, "pong"))["type"] == "pong"
         return studio
 
-    studio = _with_server(tmp_path / "s", body)
+    studio = with_server(tmp_path / "s", body)
     assert studio.session.demos == 0
     assert not [r for r in read_manifest(tmp_path / "s" / "manifest.jsonl") if r["event"] == "episode"]
 

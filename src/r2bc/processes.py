@@ -25,6 +25,20 @@ from typing import Callable, Optional
 BACKGROUND_NICENESS = 10
 
 
+#: A live loop a person works with (the studio's ticks) raises its priority to this where the system allows it
+#: (root, CAP_SYS_NICE, or an RLIMIT_NICE that permits it): above the person's browser and all else running.
+LIVE_NICENESS = -10
+
+
+def run_as_live_loop() -> int:
+    """Raise this process's priority for a live loop where permitted; returns the niceness it runs at."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, min(LIVE_NICENESS, os.getpriority(os.PRIO_PROCESS, 0)))
+    except PermissionError:
+        pass  # an ordinary user: the default priority, still above r2bc's batch work and workers
+    return os.getpriority(os.PRIO_PROCESS, 0)
+
+
 def run_as_batch_work() -> None:
     """Lower this process's priority (and its children's) to the workers': batch commands (train, sweep,
     experts, eval) yield the CPU to a live loop on the same machine — a person teaching while a sweep runs
@@ -58,11 +72,8 @@ def _exit_with_parent(lifeline) -> None:
 def _init_worker(lifeline, niceness: int, init: Optional[Callable]) -> None:
     threading.Thread(target=_exit_with_parent, args=(lifeline,), daemon=True, name="r2bc-lifeline").start()
     set_threads()
-    if niceness:
-        try:
-            os.nice(niceness)
-        except OSError:  # not permitted here: run at the same priority
-            pass
+    if niceness:  # absolute: below the live loop however high it runs (raising a niceness is always allowed)
+        os.setpriority(os.PRIO_PROCESS, 0, max(niceness, os.getpriority(os.PRIO_PROCESS, 0)))
     if init is not None:
         init()
 

@@ -13,7 +13,7 @@ from typing import Optional
 from r2bc.experts import load_expert
 from r2bc.options import TASK_HELP, DemonstratorOptions, ScenarioOptions, ServerOptions, group, option
 from r2bc.policies import HIDDEN
-from r2bc.processes import stop_reason
+from r2bc.processes import run_as_live_loop, stop_reason
 from r2bc.session import ROUND_ROBIN, Session, SessionConfig, demonstrations
 from r2bc.studio.studio import Studio
 from r2bc.studio.timing import StudioOptions
@@ -135,6 +135,8 @@ def run_teach(options: TeachOptions) -> None:
         entry = session.import_deployment(Path(log))
         print(f"imported {log}: {entry['takeovers']} takeovers, {sum(entry['kept_steps_per_robot'])} steps "
               f"(per robot {entry['kept_steps_per_robot']}) join the buffers from the next refit on")
+    if session.config.demonstrator.kind == "person" and studio_options.speed > 0:
+        run_as_live_loop()  # a person's ticks come first (a simulated one is waited for: it needs no deadline)
     try:
         asyncio.run(serve(session, studio_options, options.server))
     except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM / SIGHUP (r2bc.cli)

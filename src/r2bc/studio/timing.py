@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import os
 import time
 from dataclasses import dataclass
 from typing import Optional
@@ -52,6 +53,7 @@ def tick_timing(late: list[float], step_seconds: list[float]) -> dict:
     worst = sorted(range(len(late)), key=lambda t: -late[t])[:3]
     return {"tick_late_max_ms": ms(late, 1.0), "tick_late_p99_ms": ms(late, 0.99),
             "tick_late_worst": [[t, round(1000 * late[t], 3)] for t in worst],  # [tick, ms]: where to look
+            "niceness": os.getpriority(os.PRIO_PROCESS, 0),
             "step_ms_median": ms(step_seconds, 0.5), "step_ms_max": ms(step_seconds, 1.0), "ticks": len(step_seconds)}
 
 
