@@ -198,33 +198,12 @@ def busy_machine():
 
 
 @pytest.mark.slow
-def test_a_simulated_person_at_speed_4_on_a_busy_machine_gives_the_speed_max_demonstrations(tmp_path,
-                                                                                          busy_machine):
+def test_at_speed_4_on_a_busy_machine_killed_and_rerun_a_simulated_person_gives_the_speed_max_session(tmp_path,
+                                                                                                   busy_machine):
     """Finding 5: at real speed the simulated person raced the clock, so its demonstrations depended on the
-    machine's load. Its answer to each state is now waited for at any speed."""
-    from r2bc.studio.commands import serve
-
-    spec = DemonstratorSpec("expert", Imperfections(reaction_delay=0.1, stick_noise=0.05))
-    sessions = {}
-    busy_machine(tmp_path / "speed-4.0", 3)
-    for speed in (4.0, 0.0):
-        session = Session(tmp_path / f"speed-{speed}", SessionConfig(demonstrator=spec, hidden=(16, 16)))
-        asyncio.run(serve(session, StudioOptions(countdown=0.0, speed=speed, stop_after=3), ServerOptions(port=0)))
-        sessions[speed] = session
-    real, fast = sessions[4.0], sessions[0.0]
-    for a, b in [(real.buffer().obs, fast.buffer().obs), (real.buffer().label, fast.buffer().label),
-                 (real.buffer().keep, fast.buffer().keep)]:
-        assert torch.equal(a, b)
-    assert real.scores[1]["normalized_score"] == fast.scores[1]["normalized_score"]
-    timing = [r["timing"] for r in read_manifest(real.manifest_path) if r["event"] == "episode"]
-    assert all(t["ticks"] > 0 for t in timing)
-
-
-@pytest.mark.slow
-def test_kill_9_inside_an_episode_on_a_busy_machine_then_a_rerun_equals_an_uninterrupted_session(tmp_path,
-                                                                                                busy_machine):
-    """The real command at --speed 4 with both cores busy, killed with SIGKILL inside demonstration 2 and run
-    again: the same demonstrations and the same score as one uninterrupted session at --speed max."""
+    machine's load (and a kill and rerun differed again). Its answer to each state is now waited for at any
+    speed: the real command at --speed 4 with both cores busy, killed with SIGKILL inside demonstration 2 and
+    run again, gives the demonstrations and the score of one uninterrupted session at --speed max."""
     from r2bc.studio.commands import serve
 
     folder = tmp_path / "killed"
