@@ -1,6 +1,6 @@
 """How the teaching studio keeps time, measured end to end. Not a test: it takes about three minutes.
 
-    python benchmarks/studio.py [--episodes 3] [--sim-episodes 7]
+    python benchmarks/studio.py [--episodes 3] [--sim-episodes 7] [--load] [--person-only]
 
 (1) A person at the page: the real ``r2bc teach`` command, the page in headless Chromium (Debian's) with a
     gamepad stubbed in and its stick moving, navigation at real time (10 Hz), while another process refits a
