@@ -175,9 +175,7 @@ class Studio(Pages):
         elif kind == "view":
             await self._set_view(client, msg.view)
         elif kind == "replay":
-            send = self.clients.get(client)
-            if send is not None:
-                await send(replay(self.session, msg.kind, msg.index))
+            await self._send(client, replay(self.session, msg.kind, msg.index))
         elif kind == "mapping":
             await self.broadcast({"type": "controls", "controls": self.controls.remap(msg.mapping)})
 

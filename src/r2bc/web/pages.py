@@ -2,7 +2,7 @@
 deadman.
 
 The page (``static/``) is served for teaching (r2bc.studio) and for deploying (r2bc.robot.page); both are a
-``Pages``: the pages connected to them, which ones are hidden, and a ``handle`` for each validated message.
+``Pages``: the pages connected to them, the one that drives, and a ``handle`` for each validated message.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ VIEWER = ("this page watches: another page drives the session (press Take contro
 
 
 class Pages:
-    """Every connected page's send, which one drives, and which are hidden.
+    """Every connected page's send, and which one drives.
 
     One page drives: the first to connect, or the one that took control last. Any other page is a viewer: it
     is shown everything, but what it sends that acts (``protocol.DRIVING``: input, start, discard, pause, ...)
@@ -63,7 +63,6 @@ class Pages:
 
     def __init__(self):
         self.clients: dict[int, Send] = {}
-        self.hidden: set[int] = set()
         self.driver: Optional[int] = None
 
     def unwatched(self, why: str) -> None:
@@ -113,7 +112,6 @@ class Pages:
 
     async def disconnect(self, client: int) -> None:
         self.clients.pop(client, None)
-        self.hidden.discard(client)
         if client == self.driver:
             self.driver = None
             self.unwatched("closed")
@@ -123,12 +121,8 @@ class Pages:
                 await self._send(successor, self.role(successor))
 
     def visibility(self, client: int, hidden: bool) -> None:
-        if hidden:
-            self.hidden.add(client)
-            if client == self.driver:
-                self.unwatched("hidden")
-        else:
-            self.hidden.discard(client)
+        if hidden and client == self.driver:  # a viewer's hidden tab changes nothing
+            self.unwatched("hidden")
 
     async def refuse(self, client: int, reason: str) -> None:
         """Tell the page why what it asked for was not done."""
