@@ -9,7 +9,8 @@ import torch
 from r2bc.policies import DECENTRALIZED, Team, save_policy
 from r2bc.robot.deploy import Supervisor, deploy
 from r2bc.robot.export import export
-from r2bc.robot.links import LinkLost, Perturbations, RosbridgeLink, SimLink
+from r2bc.robot.links import LinkLost, Perturbations, SimLink
+from r2bc.robot.rosbridge import RosbridgeLink
 from r2bc.robot.runtime import load
 from r2bc.robot.safety import SafetyFilter
 from r2bc.takeovers import TakeoverBudget
@@ -45,7 +46,9 @@ def test_the_safety_filter_clips_limits_acceleration_and_stops_on_stale_poses():
         out = f.filter(np.array([[1.0, 10.0]] * 3), fresh)
     assert np.allclose(out, [[0.15, 2.0]] * 3)  # the profile's limits, never more
     out = f.filter(np.array([[0.1, 1.0]] * 3), np.array([0.0, 0.7, 0.0]))
-    assert (out == 0).all() and "every robot stopped" in f.reasons[0]
+    assert (out == 0).all() and "robot 1: pose 0.70 s old" in f.reasons[0] and "every robot stopped" in f.reasons
+    out = f.filter(np.array([[0.1, 1.0]] * 3), fresh, frozen=np.array([False, False, True]))
+    assert (out == 0).all() and "robot 2: the tracker froze" in f.reasons[0]
 
 
 def test_a_simulated_deployment_logs_every_tick_and_the_supervisor_keeps_its_budget(controller, tmp_path):
@@ -71,10 +74,7 @@ def _rosbridge(controller, faults, ticks=30):
     server = FakeRosbridge(sim, HERO, IDS)
     goals = sim.read().goals
     link = RosbridgeLink(server.url, IDS, HERO, goals=goals, throttle_ms=0)
-    deadline = time.monotonic() + 5
-    while not np.isfinite(link.read().ages).all():  # the first poses arrive
-        assert time.monotonic() < deadline
-        time.sleep(0.02)
+    link.wait_for_poses(5.0)
     start = time.monotonic()
     error = None
     try:
@@ -166,8 +166,10 @@ def test_the_supervisor_takes_over_the_pusher_that_is_not_pushing():
 @pytest.mark.slow
 def test_a_deployment_through_the_sim_link_replays_the_evaluation_episode(tmp_path):
     """No perturbations, a policy within the robots' limits: deploying through the sim link (tracked poses ->
-    observation builder -> numpy runtime -> safety filter -> link) gives the return that r2bc's batched
-    evaluation gives on the same episode."""
+    velocity estimator -> observation builder -> numpy runtime -> safety filter -> link) gives about the return
+    that r2bc's batched evaluation gives on the same episode. About, not exactly: the link delivers poses only,
+    and the velocities are estimated from them as from a real tracker (filtered finite differences, not the
+    simulator's own)."""
     from r2bc.evaluate import eval_seeds, evaluate
 
     team = Team.for_task(NAV, DECENTRALIZED, [0], (16, 16))
@@ -175,4 +177,5 @@ def test_a_deployment_through_the_sim_link_replays_the_evaluation_episode(tmp_pa
     plain = load(export(tmp_path / "policy.pt", tmp_path / "exported"))
     ours = evaluate(NAV, team.act).returns[0, :2]
     deployed = [deploy(plain, SimLink(NAV, int(seed)), NAV, NAV.horizon).returns for seed in eval_seeds()[:2]]
-    assert np.allclose(deployed, ours.numpy(), rtol=1e-4, atol=1e-5)
+    assert np.allclose(deployed, ours.numpy(), rtol=0.02, atol=1e-4)
+    assert not np.allclose(deployed, ours.numpy(), rtol=1e-5, atol=0)  # the velocities are estimated indeed

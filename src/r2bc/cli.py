@@ -128,12 +128,20 @@ def build_parser() -> argparse.ArgumentParser:
 #: is batch work and runs below it (r2bc.processes.run_as_batch_work); and once their own cleanup is done they
 #: leave without the interpreter's teardown, which with torch loaded takes up to 1.5 s on a busy 2-core machine.
 INTERACTIVE = {"teach", "deploy"}
+#: A deployment drives real robots from where they stand now: a rerun starts a new one, it does not resume.
+NOT_RESUMABLE = {"deploy", "export"}
+
+
+def ignore_stop_signals() -> None:
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, signal.SIG_IGN)
 
 
 def main(argv: Optional[list[str]] = None) -> int:
     as_program = argv is None  # not a test calling main([...]) in its own process
     command, code = run_command(sys.argv[1:] if as_program else list(argv), as_program)
     if as_program and command in INTERACTIVE:
+        ignore_stop_signals()  # done: a late Ctrl-C changes nothing now
         atexit._run_exitfuncs()  # what the interpreter would run at exit (logging, multiprocessing), then go
         sys.stdout.flush()
         sys.stderr.flush()
@@ -167,9 +175,12 @@ def _run(args, argv: list[str]) -> int:
         print(f"r2bc: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as stop:
+        if getattr(args, "command_name", None) in INTERACTIVE:  # it stops already: a second signal must not cut
+            ignore_stop_signals()                               # its goodbye short with a traceback
         name = stop_reason(stop)
         why = f" ({name})" if name else ""
-        print(f"\nr2bc: interrupted{why}; rerun the same command to resume", file=sys.stderr)
+        resume = "" if getattr(args, "command_name", None) in NOT_RESUMABLE else "; rerun the same command to resume"
+        print(f"\nr2bc: interrupted{why}{resume}", file=sys.stderr)
         return 128 + (signal.Signals[name].value if name in signal.Signals.__members__ else signal.SIGINT)
     return 0
 

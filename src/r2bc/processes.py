@@ -144,3 +144,20 @@ def signals_interrupt(signals=(signal.SIGTERM, signal.SIGHUP)):
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+@contextlib.contextmanager
+def signals_deferred(signals=(signal.SIGINT, signal.SIGTERM, signal.SIGHUP)):
+    """Within the block, these signals are noted (``_received``) and otherwise wait: for work that must finish
+    once it has begun — the robots' zeros and the deployment's log — however impatient the second Ctrl-C.
+    In the main thread only; elsewhere the block just runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.signal(s, lambda signum, frame: _received.append(signal.Signals(signum).name))
+                for s in signals}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)

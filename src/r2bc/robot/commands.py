@@ -16,14 +16,14 @@ import torch
 from r2bc.experts import load_expert
 from r2bc.options import ServerOptions, group, option
 from r2bc.processes import stop_reason
-from r2bc.robot.deploy import Supervisor, deploy
+from r2bc.robot.deploy import Supervisor, check_deployable, deploy
 from r2bc.robot.export import export
-from r2bc.robot.links import LinkLost, Perturbations, RosbridgeLink, SimLink
+from r2bc.robot.links import LinkLost, Perturbations, SimLink
 from r2bc.robot.runtime import CONTRACT, load
 from r2bc.storage.deployments import next_log
 from r2bc.takeovers import TakeoverBudget
 from r2bc.tasks import get_task, observation_size
-from r2bc.tasks.robots.profiles import load_profile
+from r2bc.tasks.robots.profiles import ARENA, load_profile
 
 
 @dataclass(frozen=True)
@@ -60,12 +60,14 @@ class SimOptions:
     actuation_noise: float = option(Perturbations.actuation_noise, "relative std of executed velocities")
     actuation_lag: int = option(Perturbations.actuation_lag, "control periods of command lag")
     tracking_noise: float = option(Perturbations.tracking_noise, "std of tracked positions (m)")
-    dropped_frames: float = option(Perturbations.dropped_frames, "probability a pose is not updated")
+    dropped_frames: float = option(Perturbations.dropped_frames, "probability a pose is lost")
+    bunched_frames: float = option(Perturbations.bunched_frames, "probability a pose arrives a period late, "
+                                                                 "together with the next")
     box_drag: Optional[float] = option(None, "the box's drag (VMAS default 0.25)")
 
     def perturbations(self, seed: int) -> Perturbations:
         return Perturbations(self.actuation_noise, self.actuation_lag, self.tracking_noise, self.dropped_frames,
-                             self.box_drag, seed)
+                             self.bunched_frames, self.box_drag, seed)
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,31 @@ class RosbridgeOptions:
     goals: Optional[tuple[float, ...]] = option(None, "goal positions in metres: x1 y1 x2 y2 ... (navigation), or "
                                                       "the box's goal x y", many=True, metavar="FLOAT")
     box_topic: Optional[str] = option(None, "block pushing: the box's pose topic")
+    clock_offset: Optional[float] = option(None, "our clock minus the tracker's, in seconds, when known (0: the "
+                                                 "clocks are synchronised, e.g. by chrony); default: estimated "
+                                                 "from the poses, so a lag there from the first pose goes unseen")
+
+    def check(self, task, n_robots: int):
+        """(goals, box goal) in metres, or a one-line ValueError: before anything connects or moves."""
+        from r2bc.robot.rosbridge import check_url
+
+        check_url(self.url)
+        if len(self.robot_ids) != n_robots or len(set(self.robot_ids)) != len(self.robot_ids):
+            raise ValueError(f"--robot-ids: the policies drive {n_robots} robots; give {n_robots} different ids "
+                             f"(got {len(self.robot_ids)}: {' '.join(self.robot_ids) or 'none'})")
+        want = 2 * n_robots if task.name == "robot_navigation" else 2
+        what = f"x y for each of the {n_robots} robots" if want > 2 else "the box's goal x y"
+        if not self.goals or len(self.goals) != want:
+            raise ValueError(f"--goals: {task.name} needs {want} values ({what}, in metres), got "
+                             f"{len(self.goals or ())}")
+        goals = np.array(self.goals, dtype=float).reshape(-1, 2)
+        half = np.array([ARENA.width, ARENA.height]) / 2
+        if not (np.isfinite(goals).all() and (np.abs(goals) <= half).all()):
+            raise ValueError(f"--goals must lie in the arena (|x| <= {half[0]} m, |y| <= {half[1]} m), got "
+                             f"{' '.join(f'{g:g}' for g in self.goals)}")
+        if task.name == "block_pushing" and not self.box_topic:
+            raise ValueError("--box-topic: block pushing needs the box's pose topic")
+        return (goals, None) if task.name == "robot_navigation" else (None, goals[0])
 
 
 @dataclass(frozen=True)
@@ -109,50 +136,73 @@ class DeployOptions:
         return TakeoverBudget(count, self.intervention_seconds)
 
 
-def _link_factory(options: DeployOptions, task):
-    """seed -> a link: a fresh simulated arena per run (``--seed`` + run), or the one rosbridge connection."""
+def _link_factory(options: DeployOptions, task, profile, n_robots: int):
+    """seed -> a link: a fresh simulated arena per run (``--seed`` + run), or the one rosbridge connection
+    (checked, connected and delivering every pose before anything moves)."""
     if options.link == "sim":
         return lambda seed: SimLink(task, seed, options.sim.perturbations(seed))
+    from r2bc.robot.rosbridge import RosbridgeLink
+
     ros = options.rosbridge
-    profile = load_profile(ros.profile or task.robot)
-    goals = np.array(ros.goals, dtype=float).reshape(-1, 2) if ros.goals else None
-    link = RosbridgeLink(ros.url, list(ros.robot_ids), profile,
-                         goals=goals if task.name == "robot_navigation" else None, box_topic=ros.box_topic,
-                         box_goal=goals[0] if goals is not None and task.name == "block_pushing" else None)
+    goals, box_goal = ros.check(task, n_robots)
+    link = RosbridgeLink(ros.url, list(ros.robot_ids), profile, goals=goals, box_topic=ros.box_topic,
+                         box_goal=box_goal, clock_offset=ros.clock_offset)
+    try:
+        link.wait_for_poses(2.0)
+    except BaseException:
+        link.close()
+        raise
+    print(f"r2bc deploy: every pose topic delivers; {link.clock_note()}", flush=True)
     return lambda seed: link
 
 
 def run_deploy(options: DeployOptions) -> None:
     controller = load(options.folder)
     task = get_task(controller.contract["task"])
-    if task.robot is None:
-        raise ValueError(f"{options.folder} holds {task.name} policies; deployment is for the robot tasks")
+    profile = load_profile(options.rosbridge.profile or task.robot) if task.robot else None
+    check_deployable(controller.contract, task, profile)
+    if options.steps is not None and options.steps <= 0:
+        raise ValueError("--steps must be positive")
     steps = options.steps or task.horizon
     budget = options.budget()
-    make_link = _link_factory(options, task)
+    drive = None
+    if budget.count and not options.page.studio:
+        expert = load_expert(task, options.expert, obs_dim=observation_size(task))
+        drive = lambda obs: expert(torch.tensor(obs)).numpy()
+    make_link = _link_factory(options, task, profile, controller.n_robots)
     if options.page.studio:
         _deploy_in_studio(options, controller, task, steps, budget, make_link)
         return
-    drive = None
-    if budget.count:
-        expert = load_expert(task, options.expert, obs_dim=observation_size(task))
-        drive = lambda obs: expert(torch.tensor(obs)).numpy()
     supervisor = Supervisor(budget, drive) if budget.count else None
     link = make_link(options.seed)
     log = Path(options.log) if options.log else next_log(Path(options.folder) / "deployments")
     record = {"seed": options.seed, "link": options.link,
               "supervisor": "scripted (the expert)" if supervisor else None,
               "budget": {"interventions": budget.count, "seconds": budget.seconds}}
+    ended: list = []
     try:
         result = deploy(controller, link, task, steps, supervisor,
-                        realtime=options.link != "sim" or options.realtime, log=log, record=record)
+                        realtime=options.link != "sim" or options.realtime, log=log, record=record,
+                        on_end=ended.append)
     except LinkLost as exc:
-        raise ValueError(f"the link to the robots was lost ({exc}); zeros were sent to every robot that could "
-                         f"still be reached; the log is {log}") from None
+        raise ValueError(f"the link to the robots was lost ({exc}); {ended[0].stopped(profile)}; "
+                         f"the log is {log}") from None
+    except KeyboardInterrupt:
+        if ended:
+            print(f"\nr2bc deploy: stopped after {ended[0].ticks} ticks; {ended[0].stopped(profile)}; log {log}",
+                  file=sys.stderr, flush=True)
+        raise
+    except Exception as exc:
+        if ended:
+            print(f"r2bc deploy: {type(exc).__name__} after {ended[0].ticks} ticks; {ended[0].stopped(profile)}; "
+                  f"log {log}", file=sys.stderr, flush=True)
+        raise
     finally:
         link.close()
+    stale = f"; stale poses stopped the robots on {result.stale_ticks} ticks" if result.stale_ticks else ""
     print(f"deployed {task.name} for {result.ticks} ticks ({result.ended}); {len(result.takeovers)} interventions"
-          + (f"; cumulative reward {result.returns:.3f}" if result.returns is not None else "") + f"; log {log}")
+          + (f"; cumulative reward {result.returns:.3f}" if result.returns is not None else "") + stale
+          + f"; {result.stopped(profile)}; log {log}")
 
 
 def _deploy_in_studio(options: DeployOptions, controller, task, steps: int, budget: TakeoverBudget,

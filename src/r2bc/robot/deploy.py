@@ -24,12 +24,13 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from r2bc.processes import signals_deferred, stop_reason
 from r2bc.robot.links import LinkLost
 from r2bc.robot.safety import SafetyFilter
 from r2bc.storage.deployments import Tick, write_log
 from r2bc.takeovers import TakeoverBudget, Takeovers
 from r2bc.tasks.robots.observe import Observer, reading_to_units
-from r2bc.tasks.robots.profiles import ARENA, PROFILES
+from r2bc.tasks.robots.profiles import ARENA, PROFILES, Arena
 
 
 @dataclass
@@ -102,25 +103,41 @@ class Result:
     ended: str = ""
     returns: Optional[float] = None
     """The simulated arena's cumulative team reward (the sim link); None on robots."""
+    zeros_confirmed: bool = False
+    """The final zeros reached the robots' side of the link (the sim, or a rosbridge server that confirmed)."""
+    stale_ticks: int = 0
+    """Ticks on which a stale pose (old, never seen, frozen tracker) stopped a robot."""
+    log: Optional[Path] = None
+
+    def stopped(self, profile) -> str:
+        """What became of the robots, in words."""
+        if self.zeros_confirmed:
+            return "every robot was sent zeros and the link confirmed them"
+        return (f"the zeros could not be confirmed: the robots stop by their firmware's {profile.command_timeout:g} s "
+                f"command timeout, the only safety left")
 
 
 def deploy(controller, link, task, steps: int, supervisor=None, arena=None, realtime: bool = False,
            log: Optional[Path] = None, on_tick=None, stop: Optional[StopSignal] = None,
-           record: Optional[dict] = None) -> Result:
+           record: Optional[dict] = None, on_end: Optional[Callable] = None) -> Result:
     """Run ``controller`` (r2bc.robot.runtime) through ``link`` for ``steps`` control periods.
 
     ``supervisor``: a ``Supervisor`` (scripted) or the person at the page (r2bc.robot.page.PageSupervisor):
     anything with ``decide(tick, period, history)``, ``drive(obs)`` and ``takeovers``. ``on_tick(tick)`` is
     called with each tick's ``Tick`` after its command is sent. ``stop`` ends the run early. ``record`` joins
-    the log's metadata."""
-    arena = arena or ARENA
+    the log's metadata. ``on_end(result)`` is called once the robots were sent zeros and the log written,
+    however the run ended (then an exception, if one ended it, goes on). The arena and the control period are
+    the contract's (r2bc.robot.commands.check_deployable has checked them against the task)."""
+    contract = getattr(controller, "contract", {}) or {}
+    arena = arena or (Arena(**contract["arena"]) if contract.get("arena") else ARENA)
     profile = PROFILES[task.robot]
-    period, mpu = task.dt, arena.metres_per_unit
+    period, mpu = contract.get("control_period_s", task.dt), arena.metres_per_unit
     safety = SafetyFilter(profile, task.n_agents, period)
     observer = Observer(task)
     ticks, history, reasons = [], [], []
     deadline = time.monotonic()
     ended = "the run's steps are done"
+    result = Result(0)
     try:
         for tick in range(steps):
             if stop is not None and stop.is_set():
@@ -129,14 +146,17 @@ def deploy(controller, link, task, steps: int, supervisor=None, arena=None, real
             reading = link.read()
             history = (history + [reading])[-200:]
             obs = observer(reading_to_units(reading, mpu)).numpy()
-            policy = controller.act(obs)
-            executed = policy.copy()
             robot = supervisor.decide(tick, period, history) if supervisor else None
-            if robot is not None and supervisor.drive is not None:
-                executed[robot] = supervisor.drive(obs)[robot]
+            if np.isfinite(obs).all():
+                policy = controller.act(obs)
+                executed = policy.copy()
+                if robot is not None and supervisor.drive is not None:
+                    executed[robot] = supervisor.drive(obs)[robot]
+            else:  # a pose the estimator let through but the observation cannot hold: no one acts on it
+                policy = executed = np.full((task.n_agents, len(task.action_units)), np.nan, dtype=np.float32)
             metric = executed.astype(np.float64).copy()
             metric[:, 0] *= mpu  # VMAS units/s -> m/s (angular velocities are rad/s either way)
-            command = safety.filter(metric, reading.ages)
+            command = safety.filter(metric, reading.ages, reading.frozen)
             link.send(command)
             if safety.reasons:
                 reasons.append({"tick": tick, "reasons": list(safety.reasons)})
@@ -144,7 +164,8 @@ def deploy(controller, link, task, steps: int, supervisor=None, arena=None, real
             ticks.append(Tick(tick=tick, time=tick * period, reading=reading, obs=obs, policy=policy,
                               executed=executed, command=command, supervised=robot,
                               takeover=takeovers.active.id if robot is not None else None,
-                              budget_left=takeovers.left if takeovers else 0))
+                              budget_left=takeovers.left if takeovers else 0,
+                              stale=safety.stale(reading.ages, reading.frozen)))
             if on_tick is not None:
                 on_tick(ticks[-1])
             if hasattr(link, "advance"):
@@ -156,22 +177,79 @@ def deploy(controller, link, task, steps: int, supervisor=None, arena=None, real
         ended = f"the link was lost ({exc})"
         raise
     except KeyboardInterrupt as exc:
-        ended = f"interrupted ({exc or 'Ctrl-C'})"
+        ended = f"interrupted ({stop_reason(exc) or exc or 'Ctrl-C'})"
         raise
     except BaseException as exc:
         ended = f"{type(exc).__name__}: {exc}"
         raise
     finally:
-        zeros = safety.stop()
+        with signals_deferred():  # a second Ctrl-C or SIGTERM must not cut the zeros or the log short
+            confirmed = _stop(link, safety)
+            takeovers = supervisor.takeovers if supervisor is not None and supervisor.takeovers else None
+            if takeovers is not None:
+                takeovers.end(len(ticks), "the deployment ended")
+            used = takeovers.records() if takeovers else []
+            health = link.health() if hasattr(link, "health") else {}
+            result = Result(len(ticks), used, ended, getattr(link, "returns", None), confirmed, safety.stopped_ticks,
+                            Path(log) if log is not None else None)
+            if log is not None:
+                write_log(Path(log), ticks, task, {
+                    **(record or {}), "ended": ended, "zeros_confirmed": confirmed, "filter": reasons[-50:],
+                    "stale_ticks": safety.stopped_ticks, "link": health,
+                    "returns": getattr(link, "returns", None), "interventions": used})
+            if on_end is not None:
+                on_end(result)
+    return result
+
+
+def _stop(link, safety: SafetyFilter) -> bool:
+    """Zeros to every robot; whether the link confirmed them."""
+    zeros = safety.stop()
+    try:
         if hasattr(link, "stop_robots"):
-            link.stop_robots()
-        else:
-            link.send(zeros)
-        takeovers = supervisor.takeovers if supervisor is not None and supervisor.takeovers else None
-        if takeovers is not None:
-            takeovers.end(len(ticks), "the deployment ended")
-        used = takeovers.records() if takeovers else []
-        if log is not None and ticks:
-            write_log(Path(log), ticks, task, {**(record or {}), "ended": ended, "filter": reasons[-50:],
-                                               "returns": getattr(link, "returns", None), "interventions": used})
-    return Result(len(ticks), used, ended, getattr(link, "returns", None))
+            return bool(link.stop_robots())
+        link.send(zeros)
+        return True
+    except Exception:
+        return False
+
+
+PHYSICAL = ("footprint_radius", "wheel_separation", "wheel_radius", "max_linear", "max_angular", "max_linear_accel",
+            "max_angular_accel", "firmware_max_linear", "firmware_max_angular", "command_timeout")
+
+
+def check_deployable(contract: dict, task, profile) -> Arena:
+    """The contract (r2bc.robot.runtime.read_contract) against the task it names and the robots' profile: the
+    arena to convert units with, or a ValueError with one line."""
+    from r2bc.tasks import observation_size
+
+    where = "contract.json"
+    if task.robot is None:
+        raise ValueError(f"{where} holds {task.name} policies; deployment is for the robot tasks")
+    if contract["n_robots"] != task.n_agents or contract["observation"]["size"] != observation_size(task) \
+            or contract["action"]["size"] != len(task.action_units):
+        raise ValueError(f"{where}: {contract['n_robots']} robots, observation {contract['observation']['size']}, "
+                         f"action {contract['action']['size']} do not fit {task.name} ({task.n_agents} robots, "
+                         f"{observation_size(task)}, {len(task.action_units)})")
+    if abs(contract["control_period_s"] - task.dt) > 1e-9:
+        raise ValueError(f"{where}: control_period_s {contract['control_period_s']} s, but {task.name}'s policies "
+                         f"act every {task.dt} s (they were trained so)")
+    try:
+        arena = Arena(**contract["arena"]) if contract.get("arena") else ARENA
+    except TypeError:
+        raise ValueError(f"{where}: arena {contract.get('arena')!r} is not an arena") from None
+    if arena != ARENA:
+        raise ValueError(f"{where}: the arena {contract['arena']} is not the one {task.name} was simulated in "
+                         f"({ARENA.width} x {ARENA.height} m, {ARENA.metres_per_unit} m per unit)")
+    shipped = contract.get("robot") or {}
+    differ = [k for k in PHYSICAL if k in shipped and abs(float(shipped[k]) - getattr(profile, k)) > 1e-9]
+    if differ:
+        raise ValueError(f"{where}: the policies were exported for robots with other "
+                         f"{', '.join(f'{k} ({shipped[k]} vs {getattr(profile, k)})' for k in differ)} than the "
+                         f"profile {profile.name!r}")
+    high = np.maximum(np.abs(contract["action"]["low"]), np.abs(contract["action"]["high"]))
+    linear, angular = high[0] * arena.metres_per_unit, high[1]
+    if linear > profile.firmware_max_linear + 1e-9 or angular > profile.firmware_max_angular + 1e-9:
+        raise ValueError(f"{where}: action bounds {linear:.3g} m/s, {angular:.3g} rad/s are beyond the robots' "
+                         f"firmware limits ({profile.firmware_max_linear} m/s, {profile.firmware_max_angular} rad/s)")
+    return arena

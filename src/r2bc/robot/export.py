@@ -2,13 +2,15 @@
 
 Writes into DIR: ``robot_<i>.npz`` (one per robot, decentralized policies) or ``joint.npz`` (one controller for
 the team, joint policies), and ``contract.json``: task, robot profile and arena, the observation layout and
-its scaling, the action bounds, units and order, the control period, the r2bc version and a sha256 of each
-weights file. With ``onnx=True`` also ``robot_<i>.onnx`` / ``joint.onnx`` (the ``onnx`` extra).
+its scaling, the action bounds, units and order, the control period, the r2bc version, a sha256 of each
+weights file and one over the whole contract (r2bc.robot.runtime.read_contract checks both). With
+``onnx=True`` also ``robot_<i>.onnx`` / ``joint.onnx`` (the ``onnx`` extra).
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import warnings
 from dataclasses import asdict
 from pathlib import Path
@@ -18,7 +20,7 @@ import torch
 
 from r2bc import __version__
 from r2bc.policies import DECENTRALIZED, Team, load_policy
-from r2bc.robot.runtime import CONTRACT
+from r2bc.robot.runtime import CONTRACT, FORMAT, content_hash
 from r2bc.scaling import Bounds
 from r2bc.storage.files import atomic_write, write_json
 from r2bc.tasks import get_task
@@ -95,7 +97,7 @@ def export(source: Path, out: Path, seed_index: int = 0, onnx: bool = False) -> 
                 "per robot, so it is one controller for the team (the paper's centralized deployment)")
     profile = PROFILES.get(task.robot) if task.robot else None
     contract = {
-        "format": "r2bc-export/1", "r2bc_version": __version__, "task": task.name, "kind": team.kind, "note": note,
+        "format": FORMAT, "r2bc_version": __version__, "task": task.name, "kind": team.kind, "note": note,
         "method": info.get("method"), "source": str(policy_file), "training_seed": team.seeds[seed_index],
         "n_robots": team.N, "files": files, "sha256": hashes,
         "observation": {"size": team.O, "layout": OBSERVATION_LAYOUTS.get(task.name),
@@ -110,6 +112,8 @@ def export(source: Path, out: Path, seed_index: int = 0, onnx: bool = False) -> 
     }
     if onnx:
         contract["onnx"] = _export_onnx(team, seed_index, out, files)
+    contract = json.loads(json.dumps(contract, default=float))  # hashed exactly as it will be read back
+    contract["content_sha256"] = content_hash(contract)
     write_json(out / CONTRACT, contract)
     return out
 

@@ -35,7 +35,7 @@ from r2bc.storage.deployments import Tick, logs, next_log
 from r2bc.storage.episodes import episode_record
 from r2bc.takeovers import TakeoverBudget, Takeovers
 from r2bc.tasks import make_env, reset_episodes
-from r2bc.tasks.robots.profiles import ARENA
+from r2bc.tasks.robots.profiles import ARENA, PROFILES
 from r2bc.web import protocol
 from r2bc.web.pages import COUNTDOWN, DEADMAN, DEFAULT_CONTROLS, Pages, agents_on_page, cancel
 from r2bc.web.server import PageServer, folder_token
@@ -266,14 +266,16 @@ class DeploymentStudio(Pages):
         record = {"seed": seed, "link": self.link_name, "supervisor": "person at the studio page",
                   "budget": {"interventions": self.budget.count, "seconds": self.budget.seconds},
                   "weights": self.controller.contract["sha256"], "started": time.time()}
+        ended: list[Result] = []
         try:
             result = await asyncio.to_thread(deploy, self.controller, link, self.task, self.steps, supervisor,
                                              realtime=True, log=path, on_tick=on_tick, stop=self.stop_signal,
-                                             record=record)
-        except Exception as exc:  # the robots were sent zeros by deploy's finally; say why on the page
+                                             record=record, on_end=ended.append)
+        except Exception as exc:  # deploy's finally sent the zeros and wrote the log; say why on the page
             log.exception("the deployment failed")
-            result = Result(0, supervisor.takeovers.records(), f"{type(exc).__name__}: {exc}")
-            await self.broadcast({"type": "error", "message": f"deployment failed: {exc}; every robot was stopped"})
+            result = ended[0] if ended else Result(0, supervisor.takeovers.records(), f"{type(exc).__name__}: {exc}")
+            await self.broadcast({"type": "error", "message": f"deployment failed: {exc}; "
+                                                              f"{result.stopped(PROFILES[self.task.robot])}"})
         finally:
             if self.link_name == "sim":
                 link.close()

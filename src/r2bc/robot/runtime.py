@@ -7,7 +7,8 @@
 A decentralized export holds one network per robot (``robot_<i>.npz``): robot i's action depends on its own
 observation only, as on the robots. A joint export (JBC) is one controller for the whole team over every
 robot's observation (``joint.npz``), for the centralized deployment the paper also ran. ``contract.json``
-says what the numbers mean; ``load`` checks the weights against the hashes it records.
+says what the numbers mean; ``load`` refuses an export that is damaged, edited, foreign or newer
+(``read_contract``: format, version, fields, one hash over the contract and one per weights file).
 """
 
 from __future__ import annotations
@@ -18,9 +19,99 @@ from pathlib import Path
 
 import numpy as np
 
+from r2bc import __version__
 from r2bc.scaling import Bounds
 
 CONTRACT = "contract.json"
+FORMAT_NAME, FORMAT_VERSION = "r2bc-export", 2
+FORMAT = f"{FORMAT_NAME}/{FORMAT_VERSION}"
+KINDS = ("decentralized", "joint")
+
+
+class ContractError(ValueError):
+    """An export that must not run: a one-line reason."""
+
+
+def content_hash(contract: dict) -> str:
+    """sha256 over everything the contract says (the weights' hashes included) but this hash itself."""
+    body = {k: v for k, v in contract.items() if k != "content_sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _version(text: str) -> tuple:
+    try:
+        return tuple(int(part) for part in str(text).split("+")[0].split(".")[:3])
+    except ValueError:
+        raise ContractError(f"r2bc_version {text!r} is not a version number") from None
+
+
+def read_contract(folder: Path) -> dict:
+    """The folder's contract.json, checked: format and version, its fields, its own hash and its weights' —
+    a ContractError with one line for each way an export can be damaged or foreign."""
+    path = Path(folder) / CONTRACT
+    if not path.is_file():
+        raise ContractError(f"{folder} has no {CONTRACT}: give a folder that r2bc export wrote")
+    try:
+        contract = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        where = f" at line {exc.lineno}" if isinstance(exc, json.JSONDecodeError) else ""
+        raise ContractError(f"{path} is not valid JSON{where}: the export is damaged; export it again") from None
+    if not isinstance(contract, dict):
+        raise ContractError(f"{path} is not a JSON object: the export is damaged; export it again")
+    fmt = contract.get("format")
+    name, _, number = str(fmt).partition("/")
+    if fmt is None or name != FORMAT_NAME or not number.isdigit():
+        raise ContractError(f"{path} is not an r2bc export (format {fmt!r}; expected {FORMAT})")
+    if int(number) > FORMAT_VERSION:
+        raise ContractError(f"{path} has format {fmt}, newer than this r2bc reads ({FORMAT}): upgrade r2bc "
+                            f"(this is {__version__}) to deploy it")
+    if int(number) < FORMAT_VERSION:
+        raise ContractError(f"{path} has format {fmt}, from an older r2bc without a hash over the contract: "
+                            f"export the policies again with this one ({__version__})")
+    written = contract.get("r2bc_version")
+    if written is None or _version(written) > _version(__version__):
+        raise ContractError(f"{path} was written by r2bc {written}, newer than this {__version__}: upgrade r2bc")
+    missing = [k for k in ("task", "kind", "n_robots", "files", "sha256", "content_sha256", "observation",
+                           "action", "control_period_s") if k not in contract]
+    if missing:
+        raise ContractError(f"{path} lacks {', '.join(missing)}: the export is damaged; export it again")
+    files, hashes = contract["files"], contract["sha256"]
+    if not (isinstance(files, list) and isinstance(hashes, dict) and files
+            and all(isinstance(f, str) and Path(f).name == f and f.endswith(".npz") for f in files)):
+        raise ContractError(f"{path}: files must list the weights files (plain .npz names) and sha256 their hashes")
+    for name in files:
+        if name not in hashes:
+            raise ContractError(f"{path} names {name} but records no hash for it: the export is damaged")
+        if not (Path(folder) / name).is_file():
+            raise ContractError(f"{Path(folder) / name} is missing: the export is incomplete; export it again")
+        if hashlib.sha256((Path(folder) / name).read_bytes()).hexdigest() != hashes[name]:
+            raise ContractError(f"{Path(folder) / name} does not match the hash in {CONTRACT}: the weights changed")
+    if content_hash(contract) != contract["content_sha256"]:
+        raise ContractError(f"{path} was changed after export (its content no longer matches content_sha256): "
+                            f"export the policies again rather than editing the contract")
+    _check_fields(contract, path)
+    return contract
+
+
+def _check_fields(c: dict, path: Path) -> None:
+    """What a hash cannot vouch for: a contract consistent in itself."""
+    def need(ok: bool, what: str) -> None:
+        if not ok:
+            raise ContractError(f"{path}: {what}")
+
+    need(c["kind"] in KINDS, f"kind must be one of {', '.join(KINDS)}, got {c['kind']!r}")
+    need(isinstance(c["n_robots"], int) and c["n_robots"] > 0, "n_robots must be a positive integer")
+    need(len(c["files"]) == (1 if c["kind"] == "joint" else c["n_robots"]),
+         f"a {c['kind']} export of {c['n_robots']} robots has {'one file' if c['kind'] == 'joint' else 'one file per robot'}, "
+         f"this one {len(c['files'])}")
+    action = c["action"]
+    need(isinstance(action, dict) and all(k in action for k in ("size", "low", "high")), "action lacks size, low or high")
+    low, high = np.asarray(action["low"], dtype=float), np.asarray(action["high"], dtype=float)
+    need(low.shape == high.shape == (action["size"],) and np.isfinite(low).all() and np.isfinite(high).all()
+         and (low < high).all(), "the action bounds must be finite, one pair per action, low < high")
+    need(isinstance(c["observation"], dict) and isinstance(c["observation"].get("size"), int), "observation.size")
+    period = c["control_period_s"]
+    need(isinstance(period, (int, float)) and 0 < period < 10, f"control_period_s must be in (0, 10) s, got {period!r}")
 
 
 class Network:
@@ -43,20 +134,23 @@ class Network:
 class Controller:
     def __init__(self, folder: Path):
         self.folder = Path(folder)
-        self.contract = json.loads((self.folder / CONTRACT).read_text())
-        c = self.contract
+        self.contract = c = read_contract(self.folder)
         self.n_robots, self.obs_dim, self.action_dim = c["n_robots"], c["observation"]["size"], c["action"]["size"]
         low, high = np.array(c["action"]["low"], dtype=np.float32), np.array(c["action"]["high"], dtype=np.float32)
         self.low, self.high = low, high
         self.joint = c["kind"] == "joint"
         self.networks = []
+        width = self.obs_dim * self.n_robots if self.joint else self.obs_dim
         for name in c["files"]:
-            data = (self.folder / name).read_bytes()
-            if hashlib.sha256(data).hexdigest() != c["sha256"][name]:
-                raise ValueError(f"{self.folder / name} does not match the hash in {CONTRACT}: the weights changed")
             with np.load(self.folder / name) as arrays:
-                self.networks.append(Network(dict(arrays), np.tile(low, self.n_robots) if self.joint else low,
-                                             np.tile(high, self.n_robots) if self.joint else high))
+                net = Network(dict(arrays), np.tile(low, self.n_robots) if self.joint else low,
+                              np.tile(high, self.n_robots) if self.joint else high)
+            sizes = [w.shape for w in net.weights]
+            if sizes[0][0] != width or sizes[-1][1] != len(net.bounds.low) or \
+                    any(a[1] != b[0] for a, b in zip(sizes, sizes[1:])):
+                raise ContractError(f"{self.folder / name}: layers {sizes} do not map the contract's {width} "
+                                    f"observation values to {len(net.bounds.low)} actions")
+            self.networks.append(net)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         """[N, O] each robot's observation -> [N, A] each robot's action."""

@@ -2,12 +2,16 @@
 
 Every command a robot receives passes through ``SafetyFilter.filter``: non-finite values become zero, (v, w)
 are clipped to the profile's limits (and never beyond its firmware's), changes are limited to the profile's
-accelerations, and when any robot's pose is stale every robot is stopped (a policy acting on an old pose drives
-blind). The deployment loop resends at the control rate (HeRo's firmware stops a robot 1 s after its last
-command) and sends ``stop()`` on exit, on an exception, on a dropped link and on Ctrl-C.
+accelerations, and a robot whose pose is stale — older than ``stale_after`` by its stamp, never seen, or from a
+tracker that froze (r2bc.robot.tracking) — is stopped at once, and with it every robot where the profile says
+so (a policy acting on an old pose drives blind, and the others' observations hold that robot where it no
+longer is). Fresh poses resume them. The deployment loop resends at the control rate (HeRo's firmware stops a
+robot 1 s after its last command) and sends ``stop()`` however the run ends.
 """
 
 from __future__ import annotations
+
+from typing import Optional
 
 import numpy as np
 
@@ -22,26 +26,45 @@ class SafetyFilter:
         self.step = np.array([profile.max_linear_accel, profile.max_angular_accel]) * period
         self.last = np.zeros((n_robots, 2))
         self.reasons: list[str] = []
+        self.stopped_ticks = 0
+        """ticks on which a stale pose stopped a robot"""
 
-    def filter(self, commands: np.ndarray, pose_ages: np.ndarray) -> np.ndarray:
-        """commands [N, 2] (m/s, rad/s), pose_ages [N] seconds since each robot's pose was seen -> [N, 2]."""
+    def stale(self, pose_ages: np.ndarray, frozen: Optional[np.ndarray] = None) -> np.ndarray:
+        """[N] bool: robots whose pose may not be trusted; records why in ``reasons``."""
+        ages = np.asarray(pose_ages, dtype=np.float64)
+        frozen = np.zeros(self.n, dtype=bool) if frozen is None else np.asarray(frozen, dtype=bool)
+        old = ~(np.isfinite(ages) & (ages <= self.stale_after))
+        for i in np.flatnonzero(old):
+            self.reasons.append(f"robot {i}: no pose yet" if not np.isfinite(ages[i]) else
+                                f"robot {i}: pose {ages[i]:.2f} s old (stale after {self.stale_after} s)")
+        for i in np.flatnonzero(frozen & ~old):
+            self.reasons.append(f"robot {i}: the tracker froze (its pose has not changed while it was commanded "
+                                f"to move)")
+        return old | frozen
+
+    def filter(self, commands: np.ndarray, pose_ages: np.ndarray, frozen: Optional[np.ndarray] = None) -> np.ndarray:
+        """commands [N, 2] (m/s, rad/s), pose_ages [N] s (how old each robot's pose is), frozen [N] -> [N, 2]."""
         self.reasons = []
         cmd = np.array(commands, dtype=np.float64).reshape(self.n, 2)
-        ages = np.asarray(pose_ages, dtype=np.float64)
         if not np.isfinite(cmd).all():
             self.reasons.append("non-finite command set to zero")
             cmd = np.where(np.isfinite(cmd), cmd, 0.0)
-        if not (np.isfinite(ages).all() and (ages <= self.stale_after).all()):
-            self.reasons.append(f"pose older than {self.stale_after} s: every robot stopped")
-            return self.stop()
+        stale = self.stale(pose_ages, frozen)
+        if stale.any():
+            self.stopped_ticks += 1
+            if self.profile.stale_stops_every_robot:
+                self.reasons.append("every robot stopped")
+                return self.stop()
+            self.reasons.append("those robots stopped")
         clipped = np.clip(cmd, -self.limit, self.limit)
         if (clipped != cmd).any():
             self.reasons.append("clipped to the profile's limits")
         limited = np.clip(clipped, self.last - self.step, self.last + self.step)
         if (limited != clipped).any():
             self.reasons.append("acceleration limited")
+        limited[stale] = 0.0  # at once, not ramped down: the robot drives blind
         self.last = limited
-        return limited
+        return limited.copy()
 
     def stop(self) -> np.ndarray:
         self.last = np.zeros((self.n, 2))

@@ -46,6 +46,8 @@ class Tick:
     takeover: Optional[int]
     """That takeover's id."""
     budget_left: int
+    stale: np.ndarray = None
+    """[N] bool: the robots whose pose the safety filter did not trust this tick (stopped)."""
 
 
 def next_log(folder: Path) -> Path:
@@ -64,9 +66,16 @@ def write_log(path: Path, ticks: list[Tick], task, record: dict) -> None:
     """Every tick of every robot, in the demonstrations' Parquet columns plus time, pose and command."""
     import pyarrow as pa
 
+    from r2bc.tasks import observation_size
+
     N, T = task.n_agents, len(ticks)
-    stack = lambda key: np.stack([getattr(t, key) for t in ticks]).astype(np.float32)  # [T, N, ...]
-    reading = lambda key: np.stack([getattr(t.reading, key) for t in ticks]).astype(np.float32)
+    # a run that ended before its first tick still leaves a log (no rows, the same columns, why it ended)
+    width = {"obs": (observation_size(task),), "executed": (len(task.action_units),), "policy": (len(task.action_units),),
+             "command": (2,), "pos": (2,), "rot": (), "goals": (2,), "ages": ()}
+    stack = lambda key: (np.stack([getattr(t, key) for t in ticks]) if T else
+                         np.zeros((0, N, *width[key]))).astype(np.float32)  # [T, N, ...]
+    reading = lambda key: (np.stack([getattr(t.reading, key) for t in ticks]) if T else
+                           np.zeros((0, N, *width[key]))).astype(np.float32)
     supervised = np.array([[t.supervised == i for i in range(N)] for t in ticks])
     vec = lambda a: pa.FixedSizeListArray.from_arrays(pa.array(a.reshape(-1)), a.shape[-1])
     source = np.where(supervised, SOURCES.index("intervention"), SOURCES.index("policy")).astype(np.int8)
@@ -81,19 +90,21 @@ def write_log(path: Path, ticks: list[Tick], task, record: dict) -> None:
         "time": pa.array(np.repeat(np.array([t.time for t in ticks], dtype=np.float32), N)),
         "pose": vec(np.concatenate([reading("pos"), reading("rot")[..., None]], -1)),
         "command": vec(stack("command")),
+        "pose_age": pa.array(reading("ages").reshape(-1)),
+        "stale": pa.array(np.array([t.stale for t in ticks], dtype=bool).reshape(-1) if T else np.zeros(0, bool)),
         "intervention": pa.array(np.repeat(np.array([-1 if t.takeover is None else t.takeover for t in ticks],
                                                     dtype=np.int16), N)),
         "budget_left": pa.array(np.repeat(np.array([t.budget_left for t in ticks], dtype=np.int16), N)),
     })
-    first = ticks[0].reading
-    if first.goals is not None:  # what the replay draws besides the robots: each robot's goal, or the box and its goal
+    first = ticks[0].reading if T else None
+    if first is not None and first.goals is not None:  # what the replay draws besides the robots: each robot's goal, or the box and its goal
         table = table.append_column("goal", vec(reading("goals")))
-    if first.box_pos is not None:
+    if first is not None and first.box_pos is not None:
         box = np.stack([np.r_[t.reading.box_pos, t.reading.box_rot, t.reading.goal] for t in ticks])
         table = table.append_column("box", vec(np.repeat(box.astype(np.float32), N, axis=0)))
     assert list(table.column_names)[: len(COLUMNS)] == list(COLUMNS)
     meta = {"format": DEPLOYMENT_FORMAT, "r2bc_version": __version__, "task": task.name, "kind": "deployment",
-            "steps": T, "units": {"pose": "m, m, rad", "command": "m/s, rad/s", "goal": "m",
+            "steps": T, "units": {"pose": "m, m, rad", "command": "m/s, rad/s", "pose_age": "s", "goal": "m",
                                   "box": "x m, y m, rotation rad, goal x m, goal y m",
                                   "action": list(task.action_units)}, **record}
     write_table(path, table.replace_schema_metadata({"r2bc": json.dumps(meta, default=float)}))

@@ -40,7 +40,9 @@ class Reading:
     vel: np.ndarray
     """[N, 2] m/s, world frame"""
     ages: np.ndarray
-    """[N] seconds since each robot's pose was last seen"""
+    """[N] seconds: how old each robot's newest pose is (by its stamp, where the tracker stamps)"""
+    frozen: Optional[np.ndarray] = None
+    """[N] bool: the robot's pose has not changed while it was commanded to move (a frozen tracker)"""
     goals: Optional[np.ndarray] = None
     """[N, 2] m (navigation)"""
     box_pos: Optional[np.ndarray] = None

@@ -37,6 +37,9 @@ class RobotProfile:
     """rad/s"""
     command_timeout: float
     """s: the firmware stops the robot this long after the last command; the filter resends well within it."""
+    stale_stops_every_robot: bool = True
+    """A stale pose (old, or a frozen tracker) stops every robot (True: the others' policies see that robot
+    where it no longer is) or only that robot; fresh poses resume them."""
     cmd_vel_topic: str = "/hero_{id}/velocity_controller/cmd_vel"
     """ROS topic of each robot's geometry_msgs/Twist ({id}: the robot's id)."""
     pose_topic: str = "/hero_{id}/odom"
@@ -94,6 +97,7 @@ HERO = RobotProfile(
         "firmware_max_linear": "HeRo firmware constant MAX_LINEAR_VEL 0.20 m/s",
         "firmware_max_angular": "HeRo firmware constant MAX_ANGULAR_VEL 8.0 rad/s",
         "command_timeout": "HeRo firmware: the motors stop 1 s after the last command",
+        "stale_stops_every_robot": "r2bc's choice: a robot driving blind endangers the others",
         "cmd_vel_topic": "HeRo ROS topics: /hero_<id>/velocity_controller/cmd_vel (geometry_msgs/Twist)",
         "pose_topic": "HeRo ROS topics: /hero_<id>/odom (overhead tracking publishes nav_msgs/Odometry)",
     },
