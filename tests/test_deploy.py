@@ -179,3 +179,46 @@ def test_a_deployment_through_the_sim_link_replays_the_evaluation_episode(tmp_pa
     deployed = [deploy(plain, SimLink(NAV, int(seed)), NAV, NAV.horizon).returns for seed in eval_seeds()[:2]]
     assert np.allclose(deployed, ours.numpy(), rtol=0.02, atol=1e-4)
     assert not np.allclose(deployed, ours.numpy(), rtol=1e-5, atol=0)  # the velocities are estimated indeed
+
+
+def test_a_profile_may_stop_only_the_robot_whose_pose_is_stale():
+    from dataclasses import replace
+
+    f = SafetyFilter(replace(HERO, stale_stops_every_robot=False), 3, 0.1)
+    for _ in range(5):
+        out = f.filter(np.array([[0.1, 1.0]] * 3), np.array([0.0, 0.9, 0.0]))
+    assert (out[1] == 0).all() and (out[[0, 2]] != 0).all() and "those robots stopped" in f.reasons
+
+
+def test_the_estimator_reads_stamps_not_arrivals_and_bounds_what_it_reports():
+    from r2bc.robot.tracking import Tracking
+
+    t = Tracking(["a"], max_speed=0.2)
+    for k in range(20):  # 0.1 m/s along x, stamped every 0.1 s on a clock 100 s behind ours, 10 ms of latency;
+        stamp = 0.1 * k  # each even pose held back and sent 2 ms before the next (a bunch)
+        arrival = 100.0 + 0.01 + (0.1 * (k + 1) if k % 2 == 0 else 0.1 * k + 0.002)
+        assert t.pose("a", [0.01 * k, 0.0], 0.0, stamp, arrival) is None
+    reading = t.reading(["a"], now=100.0 + 1.9 + 0.012)
+    assert abs(t.offset - 100.012) < 1e-9 and reading.ages[0] < 1e-9
+    assert np.allclose(reading.vel[0], [0.1, 0.0], atol=1e-3)  # from the stamps: the bunching changes nothing
+    t.pose("a", [5.0, 0.0], 0.0, 2.0, 102.02)  # a jump of 5 m in 0.1 s: reported at the robot's limit at most
+    assert np.hypot(*t.reading(["a"], now=102.02).vel[0]) <= 0.2 + 1e-12
+    assert t.pose("a", [0.0, 0.0], 0.0, 1.0, 102.03) == "older than the newest pose"
+    assert t.pose("a", [1e300, 0.0], 0.0, 3.0, 102.04).startswith("farther than")
+    assert t.reading(["a"], now=102.62).ages[0] > 0.5  # no new pose: it ages on our clock
+
+
+def test_a_pose_that_stops_changing_while_the_robot_is_told_to_move_is_frozen():
+    from r2bc.robot.tracking import Tracking
+
+    t = Tracking(["a"], max_speed=0.2, clock_offset=0.0)
+    t.pose("a", [0.0, 0.0], 0.0, 0.0, 0.0)
+    for k in range(1, 12):  # the same pose, new stamps, while commanded 0.1 m/s
+        t.commanded(["a"], np.array([[0.1, 0.0]]), 0.1 * k - 0.05)
+        t.pose("a", [0.0, 0.0], 0.0, 0.1 * k, 0.1 * k)
+        frozen = t.reading(["a"], now=0.1 * k).frozen[0]
+        assert frozen == (0.1 * k - 0.05 >= 0.5 + 1e-9), k
+    t.commanded(["a"], np.zeros((1, 2)), 1.2)  # stopped because of it: still frozen until the pose changes
+    assert t.reading(["a"], now=1.2).frozen[0]
+    t.pose("a", [0.001, 0.0], 0.0, 1.3, 1.3)
+    assert not t.reading(["a"], now=1.3).frozen[0]
