@@ -85,3 +85,48 @@ def test_expert_loaded_into_benchmarl_actor_exports_back_unchanged(nav, tmp_path
     _load_actor(experiment, start, init_std=0.2)
     obs = torch.randn(5, 3, 18)
     torch.testing.assert_close(export_actor(experiment, nav, settings.hidden)(obs), start(obs))
+
+
+def _weak_expert(tmp_path, nav):
+    """An 'expert' that drives every agent hard toward +x whatever it sees: worse than standing still."""
+    expert = Expert(obs_dim(nav), nav.action_dim, [8])
+    with torch.no_grad():
+        for p in expert.net.parameters():
+            p.zero_()
+        expert.net[-1].bias[:2] = torch.tensor([5.0, 0.0])  # loc; the scale stays 0
+    path = tmp_path / "weak.pt"
+    expert.save(path, nav)
+    return path
+
+
+def test_an_expert_no_better_than_random_or_standing_still_is_refused_with_one_line(tmp_path, nav, capsys):
+    from r2bc.cli import main
+    from r2bc.evaluate import reference
+
+    path = _weak_expert(tmp_path, nav)
+    ref = reference(nav, load_expert(nav, path))
+    assert ref.weak_expert() and "standing still" in ref.weak_expert()
+    args = ["train", "--method", "r2bc", "--budget", "3", "--seeds", "1", "--eval-every", "3", "--hidden", "8",
+            "--expert", str(path), "--out", str(tmp_path / "run"), "--quiet"]
+    assert main(args) == 2
+    out, err = capsys.readouterr()
+    assert err.startswith("r2bc: error: navigation: the expert returns") and err.count("\n") == 1, err
+    assert "--accept-weak-expert" in err and "1 = expert" not in out
+    assert not (tmp_path / "run").exists()  # refused before the folder began
+    assert main(args + ["--accept-weak-expert"]) == 0
+    assert (tmp_path / "run" / "reference.json").exists()
+    assert main(["teach", "--demonstrator", "expert", "--speed", "max", "--expert", str(path),
+                 "--session", str(tmp_path / "session")]) == 2  # the studio refuses it too (measured: no card)
+    assert "the expert returns" in capsys.readouterr().err and not (tmp_path / "session").exists()
+
+
+def test_expert_train_ends_with_the_expert_beside_random_still_and_the_heuristic():
+    from r2bc.experiment.commands import expert_verdict
+
+    card = {"eval_return": -431.4, "random_return": -46.7, "still_return": 0.0, "heuristic_return": None,
+            "weak": "the expert returns -431.400 ..."}
+    line = expert_verdict(card)
+    assert "random -46.700, standing still 0.000" in line and "WEAK EXPERT" in line and "refuse" in line
+    good = expert_verdict({"eval_return": 0.95, "random_return": -0.64, "still_return": -0.1,
+                           "heuristic_return": 0.5, "weak": None})
+    assert good.endswith("it beats random and standing still") and "VMAS's heuristic 0.500" in good

@@ -11,6 +11,7 @@ by about ±0.2).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import torch
 
@@ -45,15 +46,49 @@ def evaluate(task: Task, actor: Actor, groups: int = 1, namespace: int = EVAL_NA
 
 @dataclass(frozen=True)
 class Reference:
-    """The two ends of the normalized score on the evaluation episodes of one task."""
+    """The two ends of the normalized score on the evaluation episodes of one task, and standing still beside
+    them (a reference the expert must beat too)."""
 
     random_return: float
     expert_return: float
     random_success: float
     expert_success: float
+    still_return: Optional[float] = None
+    """every agent's action zero (clamped into the bounds): standing still; None in folders made before 0.4.1"""
 
     def normalize(self, returns: torch.Tensor | float):
         return (returns - self.random_return) / (self.expert_return - self.random_return)
+
+    def weak_expert(self) -> Optional[str]:
+        """Why a score against this expert would mislead (it is no better than random or standing still), or None."""
+        return weakness(self.expert_return, self.random_return, self.still_return)
+
+
+def weakness(expert: float, random: float, still: Optional[float]) -> Optional[str]:
+    worse = [f"random ({random:.3f})"] if expert <= random else []
+    if still is not None and expert <= still:
+        worse.append(f"standing still ({still:.3f})")
+    if not worse:
+        return None
+    return (f"the expert returns {expert:.3f} on the 50 evaluation episodes, no better than {' or '.join(worse)}: "
+            f"a normalized score against it would be upside down")
+
+
+class WeakExpert(ValueError):
+    """A reference whose expert does not beat random and standing still: one line."""
+
+
+def refuse_weak_expert(task: Task, why: Optional[str], accept_weak_expert: bool = False) -> None:
+    """WeakExpert with ``why`` (Reference.weak_expert, weakness) unless there is none or it is accepted."""
+    if why and not accept_weak_expert:
+        raise WeakExpert(f"{task.name}: {why}; train a better one (r2bc expert train --task {task.name}) or pass "
+                         f"--accept-weak-expert to score against it anyway")
+
+
+def check_reference(ref: Reference, task: Task, accept_weak_expert: bool = False) -> Reference:
+    """``ref`` if its expert beats random and standing still; otherwise WeakExpert (unless accepted)."""
+    refuse_weak_expert(task, ref.weak_expert(), accept_weak_expert)
+    return ref
 
 
 def random_return(task: Task, namespace: int = EVAL_NAMESPACE, streams: int = RANDOM_STREAMS,
@@ -64,8 +99,19 @@ def random_return(task: Task, namespace: int = EVAL_NAMESPACE, streams: int = RA
     return episodes.returns.mean().item(), episodes.success.float().mean().item()
 
 
+def still_actor(task: Task) -> Actor:
+    """Every agent's action zero, clamped into the task's bounds: the team stands (or drifts) still."""
+    low, high = torch.tensor(task.action_low), torch.tensor(task.action_high)
+    return lambda obs: torch.zeros(*obs.shape[:-1], task.action_dim).clamp(low, high)
+
+
+def still_return(task: Task, namespace: int = EVAL_NAMESPACE, device: str = "cpu") -> float:
+    return evaluate(task, still_actor(task), namespace=namespace, device=device).returns.mean().item()
+
+
 def reference(task: Task, expert: Actor, namespace: int = EVAL_NAMESPACE, device: str = "cpu") -> Reference:
-    """Measure the random policy and the expert on the evaluation episodes."""
+    """Measure the random policy, standing still and the expert on the evaluation episodes."""
     rand_ret, rand_succ = random_return(task, namespace, device=device)
     ep = evaluate(task, expert, namespace=namespace, device=device)
-    return Reference(rand_ret, ep.returns.mean().item(), rand_succ, ep.success.float().mean().item())
+    return Reference(rand_ret, ep.returns.mean().item(), rand_succ, ep.success.float().mean().item(),
+                     still_return(task, namespace, device=device))

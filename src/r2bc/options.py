@@ -65,6 +65,8 @@ class DemonstratorOptions:
                                          "seen through a simulated person")
     expert: Optional[str] = option(None, "expert checkpoint (.pt): the score's 1 and the expert demonstrator "
                                          "(default: the one shipped for the task)")
+    accept_weak_expert: bool = option(False, "score against an expert no better than random or standing still "
+                                             "(refused otherwise: the scale would be upside down)")
     reaction_delay: float = option(Imperfections.reaction_delay, "seconds from a state to the response")
     stick_noise: float = option(Imperfections.stick_noise, "std of noise on each stick axis (full = 1)")
     attention: int = option(Imperfections.attention, "joint demonstrations: sticks attended to at a time (0: all)")

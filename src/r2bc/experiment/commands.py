@@ -60,7 +60,7 @@ def train(options: TrainOptions) -> None:
                        expert=expert, demonstrator=options.demonstrator.spec(), session=options.session,
                        device=options.device)
     out = Path(options.out) if options.out else Path("runs") / config.default_name()
-    run_experiment(config, out, progress=not options.quiet)
+    run_experiment(config, out, progress=not options.quiet, accept_weak_expert=options.demonstrator.accept_weak_expert)
 
 
 #: ``r2bc`` alone: a small R2BC against JBC and decentralized JBC on navigation that needs nothing else.
@@ -82,6 +82,7 @@ class SweepOptions:
                                   "core (the ray extra)", choices=ENGINES)
     address: Optional[str] = option(None, "ray: join this cluster (e.g. ray://head:10001 or auto); the --out folder "
                                           "must be on a filesystem every node sees")
+    accept_weak_expert: bool = option(False, "score against experts no better than random or standing still")
 
 
 def sweep(options: SweepOptions, argv: tuple = ()) -> None:
@@ -90,7 +91,7 @@ def sweep(options: SweepOptions, argv: tuple = ()) -> None:
     out = Path(options.out or f"results/{options.profile}")
     try:
         run_sweep(options.profile, out, tasks=tasks, progress=not options.quiet, engine=options.engine,
-                  address=options.address, device=options.device)
+                  address=options.address, device=options.device, accept_weak_expert=options.accept_weak_expert)
     except SweepFailed as exc:
         print(f"r2bc sweep: {exc}", file=sys.stderr)
         raise SystemExit(1) from None
@@ -160,6 +161,21 @@ def expert_train(options: ExpertTrainOptions) -> None:
     card = train_expert(task, settings, out=options.out, work_dir=options.work_dir, resume=options.resume,
                         device=device)
     print(json.dumps(card, indent=2))
+    print(expert_verdict(card))
+
+
+def expert_verdict(card: dict) -> str:
+    """One line: the expert beside random, standing still and the heuristic, and whether it may be the score's 1."""
+    beside = [f"random {card['random_return']:.3f}"]
+    if card.get("still_return") is not None:
+        beside.append(f"standing still {card['still_return']:.3f}")
+    if card.get("heuristic_return") is not None:
+        beside.append(f"VMAS's heuristic {card['heuristic_return']:.3f}")
+    line = f"expert {card['eval_return']:.3f} on the 50 evaluation episodes; {', '.join(beside)}"
+    if card.get("weak"):
+        return (f"{line}\nWEAK EXPERT: {card['weak']}. train, teach and sweep refuse it (--accept-weak-expert to "
+                f"use it anyway); train longer or tune it")
+    return line + ": it beats random and standing still"
 
 
 @dataclass(frozen=True)

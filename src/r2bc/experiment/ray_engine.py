@@ -49,7 +49,8 @@ def _expected_seconds(folder: Path, config: RunConfig, task: str, method: str) -
     return config.budget * config.seeds * (3.0 if method in _REFITTING else 1.0)
 
 
-def run_on_ray(configs: dict[str, RunConfig], folder: Path, progress: bool, address: Optional[str]):
+def run_on_ray(configs: dict[str, RunConfig], folder: Path, progress: bool, address: Optional[str],
+               accept_weak_expert: bool = False):
     try:
         import ray
     except ImportError:
@@ -65,7 +66,7 @@ def run_on_ray(configs: dict[str, RunConfig], folder: Path, progress: bool, addr
     try:
         units = []
         for task, config in configs.items():
-            prepare_run(config, task_folder(folder, task))  # the folder and its reference, once, before the units race for them
+            prepare_run(config, task_folder(folder, task), accept_weak_expert)  # the folder and its reference, once, before the units race for them
             units += [(task, m) for m in config.methods]
         todo = [(t, m) for t, m in units if not method_done(task_folder(folder, t), m)]
         # the longest first, so that the last unit to finish is a short one (longest processing time first)

@@ -33,7 +33,7 @@ from tqdm import tqdm
 from r2bc import __version__
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec, ExpertDemonstrator
-from r2bc.evaluate import Reference, evaluate, reference
+from r2bc.evaluate import Reference, check_reference, evaluate, reference
 from r2bc.experiment.table import conclusion, format_table
 from r2bc.experts import expert_path, load_expert
 from r2bc.fit import FitSettings
@@ -150,9 +150,10 @@ def open_run_folder(config: RunConfig, folder: Path, expert_sha256: str = "") ->
                          f"use another --out")
 
 
-def prepare_run(config: RunConfig, folder: Path):
+def prepare_run(config: RunConfig, folder: Path, accept_weak_expert: bool = False):
     """Open (or check) the run folder and measure its reference: (task, expert, demonstrator, reference).
-    Idempotent: every unit of a distributed sweep calls it, after the driver did once."""
+    Idempotent: every unit of a distributed sweep calls it, after the driver did once. An expert no better
+    than random or standing still is refused before anything is written (``accept_weak_expert``: used anyway)."""
     folder = Path(folder)
     task = get_task(config.task)
     expert = load_expert(task, config.expert, obs_dim=observation_size(task))
@@ -160,8 +161,6 @@ def prepare_run(config: RunConfig, folder: Path):
     for name in config.methods:
         get_method(name).check_demonstrator(demonstrator)
     expert_file = Path(config.expert) if config.expert else expert_path(task)
-    open_run_folder(config, folder, hashlib.sha256(expert_file.read_bytes()).hexdigest())
-
     ref_file = folder / "reference.json"
     if ref_file.exists():
         ref = Reference(**json.loads(ref_file.read_text()))
@@ -170,6 +169,9 @@ def prepare_run(config: RunConfig, folder: Path):
         if key not in _REFERENCES:  # the same 50 episodes give the same numbers: measure once per process
             _REFERENCES[key] = reference(task, expert, device=config.device)
         ref = _REFERENCES[key]
+        check_reference(ref, task, accept_weak_expert)  # once, when the folder begins: a resume goes on as begun
+    open_run_folder(config, folder, hashlib.sha256(expert_file.read_bytes()).hexdigest())
+    if not ref_file.exists():
         write_json(ref_file, asdict(ref))
     return task, expert, demonstrator, ref
 
@@ -183,10 +185,11 @@ def _context(config: RunConfig, task, expert, demonstrator) -> Context:
     return ctx
 
 
-def run_experiment(config: RunConfig, folder: Path, progress: bool = True) -> pd.DataFrame:
+def run_experiment(config: RunConfig, folder: Path, progress: bool = True,
+                   accept_weak_expert: bool = False) -> pd.DataFrame:
     """Run (or resume) every method of ``config`` and return the long results table."""
     folder = Path(folder)
-    task, expert, demonstrator, ref = prepare_run(config, folder)
+    task, expert, demonstrator, ref = prepare_run(config, folder, accept_weak_expert)
     ctx = _context(config, task, expert, demonstrator)  # JBC and decentralized JBC share its joint demonstrations
     for name in config.methods:
         _run_method(ctx, config, name, folder / name, ref, progress)

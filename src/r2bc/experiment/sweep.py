@@ -78,7 +78,7 @@ def sweep_configs(profile_name: str, tasks=None, device: str = "cpu") -> dict[st
 
 
 def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True, engine: str = "local",
-              address: Optional[str] = None, device: str = "cpu") -> pd.DataFrame:
+              address: Optional[str] = None, device: str = "cpu", accept_weak_expert: bool = False) -> pd.DataFrame:
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(ENGINES)}")
     configs = sweep_configs(profile_name, tasks, device)
@@ -90,13 +90,13 @@ def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True
         for task, config in configs.items():
             SECONDS.clear()
             task_start = time.perf_counter()
-            run_experiment(config, task_folder(folder, task), progress=progress)
+            run_experiment(config, task_folder(folder, task), progress=progress, accept_weak_expert=accept_weak_expert)
             timing[task] = phases(task_start)
         failures, cpus = [], 1
     else:
         from r2bc.experiment.ray_engine import run_on_ray  # Ray is an extra: imported only for its engine
 
-        timing, failures, cpus = run_on_ray(configs, folder, progress, address)
+        timing, failures, cpus = run_on_ray(configs, folder, progress, address, accept_weak_expert)
     timing["sweep"] = {"engine": engine, "cpus": cpus, "tasks": list(configs),
                        "wall_seconds": round(time.perf_counter() - start, 1)}
     # the sweep's table holds every task run into this folder so far, not only this call's

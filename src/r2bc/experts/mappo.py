@@ -245,6 +245,15 @@ def _machine() -> str:
     return f"{cpu}, {torch.cuda.get_device_name()}" if torch.cuda.is_available() else cpu
 
 
+def _heuristic_return(task: Task):
+    """VMAS's (or r2bc's robot) heuristic on the evaluation episodes, where the task has one."""
+    from r2bc.evaluate import evaluate
+    from r2bc.tasks.heuristics import heuristic_actor
+
+    actor = heuristic_actor(task)
+    return None if actor is None else evaluate(task, actor).returns.mean().item()
+
+
 def write_card(task: Task, out: Path, settings: MappoSettings, best: dict) -> dict:
     """Measure the saved expert on the 50 evaluation episodes and write its card beside it."""
     expert = load_expert(task, out)
@@ -264,6 +273,9 @@ def write_card(task: Task, out: Path, settings: MappoSettings, best: dict) -> di
         "eval_success": ref.expert_success,
         "random_return": ref.random_return,
         "random_success": ref.random_success,
+        "still_return": ref.still_return,
+        "heuristic_return": _heuristic_return(task),
+        "weak": ref.weak_expert(),
         "machine": _machine(),
     }
     if settings.init_from:  # the training this one continued: its card's record travels with the new card

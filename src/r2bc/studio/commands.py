@@ -31,6 +31,20 @@ class PersonOrSimulated(DemonstratorOptions):
                                          "person that drives through the page's own messages")
 
 
+def check_expert(task, expert: Optional[str], accept: bool) -> None:
+    """Refuse (one line) an expert no better than random or standing still, from its card or measured."""
+    from r2bc.evaluate import check_reference, reference, refuse_weak_expert, weakness
+    from r2bc.experts import expert_card
+    from r2bc.tasks import observation_size
+
+    card = expert_card(task, Path(expert) if expert else None)
+    if "eval_return" in card and "random_return" in card:
+        refuse_weak_expert(task, weakness(card["eval_return"], card["random_return"], card.get("still_return")),
+                           accept)
+        return
+    check_reference(reference(task, load_expert(task, expert, obs_dim=observation_size(task))), task, accept)
+
+
 @dataclass(frozen=True)
 class TeachOptions:
     """the teaching studio: teach the team in the browser, one robot at a time"""
@@ -128,6 +142,8 @@ def run_teach(options: TeachOptions) -> None:
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s: %(message)s")
     folder = Path(options.session or f"sessions/{task_slug(get_task(task))}-{options.mode}")
     studio_options = options.studio_options()
+    if not (folder / "session.json").exists():  # a session begins against an expert that beats random and still
+        check_expert(get_task(task), options.demonstrator.expert, options.demonstrator.accept_weak_expert)
     session = Session(folder, options.session_config(task))
     if session.demos:
         print(f"resuming {folder}: {demonstrations(session.demos)}, policies v{session.version}")
