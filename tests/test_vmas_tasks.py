@@ -36,7 +36,10 @@ def test_rewards_given_as_b_by_1_are_counted():
     (["--task", "navigation", "--scenario-arg", "lidar_range=1"], "are for vmas:<scenario> tasks"),
     (["--task", "buzz_wire", "--agents", "3"], "buzz_wire has a fixed team of 2 agents"),
     (["--task", "navigation", "--agents", "6"], "no expert for navigation[agents=6] at experts/navigation_agents=6.pt"),
-    (["--task", "vmas:dispersion", "--agents", "4"], "no expert for vmas:dispersion[agents=4] at experts/"),
+    (["--task", "vmas:dispersion", "--agents", "5"], "no expert for vmas:dispersion[agents=5] at experts/"),
+    (["--task", "vmas:dispersion", "--agents", "4"], "no expert for vmas:dispersion at experts/"),  # its default
+    (["--task", "vmas:dispersion", "--horizon", "0"], "--horizon must be >= 1 (steps per episode), got 0"),
+    (["--task", "navigation", "--horizon", "0"], "--horizon must be >= 1 (steps per episode), got 0"),
 ])
 def test_bad_scenarios_arguments_and_missing_experts_are_one_line_errors(args, message, capsys, tmp_path,
                                                                           monkeypatch):
@@ -69,3 +72,27 @@ def test_a_named_task_with_another_team_size_keeps_its_settings():
     assert get_task("navigation[agents=3]") is nav  # the named task itself
     episodes = collect(six, torch.arange(2).view(1, 2), random_actor(six, torch.Generator().manual_seed(0)))
     assert episodes.obs.shape[3] == 6
+
+
+def test_a_default_spelled_out_names_the_same_task():
+    from r2bc.tasks import resolve_task
+
+    assert resolve_task("vmas:dispersion", horizon=100) == resolve_task("vmas:dispersion") == "vmas:dispersion"
+    assert resolve_task("vmas:dispersion", agents=get_task("vmas:dispersion").n_agents) == "vmas:dispersion"
+    assert resolve_task("vmas:dispersion", agents=5) == "vmas:dispersion[agents=5]"
+    assert resolve_task("navigation", agents=3, horizon=100) == "navigation"
+    assert resolve_task("navigation", horizon=50) == resolve_task("navigation", agents=3, horizon=50) != "navigation"
+
+
+def test_budget_per_agent_is_the_budget_for_every_agent(tmp_path, monkeypatch, capsys):
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    args = ["train", "--method", "r2bc", "--seeds", "1", "--eval-every", "6", "--hidden", "8", "--quiet"]
+    assert main([*args, "--budget-per-agent", "2", "--out", "per-agent"]) == 0
+    config = json.loads((tmp_path / "per-agent" / "config.json").read_text())
+    assert config["config"]["budget"] == 6  # navigation's 3 agents x 2
+    assert main([*args, "--budget", "6", "--budget-per-agent", "2", "--out", "both"]) == 2
+    assert "not both" in capsys.readouterr().err
+    assert main([*args, "--budget-per-agent", "0", "--out", "none"]) == 2
+    assert "--budget-per-agent must be >= 1" in capsys.readouterr().err

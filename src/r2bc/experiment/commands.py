@@ -35,8 +35,10 @@ class TrainOptions:
     task: str = option(RunConfig.task, TASK_HELP)
     scenario: ScenarioOptions = group(ScenarioOptions)
     method: tuple[str, ...] = option(RunConfig.methods, METHOD_HELP, many=True)
-    budget: Optional[int] = option(None, f"demonstration episodes per training seed (default {RunConfig.budget}, "
-                                         "or all of --demos)")
+    budget: Optional[int] = option(None, f"demonstration episodes per training seed, all agents together: an R2BC "
+                                         f"episode demonstrates one agent, so 5 agents need 120 for 24 each "
+                                         f"(default {RunConfig.budget}, or all of --demos)")
+    budget_per_agent: Optional[int] = option(None, "the same, per agent (instead of --budget): N agents x this")
     seeds: int = option(RunConfig.seeds, "training seeds, run as one batch")
     eval_every: int = option(RunConfig.eval_every, "demonstrations between two evaluations")
     k: int = option(RunConfig.k, "R2BC update frequency: refit every k rounds")
@@ -51,6 +53,12 @@ class TrainOptions:
 
 def train(options: TrainOptions) -> None:
     task, expert, budget = options.scenario.resolve(options.task), options.demonstrator.expert, options.budget
+    if options.budget_per_agent is not None:
+        if budget is not None:
+            raise ValueError("give --budget or --budget-per-agent, not both")
+        if options.budget_per_agent < 1:
+            raise ValueError(f"--budget-per-agent must be >= 1, got {options.budget_per_agent}")
+        budget = options.budget_per_agent * get_task(task).n_agents
     if options.session:
         session = session_run(Path(options.session))
         task, expert = session["task"], expert or session["expert"]

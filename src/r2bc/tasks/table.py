@@ -146,10 +146,16 @@ def resolve_task(name: str, agents: Optional[int] = None, horizon: Optional[int]
         if scenario_args or success:
             raise ValueError(f"--scenario-arg and --success are for vmas:<scenario> tasks; {name} is a named task "
                              f"with its own settings (--agents and --horizon change its team size and horizon)")
+        if horizon is not None and horizon < 1:
+            raise ValueError(f"--horizon must be >= 1 (steps per episode), got {horizon}")
         if agents is not None or horizon is not None:
             base = get_task(name.partition("[")[0])
-            name = (f"{base.name}[agents={agents if agents is not None else base.n_agents},"
-                    f"horizon={horizon if horizon is not None else base.horizon}]")
+            agents = agents if agents is not None else base.n_agents
+            horizon = horizon if horizon is not None else base.horizon
+            if (agents, horizon) != (base.n_agents, base.horizon):  # a default spelled out is the same task
+                name = f"{base.name}[agents={agents},horizon={horizon}]"
+            else:
+                name = base.name
         return get_task(name).name
     scenario, settings = parse_vmas_name(name)
     for item in scenario_args:
@@ -159,7 +165,13 @@ def resolve_task(name: str, agents: Optional[int] = None, horizon: Optional[int]
         settings[key] = parse_value(value)
     agents = agents if agents is not None else settings.pop("agents", None)
     horizon = horizon if horizon is not None else settings.pop("horizon", None)
+    if horizon is not None and int(horizon) < 1:
+        raise ValueError(f"--horizon must be >= 1 (steps per episode), got {horizon}")
     success = success or settings.pop("success", None)
+    if agents is not None:  # the scenario's own team size, spelled out, names the same task
+        default = get_task(vmas_task_name(scenario, None, horizon, settings, success))
+        if default.n_agents == int(agents):
+            agents = None
     canonical = vmas_task_name(scenario, agents, horizon, settings, success)
     get_task(canonical)
     return canonical

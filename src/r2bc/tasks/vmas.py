@@ -41,7 +41,8 @@ def vmas_task_name(scenario: str, agents: Optional[int] = None, horizon: Optiona
                    kwargs: Optional[dict] = None, success: Optional[str] = None) -> str:
     """The canonical name of a VMAS scenario as a task: ``vmas:<scenario>[agents=4,horizon=100,key=value]``.
     It is all a run folder, a session or an exported contract stores, and ``get_task`` rebuilds the task from it."""
-    settings = {**({"agents": agents} if agents is not None else {}), **({"horizon": horizon} if horizon else {}),
+    spelled = horizon is not None and int(horizon) != HORIZON  # the default horizon, spelled out, is the same task
+    settings = {**({"agents": agents} if agents is not None else {}), **({"horizon": horizon} if spelled else {}),
                 **({"success": success} if success and success != "done" else {}),
                 **{k: kwargs[k] for k in sorted(kwargs or {})}}
     inner = ",".join(f"{k}={v}" for k, v in settings.items())
