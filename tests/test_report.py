@@ -5,13 +5,13 @@ import pytest
 from r2bc.experiment.report import check_claims, write_report
 
 
-def _table(r2bc_shift=0.0):
+def _table(r2bc_shift=0.0, seeds=5, dagger=0.9, dart=0.88):
     rng = np.random.default_rng(0)
     rows = []
     for task in ("navigation", "balance", "buzz_wire", "transport"):
-        for method, level in [("r2bc", 0.9 + r2bc_shift), ("jbc", 0.8), ("dec_jbc", 0.85), ("dagger", 0.9),
-                              ("dart", 0.88), ("offline_noop", 0.5), ("offline_random", 0.6), ("central_r2bc", 0.4)]:
-            for seed in range(5):
+        for method, level in [("r2bc", 0.9 + r2bc_shift), ("jbc", 0.8), ("dec_jbc", 0.85), ("dagger", dagger),
+                              ("dart", dart), ("offline_noop", 0.5), ("offline_random", 0.6), ("central_r2bc", 0.4)]:
+            for seed in range(seeds):
                 for demos in (6, 12):
                     score = level * demos / 12 + rng.normal(0, 0.02)
                     rows.append({"task": task, "method": method, "seed": seed, "demos": demos, "eval_point": demos,
@@ -24,10 +24,36 @@ def _table(r2bc_shift=0.0):
 
 
 def test_claims_follow_the_numbers():
-    verdicts = {c["claim"]: c["holds"] for c in check_claims(_table())}
-    assert verdicts == {"C1": True, "C2": True, "C3": True, "C4": True, "C5": True, "C6": True}
-    worse = {c["claim"]: c["holds"] for c in check_claims(_table(r2bc_shift=-0.6))}
-    assert worse["C1"] is False and worse["C2"] is False and worse["C5"] is False
+    verdicts = {c.claim: c.verdict for c in check_claims(_table(seeds=10, dart=0.9))}
+    assert verdicts == {f"C{i}": "holds" for i in range(1, 7)}, verdicts
+    dart_below = next(c for c in check_claims(_table()) if c.claim == "C2")  # 0.02 below on 5 seeds: undecided
+    assert dart_below.verdict == "inconclusive", dart_below.evidence
+    worse = {c.claim: c.verdict for c in check_claims(_table(r2bc_shift=-0.6))}
+    assert worse["C1"] == worse["C2"] == worse["C5"] == "fails", worse
+
+
+def test_two_seeds_decide_nothing():
+    claims = check_claims(_table(seeds=2))
+    assert {c.verdict for c in claims} == {"inconclusive"}, [(c.claim, c.verdict) for c in claims]
+    assert "too few seeds" in claims[0].evidence
+
+
+def test_far_above_a_baseline_is_not_comparable_and_every_p_comes_with_an_effect_size():
+    claims = {c.claim: c for c in check_claims(_table(dagger=0.5))}
+    assert claims["C2"].verdict == "fails" and "R2BC better" in claims["C2"].evidence
+    for c in claims.values():
+        assert all("g = " in comparison.effect or "spread" in comparison.effect for comparison in c.comparisons)
+
+
+def test_parity_needs_the_margin_shown_not_just_no_significant_difference():
+    """R2BC a little below JBC with wide spread: the old rule (JBC not significantly better) said "holds"."""
+    rng = np.random.default_rng(1)
+    table = _table()
+    noisy = table.method.isin(["r2bc", "jbc"]) & (table.eval_point == 12)
+    table.loc[noisy, "normalized_score"] += rng.normal(0, 0.15, noisy.sum())
+    table.loc[noisy & (table.method == "jbc"), "normalized_score"] += 0.12  # JBC 0.92, R2BC 0.90 +- 0.15
+    c1 = next(c for c in check_claims(table) if c.claim == "C1")
+    assert c1.verdict == "inconclusive", c1.evidence
 
 
 def test_report_writes_figures_and_verdicts(tmp_path):
@@ -35,6 +61,7 @@ def test_report_writes_figures_and_verdicts(tmp_path):
     report = write_report(tmp_path).read_text()
     for claim in ("C1", "C2", "C3", "C4", "C5", "C6"):
         assert f"| {claim}:" in report
+    assert "Holm-Bonferroni" in report and "| r2bc | 0.9" in report and "P(R2BC > it)" in report
     for fig in ("scores.png", "loss_gap.png", "ablations.png", "task_level.png"):
         assert (tmp_path / "figures" / fig).stat().st_size > 10_000
     assert "| task | method | normalized score | success | final distance |" in report

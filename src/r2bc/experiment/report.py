@@ -9,102 +9,31 @@ from pathlib import Path
 import pandas as pd
 
 from r2bc.experiment.plots import ablation_figure, loss_gap_figure, scores_figure, task_level_figure
-from r2bc.experiment.stats import compare_to_baselines, final_rows, summarize, welch_greater
+import numpy as np
+
+from r2bc.experiment.claims import ALPHA, MARGIN, MIN_SEEDS, RULES, check_claims
+from r2bc.experiment.stats import (aggregate_probability_of_improvement, compare_to_baselines, final_rows, iqm,
+                                   stratified_bootstrap, summarize)
 from r2bc.experiment.table import format_table
 from r2bc.storage.files import write_text
 
-ALPHA = 0.05
-"""One-tailed Welch tests at 5%: "parity" means the baseline is not significantly better."""
-
-
-def _final(results):
-    return final_rows(results)
-
-
-def _scores(final, task, method, value="normalized_score"):
-    return final[(final.task == task) & (final.method == method)][value].to_numpy()
-
-
-def _not_worse(final, ours, theirs, tasks):
-    """Per task: (mean ours, mean theirs, p of theirs > ours, holds = p >= ALPHA)."""
-    rows = {}
-    for task in tasks:
-        a, b = _scores(final, task, ours), _scores(final, task, theirs)
-        if len(a) == 0 or len(b) == 0:
-            continue
-        p = welch_greater(b, a)[1]
-        rows[task] = (a.mean(), b.mean(), p, not (p < ALPHA))
-    return rows
-
-
-def check_claims(results) -> list[dict]:
-    """The paper's simulated claims C1-C6 (listed in the report), each {claim, holds (True/False/None if untestable), evidence (text)}."""
-    final = _final(results)
-    tasks = list(dict.fromkeys(results.task))
-    methods = set(results.method)
-    claims = []
-
-    def add(name, text, per_task, holds):
-        evidence = "; ".join(f"{t}: {ev}" for t, ev in per_task.items()) or "no data"
-        claims.append({"claim": name, "text": text, "holds": holds if per_task else None, "evidence": evidence})
-
-    def parity(name, text, baselines, on_tasks):
-        per_task, ok = {}, True
-        for b in baselines:
-            if b not in methods:
-                continue
-            for t, (m, mb, p, holds) in _not_worse(final, "r2bc", b, on_tasks).items():
-                per_task[f"{t} vs {b}"] = f"R2BC {m:.3f} vs {mb:.3f} (p[{b} > R2BC] = {p:.3f})"
-                ok &= holds
-        add(name, text, per_task, ok)
-
-    parity("C1", "R2BC at parity with or better than JBC at the final budget on all four tasks", ["jbc"], tasks)
-    parity("C2", "R2BC comparable to DAgger and DART", ["dagger", "dart"], tasks)
-
-    per_task, ok = {}, True
-    for t in tasks:
-        a, b = _scores(final, t, "r2bc", "loss_gap"), _scores(final, t, "jbc", "loss_gap")
-        if len(a) and len(b):
-            per_task[t] = f"R2BC gap {a.mean():.4f} vs JBC {b.mean():.4f}"
-            ok &= bool(a.mean() < b.mean())
-    add("C3", "R2BC's train-test loss gap below JBC's (final budget, every task)", per_task, ok)
-
-    per_task, ok = {}, True
-    for variant in ("offline_noop", "offline_random"):
-        if variant not in methods:
-            continue
-        found = []
-        for t in tasks:
-            a, b = _scores(final, t, "r2bc"), _scores(final, t, variant)
-            if len(a) < 2 or len(b) < 2:
-                continue
-            p = welch_greater(a, b)[1]
-            if b.std(ddof=1) > a.std(ddof=1) or p < ALPHA:
-                found.append(f"{t} (mean {b.mean():.3f} vs {a.mean():.3f}, std {b.std(ddof=1):.3f} vs "
-                             f"{a.std(ddof=1):.3f}, p[R2BC > it] = {p:.3f})")
-        per_task[variant] = "less reliable on " + ", ".join(found) if found else "never less reliable"
-        ok &= bool(found)
-    add("C4", "Offline variants less reliable than R2BC (higher variance, or worse on some task)", per_task, ok)
-
-    per_task = {}
-    holds = None
-    if "central_r2bc" in methods and "transport" in tasks:
-        a, b = _scores(final, "transport", "r2bc"), _scores(final, "transport", "central_r2bc")
-        p = welch_greater(a, b)[1]
-        per_task["transport"] = f"R2BC {a.mean():.3f} vs centralized {b.mean():.3f} (p[R2BC > centralized] = {p:.3f})"
-        holds = bool(p < ALPHA)
-    add("C5", "Centralized R2BC worse than R2BC on transport", per_task, holds)
-
-    per_task, ok = {}, True
-    for t in ("balance", "transport"):
-        if t not in tasks or "dec_jbc" not in methods:
-            continue
-        a, b = _scores(final, t, "dec_jbc"), _scores(final, t, "jbc")
-        p = welch_greater(b, a)[1]
-        per_task[t] = f"Dec-JBC {a.mean():.3f} vs JBC {b.mean():.3f} (p[JBC > Dec-JBC] = {p:.3f})"
-        ok &= not (p < ALPHA)
-    add("C6", "Decentralized JBC at least as good as JBC on balance and transport", per_task, ok)
-    return claims
+def aggregates(results) -> list[str]:
+    """Markdown: each method's IQM of the normalized score over every task's runs at the final budget, with its
+    95% stratified bootstrap interval, and R2BC's average probability of improvement over it (rliable's)."""
+    final = final_rows(results)
+    tasks = list(dict.fromkeys(final.task))
+    per = {m: [final[(final.task == t) & (final.method == m)].normalized_score.to_numpy(float) for t in tasks]
+           for m in dict.fromkeys(final.method)}
+    per = {m: v for m, v in per.items() if all(len(x) for x in v)}
+    if "r2bc" not in per:
+        return []
+    lines = ["| method | IQM (95% stratified bootstrap) | P(R2BC > it) |", "|---|---|---|"]
+    for m, scores in per.items():
+        boot = stratified_bootstrap(scores, lambda ts: iqm(np.concatenate(ts)))
+        poi = "–" if m == "r2bc" else f"{aggregate_probability_of_improvement(per['r2bc'], scores):.2f}"
+        lines.append(f"| {m} | {iqm(np.concatenate(scores)):.3f} [{np.quantile(boot, 0.025):.3f}, "
+                     f"{np.quantile(boot, 0.975):.3f}] | {poi} |")
+    return lines
 
 
 def task_level_table(results) -> list[str]:
@@ -149,10 +78,21 @@ def write_report(folder, command: str = "") -> Path:
         lines += [f"| {k} | {v.get('wall_seconds', '–')} | {v.get('core_seconds', '–')} | {v.get('collection', 0)} | "
                   f"{v.get('fitting', 0)} | {v.get('evaluation', 0)} |" for k, v in timing.items()]
         lines.append("")
-    lines += ["## Claims", "", "| claim | holds | evidence |", "|---|---|---|"]
+    lines += ["## Claims", "",
+              f"Each claim is decided by the rule beside it at the final budget: one-sided tests over training seeds "
+              f"at {ALPHA:.0%}, the comparisons of this table adjusted together (Holm-Bonferroni; p shown adjusted), "
+              f"parity within ±{MARGIN} of normalized score, an effect size (Hedges' g) beside each. A comparison "
+              f"holds when its rule is met, fails when the opposite is shown, and is inconclusive otherwise (always "
+              f"with fewer than {MIN_SEEDS} seeds); a claim holds when all its comparisons hold and fails when one "
+              f"fails (r2bc.experiment.claims).", "",
+              "| claim | rule | verdict | evidence |", "|---|---|---|---|"]
     for c in check_claims(results):
-        verdict = {True: "holds", False: "does not hold", None: "not tested"}[c["holds"]]
-        lines.append(f"| {c['claim']}: {c['text']} | **{verdict}** | {c['evidence']} |")
+        lines.append(f"| {c.claim}: {c.text} | {RULES[c.claim]} | **{c.verdict}** | {c.evidence} |")
+    lines += ["", "## Aggregates over the four tasks (rliable)", "",
+              "Interquartile mean of the normalized score over every task's training seeds at the final budget; the "
+              "interval resamples the seeds within each task (stratified bootstrap, 2000 resamples); P(R2BC > it): "
+              "the probability that a run of R2BC scores above a run of the method, averaged over tasks.", "",
+              *aggregates(results)]
     lines += ["", "## Figures", "", "![scores](figures/scores.png)", "", "![loss gap](figures/loss_gap.png)", "",
               "![ablations](figures/ablations.png)", "", "![task-level figures](figures/task_level.png)", "",
               "## Task-level figures at the final budget", "",
@@ -162,7 +102,7 @@ def write_report(folder, command: str = "") -> Path:
               *task_level_table(results), "", "## Normalized score (mean ± 99% CI over seeds)", ""]
     for task, group in results.groupby("task", sort=False):
         lines += [f"### {task}", "", "```", format_table(group), "```", ""]
-    tests = compare_to_baselines(_final(results))
+    tests = compare_to_baselines(final_rows(results))
     if not tests.empty:
         lines += ["## R2BC against each baseline at the final budget (one-tailed Welch, P(improvement))", "",
                   tests.to_markdown(index=False, floatfmt=".3f") if _has_tabulate() else tests.to_string(index=False),
