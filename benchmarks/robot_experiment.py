@@ -7,7 +7,8 @@ For each robot task (robot navigation, block pushing):
    shipped expert with a 0.25 s reaction delay and stick noise 0.1; driving all three robots it attends to two
    sticks at a time, shifting every 2 s), ``--demos`` demonstrations each as in the paper (240), in the batched
    rollout (``r2bc train --demonstrator expert --reaction-delay ... --method r2bc`` / ``jbc``).
-2. Export both (training seed 0) and deploy each through the ``sim`` link with sim-to-real perturbations on
+2. Export both (training seed 0) and deploy each through the ``sim`` link (poses only: the deployment estimates
+   velocities from them, r2bc.robot.tracking) with sim-to-real perturbations on
    (10% actuation noise, one period of actuation lag, 5 mm tracking noise, 5% dropped frames, and for the box
    a drag of 0.35 instead of 0.25), from ``--configs`` initial configurations (the same for both methods), with
    0, 1 and 2 takeovers by the scripted supervisor (the robot with the least progress over the last 3 s, driven
