@@ -61,19 +61,9 @@ def main() -> None:
     parser.add_argument("--out", default="results/deploy-faults")
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    import torch
-
-    from r2bc.policies import DECENTRALIZED, Team, save_policy
-    from r2bc.robot.export import export
     from r2bc.robot.runtime import load
 
-    folder = Path(tempfile.mkdtemp())
-    team = Team.for_task(faults.NAV, DECENTRALIZED, [0], (16, 16))
-    with torch.no_grad():  # untrained policies that drive hard: the filter and the stops have work to do
-        for w in team.net.weights:
-            w.mul_(3.0)
-    save_policy(folder / "policy.pt", team, faults.NAV, method="r2bc")
-    exported = export(folder / "policy.pt", folder / "exported")
+    exported = faults.hard_driving_export(Path(tempfile.mkdtemp()))
     controller = load(exported)
     started = time.monotonic()
     runs = []

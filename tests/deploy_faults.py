@@ -51,6 +51,22 @@ class Measured:
         return self.zero - self.detectable
 
 
+def hard_driving_export(folder: Path) -> Path:
+    """Untrained navigation policies that drive hard (weights scaled up: the filter and the stops have work to
+    do), saved and exported into ``folder``."""
+    import torch
+
+    from r2bc.policies import DECENTRALIZED, Team, save_policy
+    from r2bc.robot.export import export
+
+    team = Team.for_task(NAV, DECENTRALIZED, [0], (16, 16))
+    with torch.no_grad():
+        for w in team.net.weights:
+            w.mul_(3.0)
+    save_policy(Path(folder) / "policy.pt", team, NAV, method="r2bc")
+    return export(Path(folder) / "policy.pt", Path(folder) / "exported")
+
+
 def _limits(twists: dict) -> tuple[float, float, bool]:
     values = [(v, w) for got in twists.values() for _, v, w in got]
     v = np.array(values) if values else np.zeros((0, 2))

@@ -4,7 +4,6 @@ import time
 
 import numpy as np
 import pytest
-import torch
 
 from r2bc.policies import DECENTRALIZED, Team, save_policy
 from r2bc.robot.deploy import Supervisor, deploy
@@ -26,14 +25,9 @@ IDS = ["1", "2", "3"]
 
 @pytest.fixture(scope="module")
 def controller(tmp_path_factory):
-    """Untrained policies that drive hard (weights scaled up): the filter has work to do."""
-    folder = tmp_path_factory.mktemp("policy")
-    team = Team.for_task(NAV, DECENTRALIZED, [0], (16, 16))
-    with torch.no_grad():
-        for w in team.net.weights:
-            w.mul_(3.0)
-    save_policy(folder / "policy.pt", team, NAV, method="r2bc")
-    return load(export(folder / "policy.pt", folder / "exported"))
+    from deploy_faults import hard_driving_export
+
+    return load(hard_driving_export(tmp_path_factory.mktemp("policy")))
 
 
 def test_the_safety_filter_clips_limits_acceleration_and_stops_on_stale_poses():

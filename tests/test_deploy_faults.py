@@ -6,13 +6,10 @@ latency), no Twist NaN or beyond the profile, a log every time."""
 import signal
 
 import pytest
-import torch
 
 pytest.importorskip("websockets")
 
 import deploy_faults as faults  # noqa: E402
-from r2bc.policies import DECENTRALIZED, Team, save_policy  # noqa: E402
-from r2bc.robot.export import export  # noqa: E402
 from r2bc.robot.runtime import load  # noqa: E402
 from r2bc.tasks.robots.profiles import HERO  # noqa: E402
 
@@ -21,14 +18,7 @@ NAV = faults.NAV
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
-    """Untrained policies that drive hard (weights scaled up), exported."""
-    folder = tmp_path_factory.mktemp("policy")
-    team = Team.for_task(NAV, DECENTRALIZED, [0], (16, 16))
-    with torch.no_grad():
-        for w in team.net.weights:
-            w.mul_(3.0)
-    save_policy(folder / "policy.pt", team, NAV, method="r2bc")
-    return export(folder / "policy.pt", folder / "exported")
+    return faults.hard_driving_export(tmp_path_factory.mktemp("policy"))
 
 
 @pytest.fixture(scope="module")
