@@ -96,3 +96,8 @@ def test_budget_per_agent_is_the_budget_for_every_agent(tmp_path, monkeypatch, c
     assert "not both" in capsys.readouterr().err
     assert main([*args, "--budget-per-agent", "0", "--out", "none"]) == 2
     assert "--budget-per-agent must be >= 1" in capsys.readouterr().err
+
+
+def test_a_scenario_that_cannot_succeed_says_n_a_rather_than_zero():
+    assert get_task("vmas:flocking").has_success is False  # flocking has no done(): success would read 0%
+    assert get_task("vmas:dispersion").has_success and get_task("navigation").has_success

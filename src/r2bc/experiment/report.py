@@ -42,7 +42,7 @@ def task_level_table(results) -> list[str]:
     values = ["normalized_score", "success"] + (["final_distance"] if "final_distance" in final
                                                  and final["final_distance"].notna().any() else [])
     summaries = {v: summarize(final, v).set_index(["task", "method"]) for v in values}
-    cell = lambda r: "–" if r["mean"] != r["mean"] else (f"{r['mean']:.3f} ± {r['ci']:.3f}" if r["ci"] == r["ci"]
+    cell = lambda r: "n/a" if r["mean"] != r["mean"] else (f"{r['mean']:.3f} ± {r['ci']:.3f}" if r["ci"] == r["ci"]
                                                          else f"{r['mean']:.3f}")
     lines = ["| task | method | " + " | ".join(v.replace("_", " ") for v in values) + " |",
              "|---|---|" + "---|" * len(values)]

@@ -304,7 +304,8 @@ def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Refer
         rows.append({"task": ctx.task.name, "method": name, "seed": seed, "demos": state.demos,
                      "labelled_steps": int(labelled[i]), "return": ret,
                      "normalized_score": float(ref.normalize(ret)),
-                     "success": episodes.success[i].float().mean().item(),
+                     "success": (episodes.success[i].float().mean().item() if ctx.task.has_success
+                                 else float("nan")),  # n/a: the scenario cannot succeed
                      "final_distance": (episodes.final_distance[i].mean().item()
                                         if episodes.final_distance is not None else float("nan")),
                      "train_loss": train_loss[i].item(), "test_loss": test_loss[i].item(),

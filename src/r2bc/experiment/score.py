@@ -39,5 +39,7 @@ def score_policies(target: Path, expert: Optional[str] = None) -> list[str]:
         ret = episodes.returns[i].mean().item()
         lines.append(f"{policy_file}: seed {seed}, {info.get('demos', '?')} demonstrations: normalized score "
                      f"{ref.normalize(ret):.3f} (return {ret:.3f}; random {ref.random_return:.3f}, expert "
-                     f"{ref.expert_return:.3f}), success {episodes.success[i].float().mean().item():.0%}")
+                     f"{ref.expert_return:.3f}), success "
+                     + (f"{episodes.success[i].float().mean().item():.0%}" if task.has_success else "n/a (the scenario "
+                        "has no done())"))
     return lines

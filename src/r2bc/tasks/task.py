@@ -81,6 +81,9 @@ class Task:
     success: Callable = success_on_done
     """scenario -> bool [B]: whether each env is in a success state now. An episode succeeds when this is
     true at some step up to its first ``done``."""
+    has_success: bool = True
+    """False where nothing can succeed: a VMAS scenario without a done() of its own (flocking) judged by done.
+    Its success is shown as n/a, not 0%."""
     passes_n_agents: bool = True
     """buzz_wire has exactly 2 agents and takes no n_agents kwarg."""
     has_heuristic: bool = False

@@ -136,8 +136,12 @@ def vmas_task(name: str) -> Task:
     if len(sizes) != 1 or len(ranges) != 1:
         raise ValueError(f"VMAS scenario {scenario}: its agents have different action sizes or ranges")
     (size,), (high,) = sizes, ranges
+    from vmas.simulator.scenario import BaseScenario
+
+    has_success = True
     if success == "done":
         succeeded = success_on_done
+        has_success = type(env.scenario).done is not BaseScenario.done  # VMAS's own done() is never true
     elif success.startswith("attr:") and hasattr(env.scenario, success[5:]):
         succeeded = _attribute_success(success[5:])
     else:
@@ -147,7 +151,8 @@ def vmas_task(name: str) -> Task:
     task = Task(name, scenario, n_agents=n, kwargs=kwargs, horizon=horizon, action_dim=size,
                 action_low=tuple(-h for h in high), action_high=tuple(high),
                 action_units=tuple(f"action {i} (VMAS units)" for i in range(size)), success=succeeded,
-                passes_n_agents=takes_n_agents, has_heuristic="HeuristicPolicy" in module_globals)
+                passes_n_agents=takes_n_agents, has_heuristic="HeuristicPolicy" in module_globals,
+                has_success=has_success)
     _VMAS_TASKS[name] = task
     return task
 
