@@ -1,6 +1,6 @@
 """Can any policy bring the payload to its goal within the 100-step horizon? (balance, transport, buzz wire)
 
-    python benchmarks/horizon_bound.py [--task balance|transport|buzz_wire|all]
+    python benchmarks/horizon_bound.py [--task balance|transport|buzz_wire|all] [--out results/horizon-bound]
 
 Bounds the expert's success rate from the physics alone. The payload is balance's package, transport's
 package and buzz wire's ball. Forces between the team's bodies (agents, line, package, ball, rods) are
@@ -17,18 +17,20 @@ package). That offset is not bounded analytically here: the script measures its 
 goal in the episodes of the expert and of the heuristic (entity positions read from VMAS at every step) and
 adds it to the COM bound. Printed per task: the distance the payload must travel, the COM bound, the offset
 change, what the expert and the heuristic achieved, and in how many of the 50 evaluation episodes the goal
-lies within the bound at all.
+lies within the bound at all; the table of every task goes to OUT/summary.md (the README's table).
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import torch
 
 from r2bc.evaluate import evaluate
 from r2bc.experts import load_expert
 from r2bc.processes import set_threads
+from r2bc.storage.files import write_text
 from r2bc.tasks import get_task, make_env
 from r2bc.tasks.heuristics import heuristic_actor
 
@@ -105,15 +107,25 @@ def bound(name: str) -> None:
         print(f"  {who} moved the payload {gain.mean():.3f} toward the goal (max {gain.max():.3f}); "
               f"return {runs[who].returns.mean():.3f}, success {runs[who].success.float().mean():.0%}")
     print(f"  evaluation episodes whose goal lies within the bound: {reachable.float().mean():.0%}")
+    return (f"| {name} | {need.mean():.2f}, {need.min():.2f} | {com_max.mean():.2f}, {com_max.max():.2f} | "
+            f"{offset_change:.2f} | {achieved['expert'].mean():.2f} | {reachable.float().mean():.0%} |")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--task", default="all", choices=[*PAYLOAD, "all"])
+    parser.add_argument("--out", default="results/horizon-bound", help="folder of the summary table")
     args = parser.parse_args()
     set_threads()
-    for name in PAYLOAD if args.task == "all" else [args.task]:
-        bound(name)
+    rows = [bound(name) for name in (PAYLOAD if args.task == "all" else [args.task])]
+    table = ["| task | package must travel (mean, min) | centre of mass can travel (mean, max) | + offset change "
+             "| expert moved it | episodes within reach |", "|---|---|---|---|---|---|", *rows]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "summary.md", "\n".join(table) + f"\n\nWritten by `python benchmarks/horizon_bound.py "
+               f"--task {args.task}`: distances in VMAS units toward each evaluation episode's goal, over the 50 "
+               f"evaluation episodes, each task at its horizon (100 steps).\n")
+    print(f"wrote {out / 'summary.md'}")
 
 
 if __name__ == "__main__":

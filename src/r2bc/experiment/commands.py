@@ -21,6 +21,7 @@ from r2bc.fit import FitSettings
 from r2bc.methods import METHODS
 from r2bc.options import TASK_HELP, DemonstratorOptions, ScenarioOptions, group, option
 from r2bc.policies import HIDDEN
+from r2bc.storage.files import write_text
 from r2bc.tasks import TASKS, check_device, get_task, observation_size
 
 DEVICE_HELP = ("where VMAS simulates the episodes and the fits train: cpu (default) or cuda[:index]; the policies "
@@ -193,6 +194,8 @@ class ExpertEvalOptions:
     task: str = option("all", "all (every named task with an expert) or one task; " + TASK_HELP)
     scenario: ScenarioOptions = group(ScenarioOptions)
     checkpoint: Optional[str] = option(None, "the expert checkpoint to score (default: the task's)")
+    out: Optional[str] = option(None, "also write the table (Markdown) to this file, with the command that made "
+                                      "it (the README's experts table is results/experts.md)")
 
 
 def expert_eval(options: ExpertEvalOptions) -> None:
@@ -208,4 +211,9 @@ def expert_eval(options: ExpertEvalOptions) -> None:
         checkpoint = Path(options.checkpoint) if options.checkpoint else expert_path(task)
         expert = load_expert(task, checkpoint, obs_dim=observation_size(task))
         rows.append(expert_table(task, expert, checkpoint))
-    print(format_expert_rows(rows))
+    table = format_expert_rows(rows)
+    print(table)
+    if options.out:
+        command = "r2bc expert eval --task " + shlex.quote(options.task) + \
+            (f" --checkpoint {shlex.quote(options.checkpoint)}" if options.checkpoint else "")
+        write_text(Path(options.out), f"{table}\n\nWritten by `{command} --out {options.out}`.\n")

@@ -1,0 +1,61 @@
+"""The README's result tables are the files the scripts wrote (benchmarks/readme_tables.py)."""
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+spec = importlib.util.spec_from_file_location("readme_tables", ROOT / "benchmarks" / "readme_tables.py")
+readme_tables = sys.modules["readme_tables"] = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(readme_tables)
+
+DECIMAL = re.compile(r"\d\.\d")
+
+
+def test_every_generated_block_equals_its_file():
+    _, changed = readme_tables.regenerate(README.read_text(), ROOT)
+    assert not changed, f"run python benchmarks/readme_tables.py: {changed}"
+
+
+def test_every_table_of_numbers_in_the_readme_is_generated():
+    lines = README.read_text().splitlines()
+    inside = set()
+    for block in readme_tables.blocks(lines):
+        inside.update(range(block.first, block.last))
+    copied = [i + 1 for i, line in enumerate(lines)
+              if line.startswith("|") and DECIMAL.search(line) and i not in inside]
+    assert not copied, f"README lines {copied[:5]} hold numbers in a table no script wrote"
+    sources = {block.path for block in readme_tables.blocks(lines)}
+    for expected in ("results/experts.md", "results/robot-experiment/summary.md",
+                     "results/n-scaling/summary.md", "results/deploy-faults/faults.md"):
+        assert expected in sources
+
+
+def test_a_number_edited_by_hand_is_found(tmp_path):
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "t.md").write_text("text\n\n| a | b |\n|---|---|\n| x | 0.50 |\n\n| c |\n|---|\n| 2 |\n")
+    readme = "intro\n<!-- generated from r/t.md, table 1 -->\n| a | b |\n|---|---|\n| x | 0.51 |\n" \
+             "<!-- end generated -->\nafter\n"
+    fixed, changed = readme_tables.regenerate(readme, tmp_path)
+    assert changed == ["line 2: r/t.md, table 1"]
+    assert "| x | 0.50 |" in fixed and "0.51" not in fixed and fixed.endswith("after\n")
+    assert readme_tables.regenerate(fixed, tmp_path)[1] == []
+    second = fixed.replace("table 1", "table 2")
+    assert "| 2 |" in readme_tables.regenerate(second, tmp_path)[0]
+
+
+@pytest.mark.parametrize("readme, says", [
+    ("<!-- generated from r/missing.md, table 1 -->\n<!-- end generated -->\n", "does not exist"),
+    ("<!-- generated from r/t.md, table 3 -->\n<!-- end generated -->\n", "has 1 tables"),
+    ("<!-- generated from r/t.md, table 1 -->\n| a |\n", "has no"),
+    ("| a |\n<!-- end generated -->\n", "without a start"),
+])
+def test_a_broken_block_is_one_clear_error(tmp_path, readme, says):
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "t.md").write_text("| a |\n|---|\n| 1 |\n")
+    with pytest.raises(readme_tables.TableError, match=says):
+        readme_tables.regenerate(readme, tmp_path)
