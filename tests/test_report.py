@@ -79,7 +79,43 @@ def test_sweep_collects_every_task_into_one_table(tmp_path, monkeypatch):
     sweep.run_sweep("tiny", tmp_path, tasks=["navigation"], progress=False)
     table = sweep.run_sweep("tiny", tmp_path, tasks=["buzz_wire"], progress=False)
     assert set(table.task) == {"navigation", "buzz_wire"} and set(table.method) == {"r2bc", "jbc"}
+    episodes = pd.read_parquet(tmp_path / "final_episodes.parquet")  # every task's, for the report
+    assert set(episodes.task) == {"navigation", "buzz_wire"} and set(episodes.episodes) == {"paper", "heldout"}
     timing = (tmp_path / "timing.json").read_text()
     assert "navigation" in timing and "buzz_wire" in timing
     with pytest.raises(ValueError, match="unknown profile 'huge'"):
         sweep.run_sweep("huge", tmp_path)
+
+
+def _episodes(heldout_shift: dict, seeds=5):
+    """Final-budget episodes of two methods on one task, as real ones are made: each episode's difficulty shared
+    by every seed and method (they all play the same episodes), a level per seed, noise; the held-out set
+    shifted per method."""
+    from r2bc.experiment.heldout import EPISODE_COLUMNS
+
+    rng = np.random.default_rng(1)
+    difficulty = {"paper": rng.normal(0, 0.2, 50), "heldout": rng.normal(0, 0.2, 200)}
+    rows = []
+    for method, level in (("r2bc", 0.60), ("dec_jbc", 0.55)):
+        for seed in range(seeds):
+            own = level + rng.normal(0, 0.03)
+            for which, hard in difficulty.items():
+                scores = own + hard + heldout_shift.get(method, 0.0) * (which == "heldout") + \
+                    rng.normal(0, 0.05, len(hard))
+                rows += [("transport", method, seed, 288, which, e, s, s) for e, s in enumerate(scores)]
+    return pd.DataFrame(rows, columns=EPISODE_COLUMNS)
+
+
+def test_the_held_out_episodes_say_where_they_disagree_with_the_papers_50():
+    from r2bc.experiment.heldout import report_lines
+
+    same = "\n".join(report_lines(_episodes({})))
+    assert same.count("| agree |") == 2 and "disagree beyond the interval of their difference: nowhere" in same
+    assert "No pair of methods is ranked the other way round" in same
+    moved = "\n".join(report_lines(_episodes({"r2bc": -0.2})))
+    assert "| transport | r2bc |" in moved and moved.count("**disagree**") == 1
+    assert "disagree beyond the interval of their difference: transport r2bc." in moved
+    assert "transport: r2bc above dec_jbc by 0.0" in moved and "below it by 0.1" in moved
+    row = next(line for line in moved.splitlines() if line.startswith("| transport | r2bc |"))
+    low, high = (float(x) for x in row.split("|")[5].split("[")[1].rstrip("] ").split(","))
+    assert low < -0.2 < high  # the interval of the difference holds the true shift

@@ -85,6 +85,21 @@ def test_same_seed_same_results(small_run, tmp_path):
     assert buffers["r2bc_version"] == r2bc.__version__ and buffers["obs_dim"] == 18 and buffers["n_agents"] == 3
 
 
+def test_the_final_policies_are_scored_on_200_held_out_episodes_too(small_run):
+    folder, results = small_run
+    episodes = pd.read_parquet(folder / "final_episodes.parquet")
+    counts = episodes.groupby(["method", "episodes"]).size().to_dict()
+    assert counts == {(m, "heldout"): 2 * 200 for m in ("r2bc", "jbc")} | {(m, "paper"): 2 * 50 for m in ("r2bc", "jbc")}
+    for row in results.itertuples():  # one point (the budget): every row is a final one
+        mine = episodes[(episodes.method == row.method) & (episodes.seed == row.seed)]
+        assert mine[mine.episodes == "paper"].normalized_score.mean() == pytest.approx(row.normalized_score, abs=1e-5)
+        assert mine[mine.episodes == "heldout"].normalized_score.mean() == pytest.approx(row.heldout_score, abs=1e-5)
+        assert mine[mine.episodes == "heldout"]["return"].mean() == pytest.approx(row.heldout_return, abs=1e-5)
+    paper, held = (json.loads((folder / f).read_text()) for f in ("reference.json", "heldout_reference.json"))
+    assert paper["expert_return"] != held["expert_return"]  # other episodes, their own 0 and 1
+    assert held["expert_return"] > held["random_return"]
+
+
 def test_saved_policy_says_what_it_is_and_loads_to_the_same_policy(small_run):
     from r2bc.policies import load_policy
 

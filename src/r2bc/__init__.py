@@ -4,4 +4,4 @@
 a folder made by one version is never silently continued by another.
 """
 
-__version__ = "0.4.0"
+__version__ = "0.4.1"

@@ -6,6 +6,10 @@ batch size, not what ran before in the process). They are run as one batched rol
 once. Normalized score = (return - random) / (expert - random), both measured on those same 50 episodes; the
 random policy's return is averaged over ``RANDOM_STREAMS`` action streams (on navigation one stream alone varies
 by about ±0.2).
+
+Beside them, every report scores the final policies on 200 held-out episodes from another namespace
+(``HELDOUT_NAMESPACE``, ``N_HELDOUT_EPISODES``), normalized by random and the expert on those same 200: fifty
+episodes of a task like transport carry about ±0.07 of sampling error, which a ranking of methods should survive.
 """
 
 from __future__ import annotations
@@ -17,9 +21,10 @@ import torch
 
 from r2bc.collect import Actor, Episodes, Roles, collect, random_actor
 from r2bc.demonstrators import Demonstrator
-from r2bc.tasks import EVAL_NAMESPACE, Task, episode_seed
+from r2bc.tasks import EVAL_NAMESPACE, HELDOUT_NAMESPACE, Task, episode_seed
 
 N_EVAL_EPISODES = 50
+N_HELDOUT_EPISODES = 200
 RANDOM_STREAMS = 8
 
 
@@ -29,14 +34,15 @@ def eval_seeds(n: int = N_EVAL_EPISODES, namespace: int = EVAL_NAMESPACE) -> tor
 
 
 def evaluate(task: Task, actor: Actor, groups: int = 1, namespace: int = EVAL_NAMESPACE,
-             labeller: Demonstrator | None = None, probe=None, device: str = "cpu") -> Episodes:
+             labeller: Demonstrator | None = None, probe=None, device: str = "cpu",
+             episodes: int = N_EVAL_EPISODES) -> Episodes:
     """Run ``actor`` on the 50 evaluation episodes for each of ``groups`` groups (e.g. training seeds) at once.
 
     actor: obs [groups, 50, N, O] -> actions [groups, 50, N, A]. ``labeller``: a demonstrator that labels
     every visited state (for the loss gap) without driving. ``device``: where VMAS simulates. Returns the
-    Episodes [groups, 50, ...].
+    Episodes [groups, 50, ...]. ``episodes``: how many of the namespace's episodes (the held-out set: 200).
     """
-    seeds = eval_seeds(namespace=namespace).expand(groups, -1)
+    seeds = eval_seeds(episodes, namespace).expand(groups, -1)
     roles = actor
     if labeller is not None:
         nobody = torch.zeros(groups, len(seeds[0]), task.n_agents, dtype=torch.bool)
@@ -92,11 +98,12 @@ def check_reference(ref: Reference, task: Task, accept_weak_expert: bool = False
 
 
 def random_return(task: Task, namespace: int = EVAL_NAMESPACE, streams: int = RANDOM_STREAMS,
-                  device: str = "cpu") -> tuple[float, float]:
+                  device: str = "cpu", episodes: int = N_EVAL_EPISODES) -> tuple[float, float]:
     """Mean return and success rate of uniform random actions, averaged over ``streams`` action streams."""
     generator = torch.Generator().manual_seed(12345)
-    episodes = evaluate(task, random_actor(task, generator), groups=streams, namespace=namespace, device=device)
-    return episodes.returns.mean().item(), episodes.success.float().mean().item()
+    run = evaluate(task, random_actor(task, generator), groups=streams, namespace=namespace, device=device,
+                   episodes=episodes)
+    return run.returns.mean().item(), run.success.float().mean().item()
 
 
 def still_actor(task: Task) -> Actor:
@@ -105,13 +112,21 @@ def still_actor(task: Task) -> Actor:
     return lambda obs: torch.zeros(*obs.shape[:-1], task.action_dim).clamp(low, high)
 
 
-def still_return(task: Task, namespace: int = EVAL_NAMESPACE, device: str = "cpu") -> float:
-    return evaluate(task, still_actor(task), namespace=namespace, device=device).returns.mean().item()
+def still_return(task: Task, namespace: int = EVAL_NAMESPACE, device: str = "cpu",
+                 episodes: int = N_EVAL_EPISODES) -> float:
+    run = evaluate(task, still_actor(task), namespace=namespace, device=device, episodes=episodes)
+    return run.returns.mean().item()
 
 
-def reference(task: Task, expert: Actor, namespace: int = EVAL_NAMESPACE, device: str = "cpu") -> Reference:
-    """Measure the random policy, standing still and the expert on the evaluation episodes."""
-    rand_ret, rand_succ = random_return(task, namespace, device=device)
-    ep = evaluate(task, expert, namespace=namespace, device=device)
+def reference(task: Task, expert: Actor, namespace: int = EVAL_NAMESPACE, device: str = "cpu",
+              episodes: int = N_EVAL_EPISODES) -> Reference:
+    """Measure the random policy, standing still and the expert on the evaluation episodes (or another set)."""
+    rand_ret, rand_succ = random_return(task, namespace, device=device, episodes=episodes)
+    ep = evaluate(task, expert, namespace=namespace, device=device, episodes=episodes)
     return Reference(rand_ret, ep.returns.mean().item(), rand_succ, ep.success.float().mean().item(),
-                     still_return(task, namespace, device=device))
+                     still_return(task, namespace, device=device, episodes=episodes))
+
+
+def heldout_reference(task: Task, expert: Actor, device: str = "cpu") -> Reference:
+    """The reference on the 200 held-out episodes, which normalizes the held-out scores."""
+    return reference(task, expert, HELDOUT_NAMESPACE, device, N_HELDOUT_EPISODES)

@@ -4,6 +4,7 @@ reproduction report.
     run.py      one experiment (methods x training seeds on one task) into a run folder that resumes after a kill
     table.py    the printed table of a run and its one-line conclusion
     sweep.py    tasks x methods x seeds x budgets on the local engine or on Ray (ray_engine.py)
+    heldout.py  the final policies on 200 held-out episodes beside the paper's 50
     stats.py    confidence intervals and tests over a results table
     plots.py    the figures
     report.py   the claim-by-claim reproduction report; experts.py: the experts' table

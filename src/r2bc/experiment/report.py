@@ -6,12 +6,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
-from r2bc.experiment.plots import ablation_figure, loss_gap_figure, scores_figure, task_level_figure
-import numpy as np
-
+from r2bc.experiment import heldout
 from r2bc.experiment.claims import ALPHA, MARGIN, MIN_SEEDS, RULES, check_claims
+from r2bc.experiment.plots import ablation_figure, loss_gap_figure, scores_figure, task_level_figure
 from r2bc.experiment.stats import (aggregate_probability_of_improvement, compare_to_baselines, final_rows, iqm,
                                    stratified_bootstrap, summarize)
 from r2bc.experiment.table import format_table
@@ -92,8 +92,12 @@ def write_report(folder, command: str = "") -> Path:
               "Interquartile mean of the normalized score over every task's training seeds at the final budget; the "
               "interval resamples the seeds within each task (stratified bootstrap, 2000 resamples); P(R2BC > it): "
               "the probability that a run of R2BC scores above a run of the method, averaged over tasks.", "",
-              *aggregates(results)]
-    lines += ["", "## Figures", "", "![scores](figures/scores.png)", "", "![loss gap](figures/loss_gap.png)", "",
+              *aggregates(results), ""]
+    episodes = folder / heldout.FILE
+    lines += (heldout.report_lines(pd.read_parquet(episodes)) if episodes.exists() else
+              ["## The paper's 50 episodes and 200 held-out ones", "", "This results folder holds no held-out "
+               "episodes (a sweep before r2bc 0.4.1 kept none): rerun the sweep into a new folder for them.", ""])
+    lines += ["## Figures", "", "![scores](figures/scores.png)", "", "![loss gap](figures/loss_gap.png)", "",
               "![ablations](figures/ablations.png)", "", "![task-level figures](figures/task_level.png)", "",
               "## Task-level figures at the final budget", "",
               "The normalized score saturates where any policy that does not fail lands near the expert (buzz "

@@ -3,13 +3,17 @@
 Run folder layout (every file written atomically, r2bc.storage; every file says which r2bc version wrote it):
     config.json            schema, r2bc version, the resolved config, the expert checkpoint's hash
     reference.json         random and expert returns on the 50 evaluation episodes (the score's 0 and 1)
+    heldout_reference.json the same on the 200 held-out episodes (r2bc.experiment.heldout)
     <method>/state.pt      the method's state after its last step: policies, buffers, results so far
     <method>/policy.pt     the final policies with their task, shapes and version (r2bc.policies.save_policy)
     <method>/results.csv   the method's rows, written at its end (the run's table gathers them)
     <method>/buffers.pt    the final per-agent demonstration buffers: {"seed{s}/agent{n}": {"obs", "label"}}
+    <method>/final_episodes.parquet  each seed's score on each episode of both sets at the final budget
     results.csv            long format: task, method, seed, eval_point, demos, labelled_steps, return,
-                           normalized_score, success, final_distance, train_loss, test_loss, loss_gap
-                           (RESULT_COLUMNS; final_distance: r2bc.tasks.goal_distance at the end)
+                           normalized_score, success, final_distance, train_loss, test_loss, loss_gap,
+                           heldout_return, heldout_score (RESULT_COLUMNS; final_distance: r2bc.tasks.goal_distance
+                           at the end; the held-out columns at the final budget only)
+    final_episodes.parquet every method's final_episodes
 Rerunning the same command on the folder continues where it stopped and ends with the results an
 uninterrupted run gives; a folder made with different settings, or by another r2bc version, is refused.
 
@@ -34,6 +38,7 @@ from r2bc import __version__
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec, ExpertDemonstrator
 from r2bc.evaluate import Reference, check_reference, evaluate, reference
+from r2bc.experiment import heldout
 from r2bc.experiment.table import conclusion, format_table
 from r2bc.experts import expert_path, load_expert
 from r2bc.fit import FitSettings
@@ -47,7 +52,8 @@ from r2bc.timing import timed
 RUN_FOLDER = FolderKind("run folder", "config.json", "r2bc-run/2", "--out")
 _REFERENCES: dict = {}
 RESULT_COLUMNS = ["task", "method", "seed", "eval_point", "demos", "labelled_steps", "return", "normalized_score",
-                  "success", "final_distance", "train_loss", "test_loss", "loss_gap"]
+                  "success", "final_distance", "train_loss", "test_loss", "loss_gap", "heldout_return",
+                  "heldout_score"]
 #: Methods that train on a fixed set of joint demonstrations, and so can train on a recorded session.
 OFFLINE_METHODS = ("jbc", "dec_jbc")
 
@@ -225,6 +231,8 @@ def collect_results(config: RunConfig, folder: Path) -> pd.DataFrame:
     parts = [pd.read_csv(folder / name / "results.csv") for name in config.methods if method_done(folder, name)]
     results = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=RESULT_COLUMNS)
     atomic_write(folder / "results.csv", lambda p: results.to_csv(p, index=False))
+    heldout.gather([folder / name / heldout.FILE for name in config.methods if method_done(folder, name)],
+                   folder / heldout.FILE)
     return results
 
 
@@ -264,6 +272,7 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
     targets = sorted(plan)
     bar = tqdm(total=targets[-1], initial=state.demos, desc=f"{ctx.task.name} {name}", unit="demo",
                disable=not progress, leave=True)
+    final = saved.get("final_returns") if saved is not None else None
     while state.demos < targets[-1]:
         target = next(p for p in targets if p > state.demos)
         before = state.demos
@@ -271,23 +280,36 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
             state = method.advance(ctx, state, team, target)
         if state.demos in plan:
             with timed("evaluation"):
-                new_rows = [{**row, "eval_point": point} for point in plan[state.demos]
-                            for row in _evaluate_rows(ctx, name, team, state, ref)]
+                here, returns = _evaluate_rows(ctx, name, team, state, ref)
+                if state.demos == targets[-1]:  # the final policies: the held-out episodes too
+                    final = {heldout.PAPER: returns, heldout.HELDOUT: heldout.score_final(ctx, team)}
+                    held = heldout.row_columns(final[heldout.HELDOUT], _heldout_ref(ctx, out.parent))
+                    here = [{**row, **columns} for row, columns in zip(here, held)]
+                new_rows = [{**row, "eval_point": point} for point in plan[state.demos] for row in here]
             rows = rows + new_rows
             bar.set_postfix(score=f"{sum(r['normalized_score'] for r in new_rows) / len(new_rows):.2f}")
         save_torch(out / "state.pt", {**state.to_dict(), "rows": rows, "team": team.state_dict(),
-                                      "r2bc_version": __version__})
+                                      "final_returns": final, "r2bc_version": __version__})
         bar.update(state.demos - before)
     bar.close()
     save_policy(out / "policy.pt", team, ctx.task, method=name)
     save_torch(out / "buffers.pt", _agent_buffers(ctx, state.buffer))
+    if final is not None:
+        refs = {heldout.PAPER: ref, heldout.HELDOUT: _heldout_ref(ctx, out.parent)}
+        heldout.write_table(out / heldout.FILE, heldout.episode_table(ctx.task.name, name, ctx.seeds, state.demos,
+                                                                      final, refs))
     table = pd.DataFrame(rows, columns=RESULT_COLUMNS)
     atomic_write(out / "results.csv", lambda p: table.to_csv(p, index=False))
     return rows
 
 
-def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Reference) -> list[dict]:
-    """Score the policies on the 50 evaluation episodes, with the paper's loss gap (Fig. 3).
+def _heldout_ref(ctx: Context, folder: Path) -> Reference:
+    return heldout.reference_of(folder, ctx.task, ctx.expert.expert, ctx.device)
+
+
+def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Reference) -> tuple[list, torch.Tensor]:
+    """Score the policies on the 50 evaluation episodes, with the paper's loss gap (Fig. 3): the rows, and each
+    seed's return on each episode [seeds, 50].
 
     train_loss: the policies' MSE on their own demonstrations (kept labels); test_loss: their MSE against the
     expert's labels on the states they visit in the evaluation episodes; loss_gap = test_loss - train_loss
@@ -310,7 +332,7 @@ def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Refer
                                         if episodes.final_distance is not None else float("nan")),
                      "train_loss": train_loss[i].item(), "test_loss": test_loss[i].item(),
                      "loss_gap": (test_loss[i] - train_loss[i]).item()})
-    return rows
+    return rows, episodes.returns
 
 
 def _mse(pred: torch.Tensor, label: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:

@@ -24,6 +24,7 @@ from typing import Optional
 
 import pandas as pd
 
+from r2bc.experiment import heldout
 from r2bc.experiment.run import RunConfig, run_experiment, task_folder
 from r2bc.methods import METHODS
 from r2bc.storage.files import atomic_write, write_json
@@ -103,6 +104,7 @@ def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True
     done = sorted(folder.glob("*/results.csv"))
     results = pd.concat([pd.read_csv(f) for f in done], ignore_index=True)
     atomic_write(folder / "results.csv", lambda p: results.to_csv(p, index=False))
+    heldout.gather(sorted(folder.glob(f"*/{heldout.FILE}")), folder / heldout.FILE)
     previous = json.loads((folder / "timing.json").read_text()) if (folder / "timing.json").exists() else {}
     write_json(folder / "timing.json", {**previous, **timing})
     if failures:

@@ -10,6 +10,7 @@
 
 from r2bc.tasks.envs import (
                              EVAL_NAMESPACE,
+                             HELDOUT_NAMESPACE,
                              TRAIN_NAMESPACE,
                              VALIDATION_NAMESPACE,
                              WATCH_NAMESPACE,
@@ -23,7 +24,7 @@ from r2bc.tasks.table import PAPER_TASKS, TASKS, get_task, resolve_task, task_sl
 from r2bc.tasks.task import CONTROL_PERIOD, HORIZON, Task, goal_distance
 from r2bc.tasks.vmas import VMAS_PREFIX, VMAS_TASK_HELP
 
-__all__ = ["CONTROL_PERIOD", "EVAL_NAMESPACE", "HORIZON", "PAPER_TASKS", "TASKS", "TRAIN_NAMESPACE",
+__all__ = ["CONTROL_PERIOD", "EVAL_NAMESPACE", "HELDOUT_NAMESPACE", "HORIZON", "PAPER_TASKS", "TASKS", "TRAIN_NAMESPACE",
            "VALIDATION_NAMESPACE", "VMAS_PREFIX", "VMAS_TASK_HELP", "WATCH_NAMESPACE", "Task", "check_device",
            "episode_seed", "get_task", "goal_distance", "make_env", "observation_size", "reset_episodes",
            "resolve_task", "task_slug"]

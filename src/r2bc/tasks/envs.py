@@ -13,8 +13,9 @@ from r2bc.tasks.task import Task
 
 #: Namespaces of initial-state seeds (``episode_seed``): the 50 evaluation episodes, the validation episodes
 #: an expert's checkpoints are chosen on, training demonstrations (every method's e-th episode of seed s
-#: starts from the same state) and the studio's watch-and-intervene episodes.
-EVAL_NAMESPACE, VALIDATION_NAMESPACE, TRAIN_NAMESPACE, WATCH_NAMESPACE = 1, 2, 3, 4
+#: starts from the same state), the studio's watch-and-intervene episodes, and the held-out evaluation
+#: episodes every report scores the final policies on beside the paper's 50.
+EVAL_NAMESPACE, VALIDATION_NAMESPACE, TRAIN_NAMESPACE, WATCH_NAMESPACE, HELDOUT_NAMESPACE = 1, 2, 3, 4, 5
 
 
 def check_device(device: str) -> str:
