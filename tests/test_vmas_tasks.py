@@ -58,8 +58,14 @@ def test_a_scenario_no_named_task_uses_trains_an_expert_then_r2bc_and_jbc(tmp_pa
     trained = run("expert", "train", *task, "--frames", "8000", "--frames-per-iter", "4000")
     assert trained.returncode == 0, trained.stderr[-2000:]
     assert (tmp_path / "experts" / "vmas_dispersion_agents=2_horizon=40.pt").exists()
-    done = run("train", *task, "--method", "r2bc", "jbc", "--budget", "4", "--seeds", "1", "--eval-every", "4",
-               "--hidden", "16", "16")
+    train = ["train", *task, "--method", "r2bc", "jbc", "--budget", "4", "--seeds", "1", "--eval-every", "4",
+             "--hidden", "16", "16"]
+    done = run(*train)
+    if "WEAK EXPERT" in trained.stdout:  # 8000 frames may give one no better than random: refused, in one line
+        assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1, done.stderr[-2000:]
+        assert "no better than random" in done.stderr and "--accept-weak-expert" in done.stderr
+        assert "1 = expert" not in done.stdout  # no flipped scale printed
+        done = run(*train, "--accept-weak-expert")
     assert done.returncode == 0, done.stderr[-2000:]
     assert "vmas:dispersion[agents=2,horizon=40]: normalized score" in done.stdout
     assert (tmp_path / "runs" / "vmas_dispersion_agents=2_horizon=40-r2bc+jbc-b4-s1" / "results.csv").exists()
