@@ -1,6 +1,6 @@
 """How the teaching studio keeps time, measured end to end. Not a test: it takes about three minutes.
 
-    python benchmarks/studio.py [--episodes 3] [--sim-episodes 7] [--load] [--person-only]
+    python benchmarks/studio.py [--episodes 3] [--sim-episodes 7] [--load] [--person-only] [--out FILE]
 
 (1) A person at the page: the real ``r2bc teach`` command, the page in headless Chromium (Debian's) with a
     gamepad stubbed in and its stick moving, navigation at real time (10 Hz), while another process refits a
@@ -16,7 +16,8 @@
     - demos_per_hour: demonstrations finished per hour of wall time.
 With ``--load`` a sweep (``r2bc sweep --profile quick``, restarted whenever it finishes) runs beside both, as
 when a lab runs its experiments on the machine a person teaches on.
-Prints each figure on a line of its own at the end.
+Prints each figure on a line of its own at the end; ``--out`` also writes what it printed to FILE (the README's
+timing blocks are results/studio-timing/quiet.txt and load.txt).
 """
 
 from __future__ import annotations
@@ -37,6 +38,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from test_studio_browser import GAMEPAD, LAUNCH_ARGS  # noqa: E402
 
 from r2bc.storage.files import read_manifest  # noqa: E402
+
+
+SAID: list[str] = []
+
+
+def say(line: str) -> None:
+    """Print a line of the benchmark's findings, kept for --out."""
+    SAID.append(line)
+    print(line, flush=True)
 
 
 def refit_forever(stop) -> None:
@@ -108,13 +118,15 @@ def person_at_the_page(folder: Path, episodes: int) -> dict:
                 page.wait_for_function("document.querySelector('#card').classList.contains('hidden')",
                                        timeout=30_000)
                 if start_frames is None:
-                    page.evaluate("window.r2bc.stats.latencies.length = 0; window.r2bc.stats.frames.length = 0")
+                    page.evaluate("window.r2bc.stats.latencies.length = 0; window.r2bc.stats.frames.length = 0; "
+                                  "window.r2bc.stats.frameWork.length = 0")
                     start_frames = time.perf_counter()
                 page.wait_for_function(f"window.r2bc.state.scores !== undefined && "
                                        f"!document.querySelector('#card').classList.contains('hidden') && "
                                        f"document.querySelector('#demos').innerText.startsWith('{n + 1} ')",
                                        timeout=60_000)
-            stats = page.evaluate("({lat: window.r2bc.stats.latencies, frames: window.r2bc.stats.frames})")
+            stats = page.evaluate("({lat: window.r2bc.stats.latencies, frames: window.r2bc.stats.frames, "
+                                  "work: window.r2bc.stats.frameWork})")
             browser.close()
     finally:
         proc.terminate()
@@ -129,6 +141,7 @@ def person_at_the_page(folder: Path, episodes: int) -> dict:
             "input_to_applied_p50_ms": percentile(stats["lat"], 0.5),
             "input_to_applied_p95_ms": percentile(stats["lat"], 0.95), "inputs_measured": len(stats["lat"]),
             "page_fps": (len(frames) - 1) / ((frames[-1] - frames[0]) / 1000), "episodes": len(records),
+            "frame_work_ms_median": percentile(stats["work"], 0.5), "frame_work_ms_p95": percentile(stats["work"], 0.95),
             "latest_ticks": [r["timing"].get("tick_late_worst") for r in records],
             "niceness": records[0]["timing"].get("niceness")}
 
@@ -144,15 +157,28 @@ def simulated_person_at_real_time(folder: Path, episodes: int) -> dict:
             "episode_seconds": sum(r["ended"] - r["started"] for r in records[1:]) / (len(records) - 1)}
 
 
-def sweep_forever(folder: Path, stop) -> None:
-    """``r2bc sweep --profile quick`` again and again (a fresh results folder each time) until ``stop``."""
+def cpu_seconds(pid: int) -> float:
+    """CPU time a live process and its waited-for children used so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return sum(int(x) for x in fields[11:15]) / os.sysconf("SC_CLK_TCK")
+
+
+def sweep_forever(folder: Path, stop, used: list) -> None:
+    """``r2bc sweep --profile quick`` again and again (a fresh results folder each time) until ``stop``; appends
+    each sweep's CPU seconds to ``used``, so that the load can be shown to have run."""
     n = 0
     while not stop.is_set():
         n += 1
         proc = subprocess.Popen([sys.executable, "-m", "r2bc.cli", "sweep", "--profile", "quick", "--out",
                                  str(folder / f"sweep-{n}")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        seconds = 0.0
         while proc.poll() is None and not stop.is_set():
+            try:
+                seconds = cpu_seconds(proc.pid)
+            except (OSError, IndexError):
+                pass
             time.sleep(0.2)
+        used.append(seconds)
         if proc.poll() is None:
             proc.terminate()
             proc.wait(timeout=30)
@@ -161,15 +187,16 @@ def sweep_forever(folder: Path, stop) -> None:
 def measure(tmp: Path, args) -> tuple[dict, dict]:
     """(1) and (2), each printed as it ends."""
     page = person_at_the_page(tmp / "person", args.episodes)
-    print(f"(1) a person at the page, {page['episodes']} episodes, a refit running beside: ticks late by at "
+    say(f"(1) a person at the page, {page['episodes']} episodes, a refit running beside: ticks late by at "
           f"most {page['tick_late_max_ms']:.2f} ms (p99 {page['tick_late_p99_ms']:.2f}), a tick's step "
           f"{page['step_ms_median']:.1f} ms median; input -> applied p50 {page['input_to_applied_p50_ms']:.0f} "
-          f"ms over {page['inputs_measured']} inputs; {page['page_fps']:.0f} frames/s; the latest ticks of each "
+          f"ms over {page['inputs_measured']} inputs; {page['page_fps']:.0f} frames/s (the page's script "
+          f"{page['frame_work_ms_median']:.1f} ms a frame, p95 {page['frame_work_ms_p95']:.1f}); the latest ticks of each "
           f"episode [tick, ms late]: {page['latest_ticks']}; the loop at niceness {page['niceness']}")
     if args.person_only:
         return page, None
     sim = simulated_person_at_real_time(tmp / "simulated", args.sim_episodes)
-    print(f"(2) the simulated person at real time: {sim['seconds_per_demo']:.1f} s per demonstration "
+    say(f"(2) the simulated person at real time: {sim['seconds_per_demo']:.1f} s per demonstration "
           f"({sim['episode_seconds']:.1f} s of it in the episode)")
     return page, sim
 
@@ -180,13 +207,15 @@ def main() -> None:
     parser.add_argument("--sim-episodes", type=int, default=7, help="episodes the simulated person gives in (2)")
     parser.add_argument("--load", action="store_true", help="a sweep runs beside the studio all along")
     parser.add_argument("--person-only", action="store_true", help="(1) only")
+    parser.add_argument("--out", help="also write what this prints to this file")
     args = parser.parse_args()
+
     with tempfile.TemporaryDirectory() as tmp:
         if args.load:
             import threading
 
-            stop_sweep = threading.Event()
-            sweeper = threading.Thread(target=sweep_forever, args=(Path(tmp), stop_sweep))
+            stop_sweep, used, load_started = threading.Event(), [], time.monotonic()
+            sweeper = threading.Thread(target=sweep_forever, args=(Path(tmp), stop_sweep, used))
             sweeper.start()
             time.sleep(20)  # the sweep past its start-up, into its experiments
         try:
@@ -195,12 +224,17 @@ def main() -> None:
             if args.load:
                 stop_sweep.set()
                 sweeper.join()
+                say(f"the sweep beside it: {sum(used):.0f} CPU-s in {time.monotonic() - load_started:.0f} s "
+                      f"({len(used)} sweep(s)), at niceness 10 as r2bc's batch work runs")
     page, sim = measured
-    print(f"tick_late_max_ms: {page['tick_late_max_ms']:.2f}")
-    print(f"input_to_applied_p95_ms: {page['input_to_applied_p95_ms']:.1f}")
-    print(f"page_fps: {page['page_fps']:.1f}")
+    say(f"tick_late_max_ms: {page['tick_late_max_ms']:.2f}")
+    say(f"input_to_applied_p95_ms: {page['input_to_applied_p95_ms']:.1f}")
+    say(f"page_fps: {page['page_fps']:.1f}")
     if sim is not None:
-        print(f"demos_per_hour: {sim['demos_per_hour']:.0f}")
+        say(f"demos_per_hour: {sim['demos_per_hour']:.0f}")
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text("\n".join(SAID) + "\n")
 
 
 if __name__ == "__main__":

@@ -302,3 +302,29 @@ def test_r2bc_eval_scores_a_session_as_the_studio_did(six_demos, capsys, tmp_pat
     assert f"normalized score {session.scores[2]['normalized_score']:.3f}" in out and "6 demonstrations" in out
     assert main(["eval", str(tmp_path / "nothing")]) == 2
     assert "neither a session folder nor a policy file" in capsys.readouterr().err
+
+
+def test_a_late_tick_says_what_the_loop_was_doing(tmp_path):
+    """R2BC_STALL_TRACE: the samples of a late tick's wait name the function that held the loop."""
+    import json
+    import time
+
+    from r2bc.studio.stalls import StallTrace
+
+    trace = StallTrace(str(tmp_path / "stalls.jsonl"))
+
+    def a_slow_write():
+        end = time.monotonic() + 0.08
+        while time.monotonic() < end:
+            sum(range(1000))
+
+    deadline = time.monotonic()
+    a_slow_write()
+    trace.tick(5, deadline, time.monotonic())
+    trace.tick(6, time.monotonic(), time.monotonic())  # on time: nothing written
+    trace.close()
+    (line,) = (tmp_path / "stalls.jsonl").read_text().splitlines()
+    record = json.loads(line)
+    assert record["tick"] == 5 and record["late_ms"] >= 80
+    assert sum("a_slow_write" in frame for _, stack in record["samples"] for frame in stack) >= 5
+    assert StallTrace().tick(1, 0.0, 10.0) is None  # without a path it does nothing

@@ -27,6 +27,7 @@ from r2bc.storage.episodes import episode_record
 from r2bc.studio.background import BackgroundJobs
 from r2bc.studio.controls import Controls
 from r2bc.studio.live import DEMONSTRATOR, INTERVENTION, LiveEpisode
+from r2bc.studio.stalls import StallTrace
 from r2bc.studio.timing import Clock, StudioOptions, freeze_collector, hold_collections, tick_timing
 from r2bc.studio.views import Watch, replay
 from r2bc.tasks import make_env
@@ -45,14 +46,14 @@ class Studio(Pages):
         self.session, self.options = session, options
         self.task = session.task
         self.clock = clock or Clock()
+        self.stalls = StallTrace.from_environment()  # R2BC_STALL_TRACE: what a late tick waited on
         self.jobs = BackgroundJobs(session, refits, evaluations)
         self.controls = Controls(session.folder)
         self.watch = Watch(session.config.budget, self.task.dt)
         self.person = Person(self.task.n_agents, self.task.action_dim)
         self.awaits_answers = session.config.demonstrator.kind != "person"
         """A simulated demonstrator drives: every tick waits for its answer to the state it follows."""
-        self.view = "teach"
-        self.phase = "ready"
+        self.view, self.phase = "teach", "ready"
         self.plan: Plan = session.next_plan()
         self.episode: Optional[LiveEpisode] = None
         self.env = make_env(self.task, 1)
@@ -92,6 +93,7 @@ class Studio(Pages):
     async def close(self) -> None:
         await cancel(self._main)
         self.jobs.close()
+        self.stalls.close()
 
     # ---- clients ----------------------------------------------------------------------------------------
     def greeting(self) -> list[dict]:
@@ -303,8 +305,7 @@ class Studio(Pages):
         hold_collections(True)
         await self.broadcast(self._episode_start_message())
         await self.broadcast(self.card())
-        period = self.task.dt / opts.speed if opts.speed > 0 else 0.0
-        lockstep = opts.speed <= 0
+        lockstep, period = opts.speed <= 0, self.task.dt / opts.speed if opts.speed > 0 else 0.0
         # the first tick comes one period after the initial state is shown, as every later tick does after the
         # state it answers: a person (or a simulated one) has that period to respond
         t_next = self.clock.now() + period
@@ -331,6 +332,7 @@ class Studio(Pages):
                     continue
                 if not lockstep:
                     late.append(self.clock.now() - t_next)
+                    self.stalls.tick(ep.t, t_next, self.clock.now())
                 if self.phase != "running" or self._discard:
                     continue
                 taken = self.watch.tick(ep.t) if plan.kind == "watch" else None

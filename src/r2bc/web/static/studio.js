@@ -13,7 +13,7 @@ const S = {
   episodes: [], paused: false, connected: false, viewName: "teach", driving: true, refused: false,
 };
 // measurements a benchmark or a curious person can read: window.r2bc.stats
-const stats = { latencies: [], frames: [], states: 0, sent: 0 };
+const stats = { latencies: [], frames: [], frameWork: [], states: 0, sent: 0 };  // frameWork: ms of script per frame
 window.r2bc = { stats, state: S };
 
 // ---------------------------------------------------------------------------------------------- socket ----
@@ -521,9 +521,10 @@ function inputFrame(now) {
 
 function frame(now) {
   stats.frames.push(now);
-  if (stats.frames.length > 2000) stats.frames.splice(0, 1000);
+  if (stats.frames.length > 2000) { stats.frames.splice(0, 1000); stats.frameWork.splice(0, 1000); }
   inputFrame(now);
   draw();
+  stats.frameWork.push(performance.now() - now);
   requestAnimationFrame(frame);
 }
 
