@@ -1,22 +1,28 @@
-"""The paper's robot experiment (section VI, Fig. 7), in simulation: R2BC vs JBC deployed with 0, 1, 2 takeovers.
+"""The paper's robot experiment (section VI, Fig. 7), in simulation: R2BC vs JBC deployed with 0, 1, 2 takeovers,
+over several training seeds.
 
-    python benchmarks/robot_experiment.py [--demos 240] [--configs 20] [--out results/robot-experiment]
+    python benchmarks/robot_experiment.py [--out results/robot-experiment] [--analyse-only]
 
-For each robot task (robot navigation, block pushing):
+Every setting lives in ``OUT/settings.json``, committed before the run (the script writes the defaults there if
+the file is missing, and otherwise takes them from it alone): the demonstrations, training seeds, initial
+configurations, the simulated person, the sim-to-real perturbations, the takeover budgets and the supervisor's
+rule. For each robot task (robot navigation, block pushing):
+
 1. Train R2BC on round-robin demonstrations and JBC on joint demonstrations of the simulated person (the
    shipped expert with a 0.25 s reaction delay and stick noise 0.1; driving all three robots it attends to two
-   sticks at a time, shifting every 2 s), ``--demos`` demonstrations each as in the paper (240), in the batched
-   rollout (``r2bc train --demonstrator expert --reaction-delay ... --method r2bc`` / ``jbc``).
-2. Export both (training seed 0) and deploy each through the ``sim`` link (poses only: the deployment estimates
-   velocities from them, r2bc.robot.tracking) with sim-to-real perturbations on
-   (10% actuation noise, one period of actuation lag, 5 mm tracking noise, 5% dropped frames, and for the box
-   a drag of 0.35 instead of 0.25), from ``--configs`` initial configurations (the same for both methods), with
-   0, 1 and 2 takeovers by the scripted supervisor (the robot with the least progress over the last 3 s, driven
-   by the expert for 3 s; r2bc.robot.deploy.Supervisor). The paper used 5 configurations; the default is 20,
-   because a team's return on one configuration swings with whether a collision happens in it.
-3. Report the mean cumulative reward (the task's reward over the horizon: 30 s) +- standard error over the
-   configurations, the one-tailed Welch test of R2BC > JBC and the R2BC/JBC ratio, as a table
-   (``summary.md``) and a figure (``robot_experiment.png``).
+   sticks at a time, shifting every 2 s), ``demos`` demonstrations each as in the paper (240), for ``seeds``
+   training seeds in the batched rollout (a run folder that resumes).
+2. Export every seed's policies and deploy each through the ``sim`` link (poses only: the deployment estimates
+   velocities from them, r2bc.robot.tracking) with the perturbations, from ``configs`` initial configurations
+   (the same for both methods and every seed), with 0, 1 and 2 takeovers by the scripted supervisor
+   (r2bc.robot.deploy.Supervisor). Each deployment is a line of ``deployments.jsonl`` as soon as it ends; a
+   rerun deploys only what is missing.
+3. Analyse, paired by configuration and over seeds: R2BC − JBC with a hierarchical bootstrap (training seeds
+   resampled within each method, configurations resampled and shared by both), its 95% interval and the verdict
+   (R2BC better, JBC better, or inconclusive when the interval holds 0); how many configurations carry the
+   difference (how many favour each method, and how many of the most favourable ones must be left out before
+   the difference is gone); ``summary.md`` with the history of this experiment; ``robot_experiment.png`` (means)
+   and ``configurations.png`` (every configuration, every seed).
 """
 
 from __future__ import annotations
@@ -26,13 +32,45 @@ import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
-IMPERFECT = ["--demonstrator", "expert", "--reaction-delay", "0.25", "--stick-noise", "0.1", "--attention", "2",
-             "--attention-period", "2"]
-TASKS = ("robot_navigation", "block_pushing")
+DEFAULTS = {
+    "tasks": ["robot_navigation", "block_pushing"],
+    "methods": ["r2bc", "jbc"],
+    "demos": 240,
+    "seeds": 5,
+    "configs": 20,
+    "config_namespace": 6,
+    "demonstrator": ["--demonstrator", "expert", "--reaction-delay", "0.25", "--stick-noise", "0.1", "--attention",
+                     "2", "--attention-period", "2"],
+    "perturbations": {"actuation_noise": 0.1, "actuation_lag": 1, "tracking_noise": 0.005, "dropped_frames": 0.05,
+                      "box_drag": 0.35},
+    "takeover_budgets": [0, 1, 2],
+    "takeover_seconds": 3.0,
+    "supervisor": {"window": 3.0, "stuck_below": 0.03, "near_box": 0.25,
+                   "rule": "the robot with the least progress over the last 3 s, if below 0.03 m, is driven by the "
+                           "task's shipped expert for the takeover's seconds, then a window passes before the "
+                           "next; block pushing counts the box's progress for the robots at the box"},
+    "bootstrap_resamples": 10000,
+}
+HISTORY = """## History of this experiment
+
+- 442baa9: the first version of this script, 5 initial configurations, one training seed; its results were not
+  committed.
+- 876402f: 20 configurations, because a team's return on one configuration swings with whether a collision
+  happens in it; in the same commit the block-pushing supervisor began to count the box's progress for the
+  robots at the box (before, a robot pushing the box looked stuck). On the first 5 of the 20 configurations,
+  block pushing was not significant (one-tailed Welch p = 0.13).
+- 1542ca8: the first committed results, 20 configurations, training seed 0: navigation R2BC 0.80 vs JBC -0.74
+  (p = 0.029), block pushing 21.75 vs -4.54 (p = 0.019), 0 takeovers.
+- 9f79a0d: the same policies deployed again with the pose estimator on the sim link: navigation 0.73 vs -2.14
+  (p = 0.096; JBC's mean rests on configuration 18 at -40.85), block pushing 27.79 vs -7.02 (p = 0.004).
+- This run: the settings in `settings.json`, written before it; every training seed of both methods on the same
+  configurations, and the analysis over seeds below. One seed compared two policies; this compares two methods.
+"""
 
 
 def r2bc(*args: str) -> str:
@@ -43,7 +81,39 @@ def r2bc(*args: str) -> str:
     return done.stdout
 
 
-def deploy_all(task_name: str, folders: dict, configs: int) -> list[dict]:
+def settings_of(out: Path) -> dict:
+    path = out / "settings.json"
+    if not path.exists():
+        path.write_text(json.dumps(DEFAULTS, indent=1) + "\n")
+        print(f"wrote {path}: the settings of this run (commit it before the results)")
+    return json.loads(path.read_text())
+
+
+def train_and_export(s: dict, out: Path) -> list[dict]:
+    """Train every task x method over the seeds, export every seed; the final rows of the training runs."""
+    import pandas as pd
+
+    trained = []
+    for task in s["tasks"]:
+        for method in s["methods"]:
+            run = out / "runs" / f"{task}-{method}-s{s['seeds']}"
+            r2bc("train", "--task", task, "--method", method, "--budget", str(s["demos"]), "--seeds", str(s["seeds"]),
+                 "--eval-every", str(s["demos"]), *s["demonstrator"], "--out", str(run), "--quiet")
+            for seed in range(s["seeds"]):
+                folder = exported(out, task, method, seed)
+                if not (folder / "contract.json").exists():
+                    r2bc("export", str(run / method), "--seed-index", str(seed), "--out", str(folder))
+            rows = pd.read_csv(run / "results.csv")
+            trained += rows[rows.demos == rows.demos.max()].to_dict("records")
+    return trained
+
+
+def exported(out: Path, task: str, method: str, seed: int) -> Path:
+    return out / "exported" / f"{task}-{method}-seed{seed}"
+
+
+def deploy_missing(s: dict, out: Path) -> list[dict]:
+    """Every (task, method, seed, budget, configuration) not yet in deployments.jsonl, appended as it ends."""
     import torch
 
     from r2bc.experts import load_expert
@@ -53,134 +123,208 @@ def deploy_all(task_name: str, folders: dict, configs: int) -> list[dict]:
     from r2bc.takeovers import TakeoverBudget
     from r2bc.tasks import episode_seed, get_task, observation_size
 
-    task = get_task(task_name)
-    expert = load_expert(task, obs_dim=observation_size(task))
-    drive = lambda obs: expert(torch.tensor(obs)).numpy()
-    rows = []
-    for method, folder in folders.items():
-        controller = load(folder)
-        for budget in (0, 1, 2):
-            for c in range(configs):
-                seed = episode_seed(6, 0, c)  # deployment configurations: their own namespace
-                perturb = Perturbations(actuation_noise=0.1, actuation_lag=1, tracking_noise=0.005,
-                                        dropped_frames=0.05, box_drag=0.35, seed=c)
-                link = SimLink(task, seed, perturb)
-                supervisor = Supervisor(TakeoverBudget(budget, 3.0), drive) if budget else None
-                result = deploy(controller, link, task, task.horizon, supervisor)
-                rows.append({"task": task_name, "method": method, "interventions": budget, "config": c,
-                             "reward": result.returns, "used": len(result.takeovers)})
+    path = out / "deployments.jsonl"
+    rows = [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+    done = {(r["task"], r["method"], r["seed"], r["interventions"], r["config"]) for r in rows}
+    sup = {k: v for k, v in s["supervisor"].items() if k != "rule"}
+    with open(path, "a") as log:
+        for task_name in s["tasks"]:
+            task = get_task(task_name)
+            expert = load_expert(task, obs_dim=observation_size(task))
+            drive = lambda obs: expert(torch.tensor(obs)).numpy()
+            for method in s["methods"]:
+                for seed in range(s["seeds"]):
+                    controller = None
+                    for budget in s["takeover_budgets"]:
+                        for c in range(s["configs"]):
+                            if (task_name, method, seed, budget, c) in done:
+                                continue
+                            controller = controller or load(exported(out, task_name, method, seed))
+                            link = SimLink(task, episode_seed(s["config_namespace"], 0, c),
+                                           Perturbations(**s["perturbations"], seed=c))
+                            supervisor = Supervisor(TakeoverBudget(budget, s["takeover_seconds"]), drive, **sup) \
+                                if budget else None
+                            result = deploy(controller, link, task, task.horizon, supervisor)
+                            row = {"task": task_name, "method": method, "seed": seed, "interventions": budget,
+                                   "config": c, "reward": result.returns, "used": len(result.takeovers)}
+                            log.write(json.dumps(row) + "\n")
+                            log.flush()
+                            rows.append(row)
+                    print(f"deployed {task_name} {method} seed {seed}", flush=True)
     return rows
 
 
-def summarize(rows: list[dict]) -> list[dict]:
-    from scipy import stats
-
-    out = []
-    for task in TASKS:
-        for budget in (0, 1, 2):
-            pick = lambda m: np.array([r["reward"] for r in rows if r["task"] == task and r["method"] == m
-                                       and r["interventions"] == budget])
-            a, b = pick("r2bc"), pick("jbc")
-            if not len(a):
-                continue
-            p = stats.ttest_ind(a, b, equal_var=False, alternative="greater").pvalue
-            se = lambda x: x.std(ddof=1) / math.sqrt(len(x))
-            out.append({"task": task, "interventions": budget, "r2bc": a.mean(), "r2bc_se": se(a), "jbc": b.mean(),
-                        "jbc_se": se(b), "p": float(p), "ratio": a.mean() / b.mean() if b.mean() > 0 and a.mean() > 0 else math.nan,
-                        "n": len(a)})
+def rewards(rows: list[dict], task: str, method: str, budget: int, s: dict) -> np.ndarray:
+    """Reward [seeds, configurations] of one method at one takeover budget."""
+    out = np.full((s["seeds"], s["configs"]), np.nan)
+    for r in rows:
+        if r["task"] == task and r["method"] == method and r["interventions"] == budget:
+            out[r["seed"], r["config"]] = r["reward"]
     return out
 
 
-def figure(summary: list[dict], out: Path, configs: int) -> None:
+def hierarchical_bootstrap(a: np.ndarray, b: np.ndarray, resamples: int, seed: int = 0) -> np.ndarray:
+    """Mean of a − b after resampling each method's training seeds (its own) and the configurations (shared,
+    paired): [resamples]."""
+    rng = np.random.default_rng(seed)
+    S, C = a.shape
+    sa, sb = rng.integers(0, S, (resamples, S)), rng.integers(0, S, (resamples, S))
+    cs = rng.integers(0, C, (resamples, C))
+    mean = lambda x, seeds: np.take_along_axis(x[seeds], cs[:, None, :].repeat(S, 1), axis=2).mean((1, 2))
+    return mean(a, sa) - mean(b, sb)
+
+
+def carried_by(diff: np.ndarray) -> int:
+    """How many of the configurations most in favour of the difference's sign must go before it is gone."""
+    ordered = np.sort(diff)[::-1] if diff.mean() > 0 else np.sort(diff)
+    for k in range(len(diff)):
+        rest = ordered[k:]
+        if len(rest) == 0 or np.sign(rest.mean()) != np.sign(diff.mean()):
+            return k
+    return len(diff)
+
+
+def analyse(rows: list[dict], s: dict) -> list[dict]:
+    out = []
+    for task in s["tasks"]:
+        for budget in s["takeover_budgets"]:
+            a, b = rewards(rows, task, "r2bc", budget, s), rewards(rows, task, "jbc", budget, s)
+            if np.isnan(a).any() or np.isnan(b).any():
+                continue
+            boot = hierarchical_bootstrap(a, b, s["bootstrap_resamples"])
+            low, high = np.percentile(boot, [2.5, 97.5])
+            per_config = a.mean(0) - b.mean(0)
+            out.append({"task": task, "interventions": budget, "r2bc": a.mean(), "jbc": b.mean(),
+                        "difference": a.mean() - b.mean(), "low": low, "high": high,
+                        "p_jbc_not_below": float((boot <= 0).mean()),
+                        "verdict": "R2BC better" if low > 0 else "JBC better" if high < 0 else "inconclusive",
+                        "favour_r2bc": int((per_config > 0).sum()), "favour_jbc": int((per_config < 0).sum()),
+                        "carried_by": carried_by(per_config),
+                        "seed_means_r2bc": a.mean(1).tolist(), "seed_means_jbc": b.mean(1).tolist()})
+    return out
+
+
+def figures(rows: list[dict], summary: list[dict], s: dict, out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, task in zip(axes, TASKS):
-        rows = [r for r in summary if r["task"] == task]
-        x = np.arange(len(rows))
-        ax.bar(x - 0.2, [r["r2bc"] for r in rows], 0.4, yerr=[r["r2bc_se"] for r in rows], capsize=3,
-               color="#1f77b4", label="R2BC")
-        ax.bar(x + 0.2, [r["jbc"] for r in rows], 0.4, yerr=[r["jbc_se"] for r in rows], capsize=3,
-               color="#d62728", label="JBC")
-        for xi, r in zip(x, rows):
-            stars = "***" if r["p"] < 0.005 else "**" if r["p"] < 0.01 else "*" if r["p"] < 0.05 else ""
-            top = max(r["r2bc"] + r["r2bc_se"], r["jbc"] + r["jbc_se"])
-            ax.text(xi, top * 1.02 if top > 0 else 0.02, stars, ha="center")
-        ax.set_xticks(x, [f"{r['interventions']} intervention" + ("" if r["interventions"] == 1 else "s") for r in rows])
-        ax.set_title(task.replace("_", " "))
-        ax.set_ylabel("cumulative reward (30 s)")
+    fig, axes = plt.subplots(1, len(s["tasks"]), figsize=(5 * len(s["tasks"]), 3.8), squeeze=False)
+    for ax, task in zip(axes[0], s["tasks"]):
+        part = [r for r in summary if r["task"] == task]
+        x = np.arange(len(part))
+        for shift, method, colour in ((-0.2, "r2bc", "#1f77b4"), (0.2, "jbc", "#d62728")):
+            means = [r[method] for r in part]
+            ax.bar(x + shift, means, 0.4, color=colour, alpha=0.6, label=method.upper())
+            for xi, r in zip(x, part):  # every training seed's mean over the configurations
+                ax.scatter(np.full(s["seeds"], xi + shift), r[f"seed_means_{method}"], color=colour, s=12, zorder=3)
+        low, high = ax.get_ylim()
+        ax.set_ylim(low, high + 0.3 * (high - low))  # room above the bars for the differences
+        for xi, r in zip(x, part):
+            ax.annotate(f"{r['difference']:+.2f}\n[{r['low']:+.2f}, {r['high']:+.2f}]", (xi, ax.get_ylim()[1]),
+                        ha="center", va="top", fontsize=7)
+        ax.set_xticks(x, [f"{r['interventions']} takeover" + ("" if r["interventions"] == 1 else "s") for r in part])
+        ax.set(title=task.replace("_", " "), ylabel="cumulative reward (30 s)")
         ax.axhline(0, color="k", lw=0.5)
-    axes[0].legend()
-    fig.suptitle(f"Deployed through the sim link with sim-to-real perturbations (mean ± s.e. over {configs} initial "
-                 "configurations; * one-tailed Welch p < 0.05)", fontsize=9)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"Mean over {s['seeds']} training seeds x {s['configs']} configurations (dots: each seed); "
+                 "R2BC − JBC with its 95% hierarchical bootstrap interval", fontsize=9)
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
+    fig.savefig(out / "robot_experiment.png", dpi=120)
+    plt.close(fig)
+
+    budgets = s["takeover_budgets"]
+    fig, axes = plt.subplots(len(budgets), len(s["tasks"]), figsize=(6 * len(s["tasks"]), 2.6 * len(budgets)),
+                             squeeze=False)
+    configs = np.arange(s["configs"])
+    for col, task in enumerate(s["tasks"]):
+        for row, budget in enumerate(budgets):
+            ax = axes[row, col]
+            for shift, method, colour in ((-0.15, "r2bc", "#1f77b4"), (0.15, "jbc", "#d62728")):
+                r = rewards(rows, task, method, budget, s)
+                for seed in range(s["seeds"]):
+                    ax.scatter(configs + shift, r[seed], color=colour, s=6, alpha=0.5)
+                ax.plot(configs + shift, np.nanmean(r, 0), "_", color=colour, ms=10, mew=2,
+                        label=f"{method.upper()} (bar: mean over seeds)")
+            ax.set(title=f"{task.replace('_', ' ')}, {budget} takeover{'' if budget == 1 else 's'}",
+                   xlabel="initial configuration", ylabel="reward")
+            ax.set_xticks(configs)
+            ax.axhline(0, color="k", lw=0.5)
+            if row == 0:
+                ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "configurations.png", dpi=110)
+    plt.close(fig)
+
+
+def write_summary(rows: list[dict], summary: list[dict], trained: list[dict], s: dict, out: Path,
+                  minutes: float) -> str:
+    lines = ["| task | takeovers | R2BC | JBC | R2BC − JBC [95% interval] | verdict | configurations favouring "
+             "R2BC / JBC | configurations carrying it |", "|---|---|---|---|---|---|---|---|"]
+    for r in summary:
+        lines.append(f"| {r['task']} | {r['interventions']} | {r['r2bc']:.2f} | {r['jbc']:.2f} | "
+                     f"{r['difference']:+.2f} [{r['low']:+.2f}, {r['high']:+.2f}] | {r['verdict']} | "
+                     f"{r['favour_r2bc']} / {r['favour_jbc']} | {r['carried_by']} |")
+    lines += ["", f"Mean cumulative reward over the 30 s horizon, over {s['seeds']} training seeds per method x "
+              f"{s['configs']} initial configurations (the same for both), deployed through the sim link with the "
+              "sim-to-real perturbations of `settings.json`. The interval is a hierarchical bootstrap "
+              f"({s['bootstrap_resamples']} resamples: each method's training seeds resampled, the configurations "
+              "resampled and shared by both methods); the verdict says which method is better where the interval "
+              "excludes 0, inconclusive where it holds it. Configurations carrying it: how many of the "
+              "configurations most in favour of the difference must be left out before its sign turns.", "",
+              "Each training seed's mean over the configurations:", ""]
+    for r in summary:
+        fmt = lambda v: ", ".join(f"{x:.2f}" for x in v)
+        lines.append(f"- {r['task']}, {r['interventions']} takeovers: R2BC {fmt(r['seed_means_r2bc'])}; "
+                     f"JBC {fmt(r['seed_means_jbc'])}")
+    lines += ["", "The trained policies on r2bc's 50 evaluation episodes (no perturbations, no takeovers; mean over "
+              "the training seeds):", "", "| task | method | normalized score | return | success | labelled "
+              "agent-steps |", "|---|---|---|---|---|---|"]
+    for task in s["tasks"]:
+        for method in s["methods"]:
+            part = [t for t in trained if t["task"] == task and t["method"] == method]
+            mean = lambda k: sum(float(t[k]) for t in part) / len(part)
+            lines.append(f"| {task} | {method} | {mean('normalized_score'):.3f} | {mean('return'):.3f} | "
+                         f"{mean('success'):.0%} | {mean('labelled_steps'):.0f} |")
+    used = {}
+    for r in rows:
+        if r["interventions"]:
+            key = (r["task"], r["method"], r["interventions"])
+            used[key] = used.get(key, 0) + r["used"]
+    lines += ["", "Takeovers the supervisor made (all seeds and configurations): " + ", ".join(
+        f"{t} {m} budget {b}: {n}" for (t, m, b), n in used.items()), "",
+        f"Made by `python benchmarks/robot_experiment.py` with `settings.json` in {minutes:.0f} min (training and "
+        "deployments that were already there are not redone).", "", HISTORY]
+    return "\n".join(lines) + "\n"
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--demos", type=int, default=240)
-    parser.add_argument("--configs", type=int, default=20)
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", default="results/robot-experiment")
-    parser.add_argument("--reuse", action="store_true",
-                        help="summarize the deployments.json already in --out instead of deploying again")
+    parser.add_argument("--analyse-only", action="store_true", help="analyse deployments.jsonl as it is")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    import csv
-    import time
-
+    s = settings_of(out)
     started = time.monotonic()
-    rows, trained = [], []
-    for task in TASKS:
-        folders = {}
-        for method in ("r2bc", "jbc"):
-            run = out / "runs" / f"{task}-{method}"
-            r2bc("train", "--task", task, "--method", method, "--budget", str(args.demos), "--seeds", "1",
-                 "--eval-every", str(args.demos), *IMPERFECT, "--out", str(run), "--quiet")
-            folders[method] = out / "exported" / f"{task}-{method}"
-            r2bc("export", str(run / method), "--out", str(folders[method]))
-            with open(run / "results.csv") as f:
-                trained.append(list(csv.DictReader(f))[-1])
-        if not args.reuse:
-            rows += deploy_all(task, folders, args.configs)
-    if args.reuse:
-        rows = json.loads((out / "deployments.json").read_text())
-        args.configs = len({r["config"] for r in rows})
-    (out / "deployments.json").write_text(json.dumps(rows, indent=1))
-    summary = summarize(rows)
-    lines = ["| task | interventions | R2BC (mean ± s.e.) | JBC (mean ± s.e.) | R2BC − JBC | R2BC / JBC | "
-             "p (one-tailed Welch) |", "|---|---|---|---|---|---|---|"]
-    for r in summary:
-        ratio = f"{r['ratio']:.2f}" if math.isfinite(r["ratio"]) else "– (JBC ≤ 0)"
-        lines.append(f"| {r['task']} | {r['interventions']} | {r['r2bc']:.2f} ± {r['r2bc_se']:.2f} | "
-                     f"{r['jbc']:.2f} ± {r['jbc_se']:.2f} | {r['r2bc'] - r['jbc']:.2f} | {ratio} | {r['p']:.4f} |")
-    lines += ["", f"Mean cumulative reward over the 30 s horizon ± standard error over {args.configs} initial "
-              f"configurations (the same for both methods), deployed through the sim link with sim-to-real "
-              f"perturbations; p: one-tailed Welch test of R2BC > JBC. Policies trained from {args.demos} "
-              "demonstrations of the simulated person (training seed 0); their scores on r2bc's 50 evaluation "
-              "episodes (no perturbations, no takeovers):", "",
-              "| task | method | normalized score | return | success | labelled agent-steps |", "|---|---|---|---|---|---|"]
-    for t in trained:
-        lines.append(f"| {t['task']} | {t['method']} | {float(t['normalized_score']):.3f} | {float(t['return']):.3f} | "
-                     f"{float(t['success']):.0%} | {t['labelled_steps']} |")
-    timing = out / "timing.json"
-    if not args.reuse:
-        timing.write_text(json.dumps({"minutes": (time.monotonic() - started) / 60}) + "\n")
-    minutes = json.loads(timing.read_text())["minutes"] if timing.exists() else float("nan")
-    takeovers = {(r["task"], r["method"], r["interventions"]): 0 for r in rows}
-    for r in rows:
-        takeovers[(r["task"], r["method"], r["interventions"])] += r["used"]
-    lines += ["", "Takeovers the supervisor made (all configurations): " + ", ".join(
-        f"{t} {m} budget {b}: {n}" for (t, m, b), n in takeovers.items() if b), "",
-        f"Made by `python benchmarks/robot_experiment.py --demos {args.demos} --configs {args.configs}` in "
-        f"{minutes:.1f} min (training skipped where the run folders were complete)."]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
-    figure(summary, out / "robot_experiment.png", args.configs)
-    print("\n".join(lines))
+    trained = train_and_export(s, out)
+    if args.analyse_only:
+        rows = [json.loads(line) for line in (out / "deployments.jsonl").read_text().splitlines()]
+    else:
+        rows = deploy_missing(s, out)
+    timing = out / "timing.json"  # minutes summed over the calls that trained or deployed
+    minutes = json.loads(timing.read_text())["minutes"] if timing.exists() else 0.0
+    if not args.analyse_only:
+        minutes += (time.monotonic() - started) / 60
+        timing.write_text(json.dumps({"minutes": round(minutes, 1)}) + "\n")
+    summary = analyse(rows, s)
+    figures(rows, summary, s, out)
+    text = write_summary(rows, summary, trained, s, out, minutes)
+    (out / "summary.md").write_text(text)
+    print(text)
+    if any(math.isnan(r["difference"]) for r in summary):
+        raise SystemExit("a difference is NaN: deployments are missing")
 
 
 if __name__ == "__main__":
