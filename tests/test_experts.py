@@ -87,6 +87,38 @@ def test_expert_loaded_into_benchmarl_actor_exports_back_unchanged(nav, tmp_path
     torch.testing.assert_close(export_actor(experiment, nav, settings.hidden)(obs), start(obs))
 
 
+def test_the_sampled_expert_draws_from_benchmarls_policy_and_the_start_scale_is_set(nav, tmp_path):
+    """Expert.sampled is the policy MAPPO collects with (TanhNormal around the mean action, BenchMARL's scale),
+    and --start-std sets that scale for a training from scratch."""
+    pytest.importorskip("benchmarl")
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from r2bc.experts.mappo import build_experiment, export_actor, set_exploration
+    from r2bc.experts.settings import MappoSettings
+
+    settings = MappoSettings(frames=6000, hidden=(32, 32))
+    experiment = build_experiment(nav, settings, tmp_path, callbacks=[])
+    policy = experiment.group_policies["agents"]
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.mul_(3.0)
+    obs = torch.randn(4, 3, 18).repeat(2000, 1, 1)  # 2000 draws for each of 4 x 3 observations
+    td = TensorDict({"agents": TensorDict({"observation": obs}, batch_size=[8000, 3])}, batch_size=[8000])
+    torch.manual_seed(0)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        theirs = policy(td)["agents", "action"].view(2000, 4, 3, 2)
+    ours = export_actor(experiment, nav, settings.hidden).sampled(torch.Generator().manual_seed(0))(obs)
+    ours = ours.view(2000, 4, 3, 2)
+    torch.testing.assert_close(ours.mean(0), theirs.mean(0), atol=0.05, rtol=0)
+    torch.testing.assert_close(ours.std(0), theirs.std(0), atol=0.05, rtol=0)
+    set_exploration(experiment, nav.action_dim, 0.3)
+    net = export_actor(experiment, nav, settings.hidden).net
+    pre = net(torch.randn(50, 18))[..., 2:]
+    scale = torch.nn.functional.softplus(pre + torch.log(torch.expm1(torch.tensor(1.0))))
+    torch.testing.assert_close(scale, torch.full_like(scale, 0.3))
+
+
 def _weak_expert(tmp_path, nav):
     """An 'expert' that drives every agent hard toward +x whatever it sees: worse than standing still."""
     expert = Expert(obs_dim(nav), nav.action_dim, [8])

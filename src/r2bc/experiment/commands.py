@@ -153,13 +153,15 @@ class ExpertTrainOptions:
                                                                  "--init-from-heuristic)")
     init_from: Optional[str] = option(None, "start the actor from this expert checkpoint (.pt)")
     init_std: float = option(MappoSettings.init_std, "exploration scale when starting from a clone or a checkpoint")
+    start_std: Optional[float] = option(MappoSettings.start_std, "exploration scale at the start of a training from "
+                                        "scratch (default: BenchMARL's 1)")
 
     def settings(self) -> MappoSettings:
         return MappoSettings(frames=self.frames, lr=self.lr, seed=self.seed, entropy_coef=self.entropy_coef,
                              n_envs=self.n_envs, frames_per_iter=self.frames_per_iter,
                              init_from_heuristic=self.init_from_heuristic, init_from=self.init_from,
                              init_std=self.init_std, heuristic_gain=self.heuristic_gain,
-                             minibatch_size=self.minibatch_size)
+                             minibatch_size=self.minibatch_size, start_std=self.start_std)
 
 
 def expert_train(options: ExpertTrainOptions) -> None:

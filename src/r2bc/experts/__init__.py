@@ -7,6 +7,7 @@ The shipped checkpoints live in ``r2bc/experts/checkpoints/<task>.pt`` with a ``
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -49,6 +50,19 @@ class Expert(nn.Module):
     @torch.no_grad()
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.bounds.from_unit(torch.tanh(self.net(obs)[..., : self.action_dim]))
+
+    @torch.no_grad()
+    def sampled(self, generator: torch.Generator):
+        """The stochastic policy MAPPO trains and collects with: tanh(loc + scale * noise), scale from BenchMARL's
+        biased_softplus_1.0, onto the bounds. An actor (obs -> actions) drawing from ``generator``. Beside the
+        deterministic action it tells whether a policy works only through its noise."""
+        def act(obs: torch.Tensor) -> torch.Tensor:
+            out = self.net(obs)
+            loc, pre = out[..., : self.action_dim], out[..., self.action_dim:]
+            scale = torch.nn.functional.softplus(pre + math.log(math.expm1(1.0)))
+            noise = torch.randn(loc.shape, generator=generator)
+            return self.bounds.from_unit(torch.tanh(loc + scale * noise))
+        return act
 
     def save(self, path: Path, task: Task) -> None:
         payload = {

@@ -52,7 +52,7 @@ class Validate(Callback):
         if resume and self.state_file.exists():
             self.best = json.loads(self.state_file.read_text())
         if not resume or not self.history_file.exists():
-            write_text(self.history_file, "frames,seconds,validation_return,validation_success\n")
+            write_text(self.history_file, "frames,seconds,validation_return,validation_success,sampled_return\n")
         self.elapsed_before = self.best.get("train_seconds_total", 0.0)
         self.started = time.time()
 
@@ -65,11 +65,15 @@ class Validate(Callback):
         expert = export_actor(experiment, task, settings.hidden)
         episodes = evaluate(task, expert, namespace=VALIDATION_NAMESPACE)
         ret, succ = episodes.returns.mean().item(), episodes.success.float().mean().item()
+        # the policy MAPPO itself trains with (its noise on): a deterministic return far below it means the
+        # policy works through its noise, and the mean action r2bc keeps does not do what MAPPO learned
+        noisy = evaluate(task, expert.sampled(torch.Generator().manual_seed(frames)), namespace=VALIDATION_NAMESPACE)
+        sampled = noisy.returns.mean().item()
         seconds = self.elapsed_before + time.time() - self.started
         with self.history_file.open("a") as f:
-            f.write(f"{frames},{seconds:.1f},{ret:.4f},{succ:.3f}\n")
-        print(f"\n[{task.name}] frames {frames} ({seconds:.0f} s): validation return {ret:.3f}, success {succ:.0%}",
-              flush=True)
+            f.write(f"{frames},{seconds:.1f},{ret:.4f},{succ:.3f},{sampled:.4f}\n")
+        print(f"\n[{task.name}] frames {frames} ({seconds:.0f} s): validation return {ret:.3f}, success {succ:.0%} "
+              f"(with MAPPO's exploration noise: {sampled:.3f})", flush=True)
         if self.best["validation_return"] is None or ret > self.best["validation_return"]:
             self.best.update(validation_return=ret, validation_success=succ, frames=frames, train_seconds=seconds)
             expert.info = {"frames": frames, "validation_return": ret}
@@ -146,16 +150,25 @@ def _load_actor(experiment, expert: Expert, init_std: float = 0.4) -> None:
     layer_ids = sorted({int(k.split(".")[0]) for k in params.keys()})
     linears = [m for m in expert.net if isinstance(m, nn.Linear)]
     A = expert.action_dim
-    # BenchMARL's biased_softplus_1.0: scale = softplus(x + softplus^-1(1)); solve for x giving init_std.
-    inv = lambda v: math.log(math.expm1(v))
     with torch.no_grad():
         for linear, i in zip(linears, layer_ids):
             w, b = params[f"{i}.weight"], params[f"{i}.bias"]
             w.copy_(linear.weight.reshape(w.shape))
             b.copy_(linear.bias.reshape(b.shape))
-        w, b = params[f"{layer_ids[-1]}.weight"], params[f"{layer_ids[-1]}.bias"]
-        w.view(-1, w.shape[-1])[A:] = 0.0
-        b.view(-1)[A:] = inv(init_std) - inv(1.0)
+    set_exploration(experiment, A, init_std)
+
+
+def set_exploration(experiment, action_dim: int, std: float) -> None:
+    """Make the shared actor's Gaussian scale the constant ``std`` (pre-tanh) for every observation."""
+    mlp = experiment.group_policies["agents"].module[0][0].mlp
+    params = mlp.params.flatten_keys(".")
+    last = max({int(k.split(".")[0]) for k in params.keys()})
+    # BenchMARL's biased_softplus_1.0: scale = softplus(x + softplus^-1(1)); solve for x giving std.
+    inv = lambda v: math.log(math.expm1(v))
+    with torch.no_grad():
+        w, b = params[f"{last}.weight"], params[f"{last}.bias"]
+        w.view(-1, w.shape[-1])[action_dim:] = 0.0
+        b.view(-1)[action_dim:] = inv(std) - inv(1.0)
 
 
 def export_actor(experiment, task: Task, hidden) -> Expert:
@@ -234,6 +247,9 @@ def train_expert(
         else:
             start = _pretrain_on_heuristic(task, settings.hidden, settings.heuristic_gain)
         _load_actor(experiment, start, settings.init_std)
+        experiment.collector.update_policy_weights_()
+    elif restore_file is None and settings.start_std is not None:
+        set_exploration(experiment, task.action_dim, settings.start_std)
         experiment.collector.update_policy_weights_()
     experiment.run()
     return write_card(task, out, settings, validate.best)

@@ -35,6 +35,10 @@ class MappoSettings:
     training whose BenchMARL folder is gone). The critic starts fresh."""
     init_std: float = 0.4
     """Exploration scale (pre-tanh) of the Gaussian when the actor is initialised from a clone or checkpoint."""
+    start_std: Optional[float] = None
+    """Exploration scale (pre-tanh) of the Gaussian at the start of a training from scratch (None: BenchMARL's 1).
+    A policy trained with a wide Gaussian can come to work through its noise, and its mean action, the one r2bc
+    keeps, then does far worse than what MAPPO trained; a narrower start keeps the two close."""
 
     def __post_init__(self):
         if self.init_from_heuristic and self.init_from:
