@@ -14,6 +14,8 @@ reacts late (no stick noise, full attention), on navigation and transport.
 3. ``summary.md``: score (mean ± sd over seeds, the paper's 50 episodes and the 200 held-out ones) by delay; R2BC
    minus each joint method with a two-sided Welch p, Holm-adjusted over the whole family, and Hedges' g; the
    label errors; ``reaction_delay.png``: score and label error against delay.
+4. The mild simulated person of the N-scaling study taken apart (navigation): stick noise 0.05 alone, and with a
+   0.1 s delay, beside the 0.1 s delay alone of step 1 (``--no-mild`` leaves it out).
 """
 
 from __future__ import annotations
@@ -33,11 +35,14 @@ METHODS = ("r2bc", "jbc", "dec_jbc")
 NAMES = {"r2bc": "R2BC", "jbc": "JBC", "dec_jbc": "Dec-JBC"}
 
 
-def unit(task: str, delay: float, args, out: Path) -> Path:
-    folder = out / f"{task}-delay{delay:g}"
+MILD = {"stick noise 0.05 alone": (0.0, 0.05), "0.1 s delay and stick noise 0.05": (0.1, 0.05)}
+
+
+def unit(task: str, delay: float, args, out: Path, noise: float = 0.0) -> Path:
+    folder = out / (f"{task}-delay{delay:g}" + (f"-noise{noise:g}" if noise else ""))
     command = [sys.executable, "-m", "r2bc.cli", "train", "--task", task, "--method", *METHODS, "--budget",
                str(args.budget), "--eval-every", str(args.budget), "--seeds", str(args.seeds), "--reaction-delay",
-               f"{delay:g}", "--out", str(folder)]
+               f"{delay:g}", "--stick-noise", f"{noise:g}", "--out", str(folder)]
     print("$ r2bc " + " ".join(command[3:]), flush=True)
     done = subprocess.run(command, stdout=subprocess.DEVNULL)
     if done.returncode != 0:
@@ -118,6 +123,20 @@ def summarize(rows: pd.DataFrame, errors: pd.DataFrame, args, minutes: float) ->
     return "\n".join(lines) + "\n"
 
 
+def mild_table(folders: dict, args) -> str:
+    """The mild person's two imperfections apart and together: each method's score at the budget."""
+    lines = ["", f"## The mild person taken apart (navigation, {args.seeds} seeds, {args.budget} demonstrations)", "",
+             "| simulated person | " + " | ".join(NAMES[m] for m in METHODS) + " | R2BC − JBC |",
+             "|---|" + "---|" * (len(METHODS) + 1)]
+    for name, folder in folders.items():
+        table = pd.read_csv(folder / "results.csv")
+        table = table[table.demos == table.groupby("method").demos.transform("max")]
+        score = {m: table[table.method == m].normalized_score for m in METHODS}
+        lines.append(f"| {name} | " + " | ".join(f"{score[m].mean():.3f} ± {score[m].std():.3f}" for m in METHODS)
+                     + f" | {score['r2bc'].mean() - score['jbc'].mean():+.3f} |")
+    return "\n".join(lines) + "\n"
+
+
 def figure(final: pd.DataFrame, errors: pd.DataFrame, tasks: list, path: Path) -> None:
     import matplotlib
 
@@ -148,14 +167,17 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=72)
     parser.add_argument("--jobs", type=int, default=2, help="training units side by side")
     parser.add_argument("--out", default="results/reaction-delay")
+    parser.add_argument("--no-mild", action="store_true", help="leave out the mild person taken apart (step 4)")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     units = [(task, delay) for task in args.tasks for delay in args.delays]
+    mild = {} if args.no_mild or "navigation" not in args.tasks else MILD
     folders = {}
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         futures = {pool.submit(unit, task, delay, args, out): (task, delay) for task, delay in units}
+        futures.update({pool.submit(unit, "navigation", d, args, out, n): name for name, (d, n) in mild.items()})
         for future in as_completed(futures):
             folders[futures[future]] = future.result()
     rows, errors = [], []
@@ -173,7 +195,11 @@ def main() -> None:
         minutes = json.loads(previous.read_text())["minutes"]
     else:
         previous.write_text(json.dumps({"minutes": round(minutes, 1)}))
-    (out / "summary.md").write_text(summarize(rows, errors, args, minutes))
+    text = summarize(rows, errors, args, minutes)
+    if mild:
+        text += mild_table({"0.1 s delay alone": folders[("navigation", 0.1)],
+                            **{name: folders[name] for name in mild}}, args)
+    (out / "summary.md").write_text(text)
     final = rows[rows.demos == rows.groupby(["task", "delay", "method"]).demos.transform("max")]
     figure(final, errors, list(dict.fromkeys(rows.task)), out / "reaction_delay.png")
     print((out / "summary.md").read_text())

@@ -162,3 +162,5 @@ def test_expert_train_ends_with_the_expert_beside_random_still_and_the_heuristic
     good = expert_verdict({"eval_return": 0.95, "random_return": -0.64, "still_return": -0.1,
                            "heuristic_return": 0.5, "weak": None})
     assert good.endswith("it beats random and standing still") and "VMAS's heuristic 0.500" in good
+    noisy = expert_verdict({**card, "validation_return": -3.26, "validation_sampled_return": 0.80})
+    assert "noisy policy returns 0.800" in noisy and "--start-std 0.2" in noisy and "start-std" not in line

@@ -184,8 +184,12 @@ def expert_verdict(card: dict) -> str:
         beside.append(f"VMAS's heuristic {card['heuristic_return']:.3f}")
     line = f"expert {card['eval_return']:.3f} on the 50 evaluation episodes; {', '.join(beside)}"
     if card.get("weak"):
+        noisy, mean = card.get("validation_sampled_return"), card.get("validation_return")
+        hint = (f"; MAPPO's own noisy policy returns {noisy:.3f} on the validation episodes against its mean "
+                f"action's {mean:.3f}: it works through its noise, and a training with --start-std 0.2 keeps the two "
+                f"close" if noisy is not None and mean is not None and noisy > mean else "")
         return (f"{line}\nWEAK EXPERT: {card['weak']}. train, teach and sweep refuse it (--accept-weak-expert to "
-                f"use it anyway); train longer or tune it")
+                f"use it anyway); train longer or tune it{hint}")
     return line + ": it beats random and standing still"
 
 

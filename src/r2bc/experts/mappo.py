@@ -75,7 +75,8 @@ class Validate(Callback):
         print(f"\n[{task.name}] frames {frames} ({seconds:.0f} s): validation return {ret:.3f}, success {succ:.0%} "
               f"(with MAPPO's exploration noise: {sampled:.3f})", flush=True)
         if self.best["validation_return"] is None or ret > self.best["validation_return"]:
-            self.best.update(validation_return=ret, validation_success=succ, frames=frames, train_seconds=seconds)
+            self.best.update(validation_return=ret, validation_success=succ, frames=frames, train_seconds=seconds,
+                             validation_sampled_return=sampled)
             expert.info = {"frames": frames, "validation_return": ret}
             expert.save(self.out, task)
         self.best.update(total_frames=frames, train_seconds_total=seconds)
@@ -285,6 +286,7 @@ def write_card(task: Task, out: Path, settings: MappoSettings, best: dict) -> di
         "train_seconds_to_best": round(best.get("train_seconds", 0.0), 1),
         "train_seconds_total": round(best.get("train_seconds_total", 0.0), 1),
         "validation_return": best.get("validation_return"),
+        "validation_sampled_return": best.get("validation_sampled_return"),
         "eval_return": ref.expert_return,
         "eval_success": ref.expert_success,
         "random_return": ref.random_return,
