@@ -38,10 +38,12 @@ NAMES = {"r2bc": "R2BC", "jbc": "JBC", "dec_jbc": "Dec-JBC"}
 MILD = {"stick noise 0.05 alone": (0.0, 0.05), "0.1 s delay and stick noise 0.05": (0.1, 0.05)}
 
 
-def unit(task: str, delay: float, args, out: Path, noise: float = 0.0) -> Path:
-    folder = out / (f"{task}-delay{delay:g}" + (f"-noise{noise:g}" if noise else ""))
-    command = [sys.executable, "-m", "r2bc.cli", "train", "--task", task, "--method", *METHODS, "--budget",
-               str(args.budget), "--eval-every", str(args.budget), "--seeds", str(args.seeds), "--reaction-delay",
+def unit(task: str, delay: float, args, out: Path, noise: float = 0.0, budget: int = 0, methods=METHODS) -> Path:
+    budget = budget or args.budget
+    folder = out / (f"{task}-delay{delay:g}" + (f"-noise{noise:g}" if noise else "") +
+                    (f"-budget{budget}" if budget != args.budget else ""))
+    command = [sys.executable, "-m", "r2bc.cli", "train", "--task", task, "--method", *methods, "--budget",
+               str(budget), "--eval-every", str(budget), "--seeds", str(args.seeds), "--reaction-delay",
                f"{delay:g}", "--stick-noise", f"{noise:g}", "--out", str(folder)]
     print("$ r2bc " + " ".join(command[3:]), flush=True)
     done = subprocess.run(command, stdout=subprocess.DEVNULL)
@@ -123,6 +125,29 @@ def summarize(rows: pd.DataFrame, errors: pd.DataFrame, args, minutes: float) ->
     return "\n".join(lines) + "\n"
 
 
+def equal_labels_table(rows: pd.DataFrame, equal: dict, args) -> str:
+    """What each delay costs (score without a delay minus with it), R2BC beside the joint methods at the same
+    demonstrations and at the same labelled agent-episodes (a third of the demonstrations: each joint one labels
+    every agent)."""
+    final = rows[rows.demos == rows.groupby(["task", "delay", "method"]).demos.transform("max")]
+    score = lambda t, d, m: final[(final.task == t) & (final.delay == d) & (final.method == m)].normalized_score
+    small = {k: v[v.demos == v.groupby("method").demos.transform("max")] for k, v in equal.items()}
+    few = lambda t, d, m: small[(t, d)][small[(t, d)].method == m].normalized_score
+    lines = ["", "## What a delay costs at the same labelled data", "",
+             f"Score without a delay minus the score with it (mean over seeds). R2BC at {args.budget} "
+             f"demonstrations labels {args.budget} agent-episodes (one agent each); the joint methods label "
+             f"{3 * args.budget} at {args.budget} demonstrations and {args.budget} at {args.budget // 3}.", "",
+             f"| task | delay (s) | R2BC ({args.budget}) | JBC ({args.budget}) | Dec-JBC ({args.budget}) | "
+             f"JBC ({args.budget // 3}) | Dec-JBC ({args.budget // 3}) |", "|---|---|---|---|---|---|---|"]
+    for task in dict.fromkeys(t for t, _ in equal):
+        delays = sorted(d for t, d in equal if t == task)
+        for d in delays[1:]:
+            cells = [score(task, delays[0], m).mean() - score(task, d, m).mean() for m in METHODS]
+            cells += [few(task, delays[0], m).mean() - few(task, d, m).mean() for m in ("jbc", "dec_jbc")]
+            lines.append(f"| {task} | {d:g} | " + " | ".join(f"{c:+.3f}" for c in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def mild_table(folders: dict, args) -> str:
     """The mild person's two imperfections apart and together: each method's score at the budget."""
     lines = ["", f"## The mild person taken apart (navigation, {args.seeds} seeds, {args.budget} demonstrations)", "",
@@ -150,7 +175,9 @@ def figure(final: pd.DataFrame, errors: pd.DataFrame, tasks: list, path: Path) -
             mean, se = g.mean(), g.std() / np.sqrt(g.count())
             axes[0, col].errorbar(mean.index, mean, yerr=se, marker="o", capsize=3, label=NAMES[m])
             e = errors[errors.task == task].sort_values("delay")
-            axes[1, col].plot(e.delay, e[m], marker="o", label=NAMES[m])
+            if m != "dec_jbc":  # JBC and Dec-JBC learn from the same joint demonstrations: one line
+                label = "JBC and Dec-JBC (the same demonstrations)" if m == "jbc" else NAMES[m]
+                axes[1, col].plot(e.delay, e[m], marker="o", label=label)
         axes[0, col].set(title=task, xlabel="reaction delay (s)", ylabel="normalized score (± s.e.)")
         axes[1, col].set(xlabel="reaction delay (s)", ylabel="label error vs the undelayed expert")
         axes[0, col].legend()
@@ -178,6 +205,9 @@ def main() -> None:
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         futures = {pool.submit(unit, task, delay, args, out): (task, delay) for task, delay in units}
         futures.update({pool.submit(unit, "navigation", d, args, out, n): name for name, (d, n) in mild.items()})
+        # the joint methods with as many labelled agent-episodes as R2BC has: a third of the demonstrations
+        futures.update({pool.submit(unit, task, delay, args, out, 0.0, args.budget // 3, ("jbc", "dec_jbc")):
+                        ("equal", task, delay) for task, delay in units})
         for future in as_completed(futures):
             folders[futures[future]] = future.result()
     rows, errors = [], []
@@ -196,6 +226,8 @@ def main() -> None:
     else:
         previous.write_text(json.dumps({"minutes": round(minutes, 1)}))
     text = summarize(rows, errors, args, minutes)
+    text += equal_labels_table(rows, {(t, d): pd.read_csv(folders[("equal", t, d)] / "results.csv")
+                                      for t, d in units}, args)
     if mild:
         text += mild_table({"0.1 s delay alone": folders[("navigation", 0.1)],
                             **{name: folders[name] for name in mild}}, args)
