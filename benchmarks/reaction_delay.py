@@ -219,12 +219,10 @@ def main() -> None:
     rows, errors = pd.concat(rows, ignore_index=True), pd.DataFrame(errors)
     rows.to_csv(out / "results.csv", index=False)
     errors.to_csv(out / "label_errors.csv", index=False)
-    minutes = (time.monotonic() - started) / 60
-    previous = out / "timing.json"
-    if previous.exists() and minutes < 1:  # every unit was already there: keep the time the runs took
-        minutes = json.loads(previous.read_text())["minutes"]
-    else:
-        previous.write_text(json.dumps({"minutes": round(minutes, 1)}))
+    timing = out / "timing.json"  # minutes summed over every call (a rerun only adds what it ran)
+    minutes = (json.loads(timing.read_text())["minutes"] if timing.exists() else 0.0) + \
+        (time.monotonic() - started) / 60
+    timing.write_text(json.dumps({"minutes": round(minutes, 1)}))
     text = summarize(rows, errors, args, minutes)
     text += equal_labels_table(rows, {(t, d): pd.read_csv(folders[("equal", t, d)] / "results.csv")
                                       for t, d in units}, args)
