@@ -31,6 +31,8 @@ EPISODE_COLUMNS = ["task", "method", "seed", "demos", "episodes", "episode", "re
 PAPER, HELDOUT = "paper", "heldout"
 FILE = "final_episodes.parquet"
 RESAMPLES = 2000
+TIE = 0.005
+"""Rank flips where both sets put two methods closer than this are ties, not flips: left out."""
 _REFERENCES: dict = {}
 
 
@@ -134,13 +136,14 @@ def report_lines(table: pd.DataFrame, seed: int = 0) -> list[str]:
         for i, m in enumerate(names):
             for n in names[i + 1:]:
                 p, h = (results[(task, m)][k] - results[(task, n)][k] for k in ("paper", "heldout"))
-                if p * h < 0:
+                if p * h < 0 and max(abs(p), abs(h)) >= TIE:
                     first, second = (m, n) if p > 0 else (n, m)
                     notes.append(f"- {task}: {first} above {second} by {abs(p):.3f} on the paper's 50 episodes, "
                                  f"below it by {abs(h):.3f} on the held-out {N_HELDOUT_EPISODES}.")
     disagree = [f"{t} {m}" for (t, m), c in results.items() if c["disagree"]]
     lines += ["", "Where the two sets disagree beyond the interval of their difference: "
               + (", ".join(disagree) if disagree else "nowhere") + "."]
-    lines += ["", "Pairs of methods the two sets rank the other way round:" if notes else
-              "No pair of methods is ranked the other way round by the held-out episodes.", *notes, ""]
+    lines += ["", f"Pairs of methods the two sets rank the other way round (where either set puts them {TIE} or "
+              "more apart):" if notes else "No pair of methods is ranked the other way round by the held-out "
+              f"episodes (where either set puts them {TIE} or more apart).", *notes, ""]
     return lines
