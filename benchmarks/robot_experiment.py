@@ -69,7 +69,7 @@ HISTORY = """## History of this experiment
 - 9f79a0d: the same policies deployed again with the pose estimator on the sim link: navigation 0.73 vs -2.14
   (p = 0.096; JBC's mean rests on configuration 18 at -40.85), block pushing 27.79 vs -7.02 (p = 0.004).
 - This run: the settings in `settings.json`, written before it; every training seed of both methods on the same
-  configurations, and the analysis over seeds below. One seed compared two policies; this compares two methods.
+  configurations, and the analysis over seeds above. One seed compared two policies; this compares two methods.
 """
 
 
