@@ -71,7 +71,8 @@ def test_same_seed_same_results(small_run, tmp_path):
     b = run_experiment(RunConfig(**SMALL), tmp_path / "b", progress=False)
     pd.testing.assert_frame_equal(a, b)
     assert list(a.columns) == ["task", "method", "seed", "eval_point", "demos", "labelled_steps", "return",
-                               "normalized_score", "success", "final_distance", "train_loss", "test_loss", "loss_gap"]
+                               "normalized_score", "success", "final_distance", "train_loss", "test_loss", "loss_gap",
+                               "heldout_return", "heldout_score"]
     assert (a.test_loss > 0).all() and (a.train_loss > 0).all()
     assert sorted(set(a.demos)) == [6] and len(a) == 2 * 2
     # an R2BC episode labels one agent, a JBC episode all three

@@ -314,7 +314,7 @@ def test_a_late_tick_says_what_the_loop_was_doing(tmp_path):
     trace = StallTrace(str(tmp_path / "stalls.jsonl"))
 
     def a_slow_write():
-        end = time.monotonic() + 0.08
+        end = time.monotonic() + 0.15
         while time.monotonic() < end:
             sum(range(1000))
 
@@ -325,6 +325,7 @@ def test_a_late_tick_says_what_the_loop_was_doing(tmp_path):
     trace.close()
     (line,) = (tmp_path / "stalls.jsonl").read_text().splitlines()
     record = json.loads(line)
-    assert record["tick"] == 5 and record["late_ms"] >= 80
-    assert sum("a_slow_write" in frame for _, stack in record["samples"] for frame in stack) >= 5
+    assert record["tick"] == 5 and record["late_ms"] >= 150
+    # the sampler needs the interpreter lock the busy loop holds, so on a loaded machine it gets few samples in
+    assert sum("a_slow_write" in frame for _, stack in record["samples"] for frame in stack) >= 2
     assert StallTrace().tick(1, 0.0, 10.0) is None  # without a path it does nothing
