@@ -166,12 +166,13 @@ def rewards(rows: list[dict], task: str, method: str, budget: int, s: dict) -> n
 def hierarchical_bootstrap(a: np.ndarray, b: np.ndarray, resamples: int, seed: int = 0) -> np.ndarray:
     """Mean of a − b after resampling each method's training seeds (its own) and the configurations (shared,
     paired): [resamples]."""
+    from r2bc.experiment.stats import resampled_means
+
     rng = np.random.default_rng(seed)
     S, C = a.shape
     sa, sb = rng.integers(0, S, (resamples, S)), rng.integers(0, S, (resamples, S))
     cs = rng.integers(0, C, (resamples, C))
-    mean = lambda x, seeds: np.take_along_axis(x[seeds], cs[:, None, :].repeat(S, 1), axis=2).mean((1, 2))
-    return mean(a, sa) - mean(b, sb)
+    return resampled_means(a, sa, cs) - resampled_means(b, sb, cs)
 
 
 def carried_by(diff: np.ndarray) -> int:

@@ -220,6 +220,4 @@ def expert_eval(options: ExpertEvalOptions) -> None:
     table = format_expert_rows(rows)
     print(table)
     if options.out:
-        command = "r2bc expert eval --task " + shlex.quote(options.task) + \
-            (f" --checkpoint {shlex.quote(options.checkpoint)}" if options.checkpoint else "")
-        write_text(Path(options.out), f"{table}\n\nWritten by `{command} --out {options.out}`.\n")
+        write_text(Path(options.out), f"{table}\n\nWritten by `{shlex.join(['r2bc', *sys.argv[1:]])}`.\n")

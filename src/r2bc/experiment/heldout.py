@@ -24,6 +24,7 @@ import pandas as pd
 import torch
 
 from r2bc.evaluate import N_HELDOUT_EPISODES, Reference, evaluate, heldout_reference
+from r2bc.experiment.stats import resampled_means
 from r2bc.storage.files import atomic_write, write_json
 from r2bc.tasks import HELDOUT_NAMESPACE
 
@@ -33,19 +34,16 @@ FILE = "final_episodes.parquet"
 RESAMPLES = 2000
 TIE = 0.005
 """Rank flips where both sets put two methods closer than this are ties, not flips: left out."""
-_REFERENCES: dict = {}
 
 
 def reference_of(folder: Path, task, expert, device: str = "cpu") -> Reference:
-    """The held-out reference of a run folder: measured once (per process and per folder), then read back."""
+    """The held-out reference of a run folder: measured once, when its first method ends, then read back."""
     path = Path(folder) / "heldout_reference.json"
     if path.exists():
         return Reference(**json.loads(path.read_text()))
-    key = (task.name, id(expert), device)
-    if key not in _REFERENCES:
-        _REFERENCES[key] = heldout_reference(task, expert, device=device)
-    write_json(path, asdict(_REFERENCES[key]))
-    return _REFERENCES[key]
+    ref = heldout_reference(task, expert, device=device)
+    write_json(path, asdict(ref))
+    return ref
 
 
 def score_final(ctx, team) -> torch.Tensor:
@@ -93,21 +91,13 @@ def _matrix(group: pd.DataFrame, which: str) -> np.ndarray:
     return part.pivot(index="seed", columns="episode", values="normalized_score").to_numpy()
 
 
-def _resampled_means(scores: np.ndarray, seeds: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """The mean score after resampling the episodes (the same ones for every seed: they are shared) and taking
-    the seeds of ``seeds`` (rows: resamples): [RESAMPLES]."""
-    episodes = rng.integers(0, scores.shape[1], (len(seeds), scores.shape[1]))
-    per_seed = np.take_along_axis(scores[None].repeat(len(seeds), 0), episodes[:, None, :].repeat(
-        scores.shape[0], 1), axis=2).mean(2)  # [R, S]: each seed's mean over the resampled episodes
-    return np.take_along_axis(per_seed, seeds, axis=1).mean(1)
-
-
 def compare(group: pd.DataFrame, rng: np.random.Generator) -> dict:
     """Both columns with 95% intervals (seeds and episodes resampled, seeds paired across the two sets), their
     difference and whether it excludes zero."""
     paper, held = _matrix(group, PAPER), _matrix(group, HELDOUT)
-    seeds = rng.integers(0, paper.shape[0], (RESAMPLES, paper.shape[0]))
-    a, b = _resampled_means(paper, seeds, rng), _resampled_means(held, seeds, rng)
+    seeds = rng.integers(0, paper.shape[0], (RESAMPLES, paper.shape[0]))  # paired: the same policies on both sets
+    episodes = lambda m: rng.integers(0, m.shape[1], (RESAMPLES, m.shape[1]))  # shared by every seed
+    a, b = resampled_means(paper, seeds, episodes(paper)), resampled_means(held, seeds, episodes(held))
     interval = lambda x: tuple(np.percentile(x, [2.5, 97.5]))
     diff = interval(b - a)
     return {"paper": paper.mean(), "paper_ci": interval(a), "heldout": held.mean(), "heldout_ci": interval(b),

@@ -140,6 +140,12 @@ def stratified_bootstrap(per_task: list, statistic, reps: int = 2000, seed: int 
     return np.array([statistic([t[rng.integers(0, len(t), len(t))] for t in tasks]) for _ in range(reps)])
 
 
+def resampled_means(scores: np.ndarray, rows: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """Means of ``scores`` [S, C] over resampled rows and columns, one per resample: ``rows`` [R, S] and ``columns``
+    [R, C] are indices (e.g. training seeds and the episodes or configurations every seed shares) -> [R]."""
+    return scores[rows[:, :, None], columns[:, None, :]].mean((1, 2))
+
+
 def iqm_difference(a_per_task: list, b_per_task: list, reps: int = 2000, seed: int = 0) -> dict:
     """IQM(a) - IQM(b) over every task's runs, with its 95% stratified bootstrap interval and one-sided p-values
     of the difference being <= 0 and >= 0."""
