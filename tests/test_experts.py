@@ -82,7 +82,7 @@ def test_expert_loaded_into_benchmarl_actor_exports_back_unchanged(nav, tmp_path
     settings = MappoSettings(frames=6000, hidden=(32, 32))
     experiment = build_experiment(nav, settings, tmp_path, callbacks=[])
     start = Expert(18, 2, [32, 32])
-    _load_actor(experiment, start, init_std=0.2)
+    _load_actor(experiment, nav, start, init_std=0.2)
     obs = torch.randn(5, 3, 18)
     torch.testing.assert_close(export_actor(experiment, nav, settings.hidden)(obs), start(obs))
 
@@ -112,7 +112,7 @@ def test_the_sampled_expert_draws_from_benchmarls_policy_and_the_start_scale_is_
     ours = ours.view(2000, 4, 3, 2)
     torch.testing.assert_close(ours.mean(0), theirs.mean(0), atol=0.05, rtol=0)
     torch.testing.assert_close(ours.std(0), theirs.std(0), atol=0.05, rtol=0)
-    set_exploration(experiment, nav.action_dim, 0.3)
+    set_exploration(experiment, nav, 0.3)
     net = export_actor(experiment, nav, settings.hidden).net
     pre = net(torch.randn(50, 18))[..., 2:]
     scale = torch.nn.functional.softplus(pre + torch.log(torch.expm1(torch.tensor(1.0))))

@@ -68,8 +68,8 @@ def random_actor(task: Task, generators: Union[torch.Generator, list]) -> Actor:
     ``generators``: one generator for the whole batch, or one per group (per training seed, obs [S, ...]), so
     that what a group draws does not depend on the groups beside it.
     """
-    low = torch.tensor(task.action_low)
-    span = torch.tensor(task.action_high) - low
+    low = task.bounds.low  # [A], or [N, A] where the agents differ; the rollout zeroes any padding
+    span = task.bounds.high - low
 
     def act(obs: torch.Tensor) -> torch.Tensor:
         shape = (*obs.shape[:-1], task.action_dim)

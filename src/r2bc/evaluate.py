@@ -63,7 +63,10 @@ class Reference:
     """every agent's action zero (clamped into the bounds): standing still; None in folders made before 0.4.1"""
 
     def normalize(self, returns: torch.Tensor | float):
-        return (returns - self.random_return) / (self.expert_return - self.random_return)
+        """(return - random) / (expert - random); NaN (shown as n/a) where the expert returns what random does
+        (a scenario whose reward is always 0, as VMAS's diff_drive): there is no scale to score on."""
+        span = self.expert_return - self.random_return
+        return (returns - self.random_return) / span if span != 0 else returns * float("nan")
 
     def weak_expert(self) -> Optional[str]:
         """Why a score against this expert would mislead (it is no better than random or standing still), or None."""
@@ -76,6 +79,9 @@ def weakness(expert: float, random: float, still: Optional[float]) -> Optional[s
         worse.append(f"standing still ({still:.3f})")
     if not worse:
         return None
+    if expert == random and (still is None or expert == still):
+        return (f"the expert, random and standing still all return {expert:.3f} on the 50 evaluation episodes (a "
+                f"reward that never changes?): no normalized score can be made against it")
     return (f"the expert returns {expert:.3f} on the 50 evaluation episodes, no better than {' or '.join(worse)}: "
             f"a normalized score against it would be upside down")
 
@@ -108,8 +114,7 @@ def random_return(task: Task, namespace: int = EVAL_NAMESPACE, streams: int = RA
 
 def still_actor(task: Task) -> Actor:
     """Every agent's action zero, clamped into the task's bounds: the team stands (or drifts) still."""
-    low, high = torch.tensor(task.action_low), torch.tensor(task.action_high)
-    return lambda obs: torch.zeros(*obs.shape[:-1], task.action_dim).clamp(low, high)
+    return lambda obs: task.clamp(torch.zeros(*obs.shape[:-1], task.action_dim))
 
 
 def still_return(task: Task, namespace: int = EVAL_NAMESPACE, device: str = "cpu",

@@ -88,6 +88,7 @@ def model_data(team: Team, buffer: Buffers, holdout: float) -> tuple[ModelData, 
 def _gather(team: Team, buffer: Buffers, keep: torch.Tensor) -> ModelData:
     S, E, T, N, O = buffer.obs.shape
     A = buffer.label.shape[-1]
+    real = team.mask if team.mask is not None else torch.ones(N, A, dtype=torch.bool)  # padding enters no loss
     xs, ys, ws = [], [], []
     for s in range(S):
         if team.kind == DECENTRALIZED:
@@ -95,12 +96,17 @@ def _gather(team: Team, buffer: Buffers, keep: torch.Tensor) -> ModelData:
                 rows = keep[s, :, :, n]
                 xs.append(buffer.obs[s, :, :, n][rows])
                 ys.append(buffer.label[s, :, :, n][rows])
-                ws.append(torch.ones(int(rows.sum()), A))
+                ws.append(real[n].float().expand(int(rows.sum()), A))
         else:
             rows = keep[s].any(-1)  # a step enters a joint model if any agent's label is kept
             xs.append(buffer.obs[s][rows].reshape(-1, N * O))
-            ys.append(buffer.label[s][rows].reshape(-1, N * A))
-            ws.append(keep[s][rows].float().repeat_interleave(A, dim=-1))
+            weight = keep[s][rows].float()[..., None].expand(-1, N, A)
+            if team.mask is None:
+                ys.append(buffer.label[s][rows].reshape(-1, N * A))
+                ws.append(weight.reshape(-1, N * A))
+            else:  # the joint output: each agent's real actions, concatenated
+                ys.append(buffer.label[s][rows][:, real])
+                ws.append(weight[:, real])
     count = torch.tensor([len(x) for x in xs])
     K = max(1, int(count.max()))
 

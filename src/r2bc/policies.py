@@ -74,24 +74,53 @@ class EnsembleMLP(nn.Module):
 
 @dataclass(frozen=True)
 class TeamShape:
-    """What a team's networks connect: N agents, each observing O values and taking A actions within bounds."""
+    """What a team's networks connect: N agents, each observing O values and taking A actions within bounds.
+
+    Where the agents differ (``action_sizes``: VMAS's diff_drive), A is the largest agent's and every agent's
+    actions are padded to it: the bounds are then per agent [N][A] (padding -1 to 1) and the padding is 0."""
 
     n_agents: int
     obs_dim: int
     action_dim: int
     action_low: tuple = ()
-    """[A] in the task's units (default: -1 each)."""
+    """[A] in the task's units (default: -1 each), or [N][A] where the agents differ."""
     action_high: tuple = ()
+    action_sizes: tuple = ()
+    """Each agent's number of actions (default: A each)."""
 
     def __post_init__(self):
+        sizes = tuple(int(v) for v in self.action_sizes) or (self.action_dim,) * self.n_agents
+        if len(sizes) != self.n_agents or not all(1 <= v <= self.action_dim for v in sizes):
+            raise ValueError(f"action_sizes {sizes}: one per agent ({self.n_agents}), each at most {self.action_dim}")
+        object.__setattr__(self, "action_sizes", sizes)
         for name, fill in (("action_low", -1.0), ("action_high", 1.0)):
-            value = tuple(float(v) for v in getattr(self, name)) or (fill,) * self.action_dim
-            if len(value) != self.action_dim:
-                raise ValueError(f"{name} has {len(value)} entries, action_dim is {self.action_dim}")
+            value = getattr(self, name)
+            if value and isinstance(value[0], (list, tuple)):  # per agent
+                value = tuple(tuple(float(v) for v in row) for row in value)
+                if len(value) != self.n_agents or any(len(row) != self.action_dim for row in value):
+                    raise ValueError(f"{name} must have {self.n_agents} rows of {self.action_dim} entries")
+            else:
+                value = tuple(float(v) for v in value) or (fill,) * self.action_dim
+                if len(value) != self.action_dim:
+                    raise ValueError(f"{name} has {len(value)} entries, action_dim is {self.action_dim}")
             object.__setattr__(self, name, value)
+
+    @property
+    def mixed(self) -> bool:
+        """Whether some agent takes fewer actions than A (its actions are padded)."""
+        return any(v != self.action_dim for v in self.action_sizes)
+
+    @property
+    def mask(self):
+        """[N, A] bool: the real elements of a padded team action; None where no agent is padded."""
+        return torch.arange(self.action_dim) < torch.tensor(self.action_sizes)[:, None] if self.mixed else None
 
     @classmethod
     def of(cls, task: Task) -> "TeamShape":
+        if task.mixed_actions:
+            bounds = task.bounds
+            return cls(task.n_agents, observation_size(task), task.action_dim, tuple(map(tuple, bounds.low.tolist())),
+                       tuple(map(tuple, bounds.high.tolist())), task.action_sizes)
         return cls(task.n_agents, observation_size(task), task.action_dim, task.action_low, task.action_high)
 
 
@@ -107,12 +136,15 @@ class Team:
         # the networks act in the unit box (tanh); actions leave it scaled to the task's bounds per element
         self.action_low, self.action_high = shape.action_low, shape.action_high
         self.bounds = Bounds(torch.tensor(self.action_low), torch.tensor(self.action_high))
+        self.mask = shape.mask
+        """[N, A] real action elements (None: all): a decentralized agent's padded outputs are zeroed; a joint
+        network outputs the real elements only, every agent's concatenated."""
         if kind == DECENTRALIZED:
             init = [_model_seed(s, agent) for s in seeds for agent in range(n_agents)]
             self.net = EnsembleMLP(init, obs_dim, action_dim, hidden)
         else:
             init = [_model_seed(s, -1) for s in seeds]
-            self.net = EnsembleMLP(init, n_agents * obs_dim, n_agents * action_dim, hidden)
+            self.net = EnsembleMLP(init, n_agents * obs_dim, sum(shape.action_sizes), hidden)
 
     @classmethod
     def for_task(cls, task: Task, kind: str, seeds: list[int], hidden: tuple[int, ...] = HIDDEN) -> "Team":
@@ -142,6 +174,10 @@ class Team:
         M = y.shape[1]
         if self.kind == DECENTRALIZED:
             return y.reshape(S, self.N, M, -1).permute(0, 2, 1, 3)
+        if self.mask is not None:  # the joint output concatenates each agent's real actions
+            padded = y.new_zeros(S, M, self.N, self.A)
+            padded[..., self.mask] = y
+            return padded
         return y.reshape(S, M, self.N, -1)
 
     def to_unit(self, action: torch.Tensor) -> torch.Tensor:
@@ -156,7 +192,8 @@ class Team:
         """obs [S, M, N, O] -> actions [S, M, N, A], within the task's bounds."""
         if obs.shape[0] != self.S:
             raise ValueError(f"obs has {obs.shape[0]} seed groups, the team has {self.S}")
-        return self.from_unit(self.from_models(self.net(self.to_models(obs)), self.S))
+        action = self.from_unit(self.from_models(self.net(self.to_models(obs)), self.S))
+        return action if self.mask is None else torch.where(self.mask, action, 0.0)
 
     __call__ = act
 
@@ -193,8 +230,8 @@ def save_policy(path: Path, team: Team, task, method: str | None = None, **extra
     and bounds, the training seeds, the network sizes and the r2bc version (plus any ``extra`` fields)."""
     save_torch(path, {"schema": POLICY_SCHEMA, "r2bc_version": __version__, "task": task.name, "method": method,
                 "kind": team.kind, "seeds": team.seeds, "n_agents": team.N, "obs_dim": team.O,
-                "action_dim": team.A, "action_low": list(team.action_low), "action_high": list(team.action_high),
-                "action_units": list(task.action_units),
+                "action_dim": team.A, "action_low": _lists(team.action_low), "action_high": _lists(team.action_high),
+                "action_sizes": list(team.shape.action_sizes), "action_units": list(task.action_units),
                 "hidden": list(team.hidden), **extra, "team": team.state_dict()})
 
 
@@ -209,8 +246,16 @@ def load_policy(path: Path) -> tuple[Team, dict]:
         raise ValueError(f"{path} is not a readable r2bc policy ({exc.__class__.__name__})") from None
     if not isinstance(saved, dict) or saved.get("schema") != POLICY_SCHEMA:
         raise ValueError(f"{path} is not an r2bc policy file (expected schema {POLICY_SCHEMA!r})")
-    shape = TeamShape(saved["n_agents"], saved["obs_dim"], saved["action_dim"], saved["action_low"],
-                      saved["action_high"])
+    shape = TeamShape(saved["n_agents"], saved["obs_dim"], saved["action_dim"], _tuples(saved["action_low"]),
+                      _tuples(saved["action_high"]), tuple(saved.get("action_sizes", ())))
     team = Team(saved["kind"], saved["seeds"], shape, tuple(saved["hidden"]))
     team.load_state_dict(saved["team"])
     return team, {k: v for k, v in saved.items() if k != "team"}
+
+
+def _lists(bounds: tuple) -> list:
+    return [list(row) if isinstance(row, tuple) else row for row in bounds]
+
+
+def _tuples(bounds: list) -> tuple:
+    return tuple(tuple(row) if isinstance(row, list) else row for row in bounds)

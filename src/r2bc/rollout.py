@@ -210,7 +210,7 @@ class Rollout:
         rec["driven"].append(driven)
         rec["alive"].append(self.alive.clone())
         device = self.env.device  # VMAS may simulate on a GPU; everything r2bc keeps stays on the CPU
-        obs_list, rews, dones, _ = self.env.step([action[:, i].to(device) for i in range(N)])
+        obs_list, rews, dones, _ = self.env.step([a.to(device) for a in self.task.env_actions(action)])
         # some scenarios (wheel) give each agent's reward as [B, 1]: flatten to [B] before the team mean
         rewards = torch.stack([r.reshape(-1) for r in rews], dim=1).cpu()
         team_reward = torch.where(self.alive, rewards.mean(1), 0.0)

@@ -201,8 +201,10 @@ def run_experiment(config: RunConfig, folder: Path, progress: bool = True,
         _run_method(ctx, config, name, folder / name, ref, progress)
     results = collect_results(config, folder)
     if progress:
-        print(f"\n{task.name}: normalized score, 0 = random ({ref.random_return:.3f}), "
-              f"1 = expert ({ref.expert_return:.3f}), demonstrator: {demonstrator.name}")
+        scale = (f"normalized score, 0 = random ({ref.random_return:.3f}), 1 = expert ({ref.expert_return:.3f})"
+                 if ref.expert_return != ref.random_return else
+                 f"no normalized score (expert and random both return {ref.expert_return:.3f})")
+        print(f"\n{task.name}: {scale}, demonstrator: {demonstrator.name}")
         print(format_table(results))
         print("\n" + conclusion(results, folder))
     return results

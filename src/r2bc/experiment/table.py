@@ -14,6 +14,11 @@ from r2bc.experiment.stats import summarize
 PER_SEED_UP_TO = 3
 
 
+def _value(results: pd.DataFrame) -> str:
+    """The normalized score, or the episode return where there is none (the expert returns what random does)."""
+    return "return" if results["normalized_score"].isna().all() else "normalized_score"
+
+
 def format_table(results: pd.DataFrame) -> str:
     """Normalized score per evaluation point (rows) and method (columns).
 
@@ -21,7 +26,8 @@ def format_table(results: pd.DataFrame) -> str:
     seed's score in brackets. Round-robin methods evaluated after the last whole round below a point are
     listed under the table with where they were evaluated.
     """
-    summary = summarize(results)
+    value = _value(results)
+    summary = summarize(results, value)
     n_seeds = int(summary["n_seeds"].max())
     if n_seeds > PER_SEED_UP_TO:
         header = f"mean ± 99% CI over {n_seeds} training seeds"
@@ -35,6 +41,8 @@ def format_table(results: pd.DataFrame) -> str:
     table = summary.pivot(index="eval_point", columns="method", values="cell")
     table.index.name = "demos"
     methods = list(dict.fromkeys(results["method"]))
+    if value == "return":
+        header = "episode return (no normalized score: the expert returns what random does), " + header
     lines = [header, table[methods].to_string()]
     for method in methods:
         s = summary[summary.method == method]
@@ -47,10 +55,12 @@ def format_table(results: pd.DataFrame) -> str:
 
 def conclusion(results: pd.DataFrame, folder: Path) -> str:
     """One line saying what the table shows, and where the run folder is."""
-    summary = summarize(results)
+    value = _value(results)
+    summary = summarize(results, value)
     last = summary[summary["eval_point"] == summary["eval_point"].max()]
     parts = [f"{row.method} {row.mean:.2f}" for row in last.itertuples()]
     steps = ", ".join(f"{row.method} {row.labelled_steps:,.0f}" for row in last.itertuples())
     point = int(last["eval_point"].iloc[0])
-    return (f"At {point} demonstrations the learned teams reach {', '.join(parts)} of the expert's score "
-            f"(0 = random), labelling {steps} agent-steps per seed. Run folder: {folder}")
+    reach = "of the expert's score (0 = random)" if value == "normalized_score" else "of episode return"
+    return (f"At {point} demonstrations the learned teams reach {', '.join(parts)} {reach}, labelling {steps} "
+            f"agent-steps per seed. Run folder: {folder}")

@@ -28,41 +28,58 @@ class Expert(nn.Module):
     One network shared by every agent (BenchMARL's share_policy_params), each agent acting on its own local
     observation — the paper's decentralized oracle. Deterministic: it returns the mean of its TanhNormal.
     As a demonstrator (r2bc.demonstrators.ExpertDemonstrator) it can label any state, which DAgger and DART need.
+
+    Agents that differ (VMAS's diff_drive) are as many BenchMARL groups, each with its own shared actor:
+    ``groups`` lists them, ``{"agents": [indices], "low": [...], "high": [...]}`` with one bound per action of
+    the group's agents, and the expert then acts on team observations [..., N, O] -> padded actions [..., N, A].
     """
 
     def __init__(self, obs_dim: int, action_dim: int, hidden: list[int], info: Optional[dict] = None,
-                 action_low: Optional[tuple] = None, action_high: Optional[tuple] = None):
+                 action_low: Optional[tuple] = None, action_high: Optional[tuple] = None,
+                 groups: Optional[list[dict]] = None):
         super().__init__()
         # BenchMARL's TanhNormal maps tanh(loc) from [-1, 1] onto the action spec's bounds the same way
         self.action_low = tuple(action_low) if action_low is not None else (-1.0,) * action_dim
         self.action_high = tuple(action_high) if action_high is not None else (1.0,) * action_dim
-        self.bounds = Bounds(torch.tensor(self.action_low), torch.tensor(self.action_high))
-        layers: list[nn.Module] = []
-        width = obs_dim
-        for h in hidden:
-            layers += [nn.Linear(width, h), nn.Tanh()]
-            width = h
-        layers.append(nn.Linear(width, 2 * action_dim))  # loc and scale of the Gaussian, as BenchMARL emits them
-        self.net = nn.Sequential(*layers)
+        self.groups = [{"agents": [int(a) for a in g["agents"]], "low": [float(v) for v in g["low"]],
+                        "high": [float(v) for v in g["high"]]} for g in groups] if groups else None
+        specs = self.groups or [{"low": self.action_low, "high": self.action_high}]
+        self.group_bounds = [Bounds(torch.tensor(g["low"]), torch.tensor(g["high"])) for g in specs]
+        self.bounds = self.group_bounds[0]
+        self.nets = nn.ModuleList(_mlp(obs_dim, len(g["low"]), hidden) for g in specs)
         self.obs_dim, self.action_dim, self.hidden = obs_dim, action_dim, list(hidden)
         self.info = dict(info or {})
 
+    @property
+    def net(self) -> nn.Sequential:
+        """The shared actor (of the first group, where the agents differ)."""
+        return self.nets[0]
+
+    def _act(self, obs: torch.Tensor, unit) -> torch.Tensor:
+        """Each group's network on its agents' observations; ``unit(out, size)`` picks the action in [-1, 1]."""
+        if self.groups is None:
+            return self.bounds.from_unit(unit(self.net(obs), self.action_dim))
+        action = obs.new_zeros(*obs.shape[:-1], self.action_dim)
+        for group, net, bounds in zip(self.groups, self.nets, self.group_bounds):
+            agents, size = group["agents"], len(group["low"])
+            action[..., agents, :size] = bounds.from_unit(unit(net(obs[..., agents, :]), size))
+        return action
+
     @torch.no_grad()
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.bounds.from_unit(torch.tanh(self.net(obs)[..., : self.action_dim]))
+        return self._act(obs, lambda out, size: torch.tanh(out[..., :size]))
 
     @torch.no_grad()
     def sampled(self, generator: torch.Generator):
         """The stochastic policy MAPPO trains and collects with: tanh(loc + scale * noise), scale from BenchMARL's
         biased_softplus_1.0, onto the bounds. An actor (obs -> actions) drawing from ``generator``. Beside the
         deterministic action it tells whether a policy works only through its noise."""
-        def act(obs: torch.Tensor) -> torch.Tensor:
-            out = self.net(obs)
-            loc, pre = out[..., : self.action_dim], out[..., self.action_dim:]
+        def unit(out: torch.Tensor, size: int) -> torch.Tensor:
+            loc, pre = out[..., :size], out[..., size:]
             scale = torch.nn.functional.softplus(pre + math.log(math.expm1(1.0)))
-            noise = torch.randn(loc.shape, generator=generator)
-            return self.bounds.from_unit(torch.tanh(loc + scale * noise))
-        return act
+            return torch.tanh(loc + scale * torch.randn(loc.shape, generator=generator))
+
+        return lambda obs: self._act(obs, unit)
 
     def save(self, path: Path, task: Task) -> None:
         payload = {
@@ -76,7 +93,19 @@ class Expert(nn.Module):
             "state_dict": self.net.state_dict(),
             "info": self.info,
         }
+        if self.groups is not None:
+            payload["groups"] = [{**g, "state_dict": net.state_dict()} for g, net in zip(self.groups, self.nets)]
         save_torch(path, payload)
+
+
+def _mlp(obs_dim: int, action_dim: int, hidden: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    width = obs_dim
+    for h in hidden:
+        layers += [nn.Linear(width, h), nn.Tanh()]
+        width = h
+    layers.append(nn.Linear(width, 2 * action_dim))  # loc and scale of the Gaussian, as BenchMARL emits them
+    return nn.Sequential(*layers)
 
 
 #: Where ``r2bc expert train`` writes, and every command looks, for the expert of a task r2bc ships none for
@@ -115,9 +144,16 @@ def load_expert(task: Task, path: Optional[Path] = None, obs_dim: Optional[int] 
         raise ValueError(
             f"expert {path} outputs actions of size {payload['action_dim']}, but task {task.name!r} takes {task.action_dim}"
         )
+    groups = payload.get("groups")
+    if bool(groups) != task.mixed_actions or (groups and [len(g["low"]) for g in groups for _ in g["agents"]]
+                                              != [task.action_sizes[a] for g in groups for a in g["agents"]]):
+        raise ValueError(f"expert {path} was trained for agents whose actions "
+                         f"{'differ' if groups else 'are all alike'}; task {task.name!r}'s "
+                         f"{'differ' if task.mixed_actions else 'are all alike'}")
     expert = Expert(payload["obs_dim"], payload["action_dim"], payload["hidden"], payload.get("info"),
-                    payload.get("action_low", task.action_low), payload.get("action_high", task.action_high))
-    expert.net.load_state_dict(payload["state_dict"])
+                    payload.get("action_low", task.action_low), payload.get("action_high", task.action_high), groups)
+    for net, state in zip(expert.nets, [g["state_dict"] for g in groups] if groups else [payload["state_dict"]]):
+        net.load_state_dict(state)
     expert.eval()
     return expert
 

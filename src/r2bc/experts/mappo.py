@@ -34,7 +34,7 @@ from r2bc.evaluate import evaluate, reference
 from r2bc.experts import Expert, expert_path, load_expert
 from r2bc.experts.settings import MappoSettings
 from r2bc.storage.files import write_json, write_text
-from r2bc.tasks import VALIDATION_NAMESPACE, Task, episode_seed, get_task, task_slug
+from r2bc.tasks import VALIDATION_NAMESPACE, Task, episode_seed, get_task, make_env, task_slug
 
 
 class Validate(Callback):
@@ -143,50 +143,73 @@ def _pretrain_on_heuristic(task: Task, hidden, gain: float = 1.0, steps: int = 3
     return expert
 
 
-def _load_actor(experiment, expert: Expert, init_std: float = 0.4) -> None:
+def _load_actor(experiment, task: Task, expert: Expert, init_std: float = 0.4) -> None:
     """Copy ``expert``'s weights into BenchMARL's shared actor (the inverse of ``export_actor``), with the
     Gaussian's scale outputs set to a constant ``init_std`` so that exploration starts near the clone."""
-    mlp = experiment.group_policies["agents"].module[0][0].mlp
-    params = mlp.params.flatten_keys(".")
+    if expert.groups is not None or list(experiment.group_map) != ["agents"]:
+        raise ValueError("starting MAPPO from a network (--init-from, --init-from-heuristic) needs agents that are "
+                         "all alike; this task's differ")
+    params = _actor_params(experiment, "agents")
     layer_ids = sorted({int(k.split(".")[0]) for k in params.keys()})
     linears = [m for m in expert.net if isinstance(m, nn.Linear)]
-    A = expert.action_dim
     with torch.no_grad():
         for linear, i in zip(linears, layer_ids):
             w, b = params[f"{i}.weight"], params[f"{i}.bias"]
             w.copy_(linear.weight.reshape(w.shape))
             b.copy_(linear.bias.reshape(b.shape))
-    set_exploration(experiment, A, init_std)
+    set_exploration(experiment, task, init_std)
 
 
-def set_exploration(experiment, action_dim: int, std: float) -> None:
-    """Make the shared actor's Gaussian scale the constant ``std`` (pre-tanh) for every observation."""
-    mlp = experiment.group_policies["agents"].module[0][0].mlp
-    params = mlp.params.flatten_keys(".")
-    last = max({int(k.split(".")[0]) for k in params.keys()})
+def _actor_params(experiment, group: str):
+    """The parameters of one BenchMARL group's shared actor, keyed "<layer index>.weight" / ".bias"."""
+    mlp = experiment.group_policies[group].module[0][0].mlp  # ProbabilisticActor > TensorDictSequential(actor,
+    return mlp.params.flatten_keys(".")                       # extractor) > Mlp > MultiAgentMLP
+
+
+def _groups(experiment, task: Task) -> list[tuple[str, list[int]]]:
+    """BenchMARL's agent groups (one per kind of agent, by the agents' names), as r2bc's agent indices."""
+    order = [agent.name for agent in make_env(task, 1).agents]
+    return [(group, [order.index(name) for name in names]) for group, names in experiment.group_map.items()]
+
+
+def set_exploration(experiment, task: Task, std: float) -> None:
+    """Make every group's shared actor's Gaussian scale the constant ``std`` (pre-tanh) for every observation."""
     # BenchMARL's biased_softplus_1.0: scale = softplus(x + softplus^-1(1)); solve for x giving std.
     inv = lambda v: math.log(math.expm1(v))
-    with torch.no_grad():
-        w, b = params[f"{last}.weight"], params[f"{last}.bias"]
-        w.view(-1, w.shape[-1])[action_dim:] = 0.0
-        b.view(-1)[action_dim:] = inv(std) - inv(1.0)
+    for group, agents in _groups(experiment, task):
+        size = task.action_sizes[agents[0]]
+        params = _actor_params(experiment, group)
+        last = max({int(k.split(".")[0]) for k in params.keys()})
+        with torch.no_grad():
+            w, b = params[f"{last}.weight"], params[f"{last}.bias"]
+            w.view(-1, w.shape[-1])[size:] = 0.0
+            b.view(-1)[size:] = inv(std) - inv(1.0)
 
 
 def export_actor(experiment, task: Task, hidden) -> Expert:
-    """Copy BenchMARL's shared MAPPO actor into a plain torch ``Expert``."""
-    policy = experiment.group_policies["agents"]
-    mlp = policy.module[0][0].mlp  # ProbabilisticActor > TensorDictSequential(actor, extractor) > Mlp > MultiAgentMLP
-    params = mlp.params.flatten_keys(".")  # keys "<layer index>.weight" / "<layer index>.bias"
-    layer_ids = sorted({int(k.split(".")[0]) for k in params.keys()})
-    obs_dim = params[f"{layer_ids[0]}.weight"].shape[-1]
-    expert = Expert(obs_dim, task.action_dim, list(hidden), action_low=task.action_low, action_high=task.action_high)
-    linears = [m for m in expert.net if isinstance(m, nn.Linear)]
-    if len(linears) != len(layer_ids):
-        raise ValueError(f"actor has {len(layer_ids)} linear layers, expected {len(linears)} for hidden={hidden}")
-    with torch.no_grad():
-        for linear, i in zip(linears, layer_ids):
-            linear.weight.copy_(params[f"{i}.weight"].reshape(linear.weight.shape))
-            linear.bias.copy_(params[f"{i}.bias"].reshape(linear.bias.shape))
+    """Copy BenchMARL's shared MAPPO actor (one per group where the agents differ) into a plain torch ``Expert``."""
+    groups = _groups(experiment, task)
+    specs = None
+    if task.mixed_actions:
+        bounds = task.bounds
+        specs = [{"agents": agents, "low": bounds.low[agents[0], : task.action_sizes[agents[0]]].tolist(),
+                  "high": bounds.high[agents[0], : task.action_sizes[agents[0]]].tolist()} for _, agents in groups]
+    elif len(groups) != 1:
+        raise ValueError(f"BenchMARL made {len(groups)} groups of agents that are all alike: {groups}")
+    first = _actor_params(experiment, groups[0][0])
+    obs_dim = first[f"{min(int(k.split('.')[0]) for k in first.keys())}.weight"].shape[-1]
+    expert = Expert(obs_dim, task.action_dim, list(hidden), action_low=task.action_low, action_high=task.action_high,
+                    groups=specs)
+    for (group, _), net in zip(groups, expert.nets):
+        params = _actor_params(experiment, group)
+        layer_ids = sorted({int(k.split(".")[0]) for k in params.keys()})
+        linears = [m for m in net if isinstance(m, nn.Linear)]
+        if len(linears) != len(layer_ids):
+            raise ValueError(f"actor has {len(layer_ids)} linear layers, expected {len(linears)} for hidden={hidden}")
+        with torch.no_grad():
+            for linear, i in zip(linears, layer_ids):
+                linear.weight.copy_(params[f"{i}.weight"].reshape(linear.weight.shape))
+                linear.bias.copy_(params[f"{i}.bias"].reshape(linear.bias.shape))
     return expert
 
 
@@ -247,10 +270,10 @@ def train_expert(
             start = load_expert(task, Path(settings.init_from))
         else:
             start = _pretrain_on_heuristic(task, settings.hidden, settings.heuristic_gain)
-        _load_actor(experiment, start, settings.init_std)
+        _load_actor(experiment, task, start, settings.init_std)
         experiment.collector.update_policy_weights_()
     elif restore_file is None and settings.start_std is not None:
-        set_exploration(experiment, task.action_dim, settings.start_std)
+        set_exploration(experiment, task, settings.start_std)
         experiment.collector.update_policy_weights_()
     experiment.run()
     return write_card(task, out, settings, validate.best)

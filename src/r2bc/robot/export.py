@@ -104,8 +104,11 @@ def export(source: Path, out: Path, seed_index: int = 0, onnx: bool = False) -> 
                         "units": "VMAS units: positions and velocities in metres (per second) divided by "
                                  "arena.metres_per_unit; angles in radians",
                         "builder": "r2bc.robot.observe" if task.robot else None},
-        "action": {"size": team.A, "low": list(team.action_low), "high": list(team.action_high),
-                   "units": list(task.action_units), "order": list(task.action_units)},
+        "action": {"size": team.A, "low": _lists(team.action_low), "high": _lists(team.action_high),
+                   "units": list(task.action_units), "order": list(task.action_units),
+                   # robots that differ: bounds per robot [N][size], robot i's actions its first sizes[i]; a joint
+                   # network's output is every robot's real actions, concatenated
+                   **({"sizes": list(team.shape.action_sizes)} if team.mask is not None else {})},
         "control_period_s": task.dt, "horizon_steps": task.horizon,
         "network": {"hidden": list(team.net.sizes[1:-1]), "activation": "relu", "output": "tanh scaled to [low, high]"},
         "robot": asdict(profile) if profile else None, "arena": asdict(ARENA) if task.robot else None,
@@ -118,23 +121,32 @@ def export(source: Path, out: Path, seed_index: int = 0, onnx: bool = False) -> 
     return out
 
 
+def _lists(bounds: tuple) -> list:
+    return [list(row) if isinstance(row, tuple) else row for row in bounds]
+
+
 class _One(torch.nn.Module):
     """One model of a Team's ensemble as a plain module, for ONNX."""
 
-    def __init__(self, team: Team, model: int, joint: bool):
+    def __init__(self, team: Team, model: int, joint: bool, robot: int = 0):
         super().__init__()
         net = team.net
         self.weights = torch.nn.ParameterList([torch.nn.Parameter(w[model].detach().clone()) for w in net.weights])
         self.biases = torch.nn.ParameterList([torch.nn.Parameter(b[model].detach().clone()) for b in net.biases])
-        reps = team.N if joint else 1
-        self.bounds = Bounds(team.bounds.low.repeat(reps), team.bounds.high.repeat(reps))
+        low, high = team.bounds.low.expand(team.N, team.A), team.bounds.high.expand(team.N, team.A)
+        mask = team.mask if team.mask is not None else torch.ones(team.N, team.A, dtype=torch.bool)
+        if joint:  # the output: every robot's real actions, concatenated
+            self.bounds, self.real = Bounds(low[mask], high[mask]), None
+        else:
+            self.bounds, self.real = Bounds(low[robot], high[robot]), mask[robot].float()
 
     def forward(self, x):
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = x @ w + b
             x = torch.relu(x) if i < last else torch.tanh(x)
-        return self.bounds.from_unit(x)
+        x = self.bounds.from_unit(x)
+        return x if self.real is None else x * self.real  # a robot's padding is 0
 
 
 def _export_onnx(team: Team, seed_index: int, out: Path, files: list) -> list:
@@ -146,7 +158,7 @@ def _export_onnx(team: Team, seed_index: int, out: Path, files: list) -> list:
     joint = team.kind != DECENTRALIZED
     for k, npz in enumerate(files):
         model = seed_index if joint else seed_index * team.N + k
-        module = _One(team, model, joint).eval()
+        module = _One(team, model, joint, robot=k).eval()
         example = torch.zeros(1, team.O * (team.N if joint else 1))
         name = npz.replace(".npz", ".onnx")
         with warnings.catch_warnings():  # torch 2.13 warns that the TorchScript exporter is deprecated

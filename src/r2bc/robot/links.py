@@ -131,7 +131,7 @@ class SimLink:
         units = executed.copy()
         units[:, 0] /= self.arena.metres_per_unit
         action = self.task.clamp(torch.tensor(units, dtype=torch.float32))
-        _, rews, dones, _ = self.env.step([action[i : i + 1] for i in range(self.task.n_agents)])
+        _, rews, dones, _ = self.env.step(self.task.env_actions(action[None]))
         if not self.done:
             self.returns += float(torch.stack(rews).mean())
         self.done = self.done or bool(dones[0])

@@ -37,7 +37,7 @@ from r2bc.takeovers import TakeoverBudget, Takeovers
 from r2bc.tasks import make_env, reset_episodes
 from r2bc.tasks.robots.profiles import ARENA, PROFILES
 from r2bc.web import protocol
-from r2bc.web.pages import COUNTDOWN, DEADMAN, DEFAULT_CONTROLS, Pages, agents_on_page, cancel
+from r2bc.web.pages import COUNTDOWN, DEADMAN, DEFAULT_CONTROLS, Pages, action_layout, agents_on_page, cancel
 from r2bc.web.server import PageServer, folder_token
 from r2bc.web.world import VIEW, geometry, replay_message, show_reading
 
@@ -147,7 +147,7 @@ class DeploymentStudio(Pages):
     def hello(self) -> dict:
         c = self.controller.contract
         return {"type": "hello", "task": self.task.name, "mode": "deploy", "n_agents": self.task.n_agents,
-                "controls_layout": self.task.controls, "action_units": list(self.task.action_units),
+                **action_layout(self.task),
                 "dt": self.task.dt, "horizon": self.steps, "speed": 1.0, "controls": self.controls,
                 "agents": agents_on_page(self.task.n_agents),
                 "interventions": self.budget.count, "intervention_seconds": self.budget.seconds,

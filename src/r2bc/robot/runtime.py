@@ -107,8 +107,14 @@ def _check_fields(c: dict, path: Path) -> None:
     action = c["action"]
     need(isinstance(action, dict) and all(k in action for k in ("size", "low", "high")), "action lacks size, low or high")
     low, high = np.asarray(action["low"], dtype=float), np.asarray(action["high"], dtype=float)
-    need(low.shape == high.shape == (action["size"],) and np.isfinite(low).all() and np.isfinite(high).all()
-         and (low < high).all(), "the action bounds must be finite, one pair per action, low < high")
+    sizes = action.get("sizes")
+    shape = (action["size"],) if sizes is None else (c["n_robots"], action["size"])
+    need(sizes is None or (isinstance(sizes, list) and len(sizes) == c["n_robots"]
+                           and all(isinstance(v, int) and 1 <= v <= action["size"] for v in sizes)),
+         "action.sizes must give each robot's number of actions, at most action.size")
+    need(low.shape == high.shape == shape and np.isfinite(low).all() and np.isfinite(high).all()
+         and (low < high).all(), "the action bounds must be finite, one pair per action"
+         + (" of each robot" if sizes else "") + ", low < high")
     need(isinstance(c["observation"], dict) and isinstance(c["observation"].get("size"), int), "observation.size")
     period = c["control_period_s"]
     need(isinstance(period, (int, float)) and 0 < period < 10, f"control_period_s must be in (0, 10) s, got {period!r}")
@@ -138,13 +144,18 @@ class Controller:
         self.n_robots, self.obs_dim, self.action_dim = c["n_robots"], c["observation"]["size"], c["action"]["size"]
         low, high = np.array(c["action"]["low"], dtype=np.float32), np.array(c["action"]["high"], dtype=np.float32)
         self.low, self.high = low, high
+        # robots that differ (action.sizes): robot i's actions are its first sizes[i], the rest 0
+        N, A = self.n_robots, self.action_dim
+        self.sizes = c["action"].get("sizes") or [A] * N
+        self.real = np.arange(A)[None, :] < np.array(self.sizes)[:, None]  # [N, A]
+        per_robot = lambda b: b if b.ndim == 2 else np.tile(b, (N, 1))
         self.joint = c["kind"] == "joint"
         self.networks = []
         width = self.obs_dim * self.n_robots if self.joint else self.obs_dim
-        for name in c["files"]:
-            with np.load(self.folder / name) as arrays:
-                net = Network(dict(arrays), np.tile(low, self.n_robots) if self.joint else low,
-                              np.tile(high, self.n_robots) if self.joint else high)
+        for i, name in enumerate(c["files"]):
+            with np.load(self.folder / name) as arrays:  # a joint network outputs every robot's real actions
+                net = Network(dict(arrays), per_robot(low)[self.real] if self.joint else per_robot(low)[i],
+                              per_robot(high)[self.real] if self.joint else per_robot(high)[i])
             sizes = [w.shape for w in net.weights]
             if sizes[0][0] != width or sizes[-1][1] != len(net.bounds.low) or \
                     any(a[1] != b[0] for a, b in zip(sizes, sizes[1:])):
@@ -159,9 +170,13 @@ class Controller:
             raise ValueError(f"observations must be [{self.n_robots}, {self.obs_dim}], got {list(obs.shape)}")
         if not np.isfinite(obs).all():
             raise ValueError("observations must be finite")
+        actions = np.zeros((self.n_robots, self.action_dim), dtype=np.float32)
         if self.joint:
-            return self.networks[0](obs.reshape(1, -1)).reshape(self.n_robots, self.action_dim)
-        return np.stack([net(obs[i : i + 1])[0] for i, net in enumerate(self.networks)])
+            actions[self.real] = self.networks[0](obs.reshape(1, -1))[0]
+            return actions
+        for i, net in enumerate(self.networks):
+            actions[i, : self.sizes[i]] = net(obs[i : i + 1])[0, : self.sizes[i]]
+        return actions
 
 
 def load(folder) -> Controller:

@@ -167,5 +167,7 @@ def write_info(folder: Path, task: Task, obs_dim: int, extra: dict | None = None
     info = {"format": FORMAT, "r2bc_version": __version__, "task": task.name, "n_agents": task.n_agents,
             "obs_dim": obs_dim, "action_dim": task.action_dim, "action_low": task.action_low,
             "action_high": task.action_high, "action_units": task.action_units, "dt": task.dt,
+            # agents that differ: each one's (low, high, names); its actions are the first of action_dim, the rest 0
+            **({"agent_actions": task.agent_actions} if task.mixed_actions else {}),
             "horizon": task.horizon, "sources": list(SOURCES), "columns": COLUMNS, **(extra or {})}
     write_json(Path(folder) / "meta" / "info.json", info)

@@ -162,5 +162,7 @@ def run_teach(options: TeachOptions) -> None:
               "Rerun the same command to go on.", file=sys.stderr)
         return
     scores = session.scores.get(session.version)
-    summary = f"; normalized score {scores['normalized_score']:.3f}" if scores else ""
+    score = scores and scores["normalized_score"]
+    summary = (f"; normalized score {score:.3f}" if score is not None else f"; return {scores['return']:.3f} (no "
+               "normalized score: the expert returns what random does)") if scores else ""
     print(f"session {folder}: {demonstrations(session.demos)}, policies v{session.version}{summary}")

@@ -53,7 +53,9 @@ class ScoreResult:
 
     def to_json(self) -> dict:
         return {"version": self.version, "demos": self.demos, "return": self.returns,
-                "normalized_score": self.normalized_score, "success": self.success, "seconds": self.seconds}
+                # JSON has no NaN: a task without a normalized score (the expert returns what random does) has null
+                "normalized_score": self.normalized_score if self.normalized_score == self.normalized_score else None,
+                "success": self.success, "seconds": self.seconds}
 
 
 @dataclass(frozen=True)

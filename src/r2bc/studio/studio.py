@@ -32,7 +32,7 @@ from r2bc.studio.timing import Clock, StudioOptions, freeze_collector, hold_coll
 from r2bc.studio.views import Watch, replay
 from r2bc.tasks import make_env
 from r2bc.web import protocol
-from r2bc.web.pages import Pages, agents_on_page, cancel
+from r2bc.web.pages import Pages, action_layout, agents_on_page, cancel
 from r2bc.web.world import VIEW, Preview, agent_colour, geometry, lidar_rays, poses
 
 log = logging.getLogger("r2bc.studio")
@@ -112,7 +112,7 @@ class Studio(Pages):
     def hello(self) -> dict:
         s = self.session
         return {"type": "hello", "task": self.task.name, "mode": s.config.mode, "n_agents": self.task.n_agents,
-                "controls_layout": self.task.controls, "action_units": list(self.task.action_units),
+                **action_layout(self.task),
                 "dt": self.task.dt, "horizon": self.task.horizon, "speed": self.options.speed,
                 "agents": agents_on_page(self.task.n_agents), "controls": self.controls.mapping,
                 "interventions": s.config.interventions, "intervention_seconds": s.config.intervention_seconds,
@@ -190,10 +190,10 @@ class Studio(Pages):
         if self.plan.kind == "watch":
             robot = self.watch.on_input(msg.hold, msg.robot)
             if msg.actions:
-                self.person.set_input(robot, self.task.from_unit(torch.tensor(msg.actions[0])))
+                self.person.set_input(robot, self.task.from_unit(torch.tensor(msg.actions[0]), robot))
         else:  # sticks arrive in the unit box; the robots take the task's units
             for agent, action in zip(self.plan.drives, msg.actions):
-                self.person.set_input(agent, self.task.from_unit(torch.tensor(action, dtype=torch.float32)))
+                self.person.set_input(agent, self.task.from_unit(torch.tensor(action, dtype=torch.float32), agent))
         self._input_event.set()
 
     def _pause(self, reason: str) -> None:

@@ -73,9 +73,17 @@ class Task:
     within them, the policies' and the experts' tanh outputs are scaled to them, and demonstrations are fit in
     the unit box they map to (``to_unit``), so that no dimension dominates the loss by its units."""
     action_units: tuple = ("force x (VMAS units)", "force y (VMAS units)")
+    agent_actions: tuple = ()
+    """Agents that differ (VMAS's diff_drive: a differential-drive agent with 2 actions beside a holonomic one
+    with 3): one ``(low, high, units)`` per agent, each as long as that agent's actions. Empty: every agent takes
+    ``action_dim`` actions within ``action_low``/``action_high``. Where they differ, every team-shaped action
+    [..., N, A] is padded to A = ``action_dim`` (the largest agent's); an agent's padding is always 0
+    (``clamp`` writes it), is never sent to VMAS and never enters a loss (``action_mask``)."""
     controls: str = "holonomic"
     """How a person's stick maps to the action: holonomic (the stick is the force in screen directions, up is
     +y) or forward-turn (stick up is forward velocity, stick left is turning left)."""
+    agent_controls: tuple = ()
+    """Each agent's ``controls`` where they differ (diff_drive: forward-turn, then holonomic); empty: all alike."""
     dt: float = CONTROL_PERIOD
     """Seconds of simulated time per step: the control period of a live session."""
     success: Callable = success_on_done
@@ -100,11 +108,60 @@ class Task:
                                  f"{self.action_dim}")
         if any(lo >= hi for lo, hi in zip(self.action_low, self.action_high)):
             raise ValueError(f"task {self.name}: every action_low must be below its action_high")
+        if self.agent_actions:
+            if len(self.agent_actions) != self.n_agents:
+                raise ValueError(f"task {self.name}: agent_actions has {len(self.agent_actions)} entries for "
+                                 f"{self.n_agents} agents")
+            for i, (low, high, units) in enumerate(self.agent_actions):
+                if not len(low) == len(high) == len(units) or not 1 <= len(low) <= self.action_dim:
+                    raise ValueError(f"task {self.name}: agent {i}'s low, high and units must have one entry per "
+                                     f"action, at most action_dim ({self.action_dim})")
+                if any(lo >= hi for lo, hi in zip(low, high)):
+                    raise ValueError(f"task {self.name}: agent {i}'s every low must be below its high")
+
+    @property
+    def action_sizes(self) -> tuple:
+        """How many actions each agent takes."""
+        if not self.agent_actions:
+            return (self.action_dim,) * self.n_agents
+        return tuple(len(low) for low, _, _ in self.agent_actions)
+
+    @property
+    def mixed_actions(self) -> bool:
+        """Whether the agents' actions differ in size or bounds (``agent_actions``)."""
+        return bool(self.agent_actions)
+
+    @property
+    def action_mask(self) -> Optional[torch.Tensor]:
+        """[N, A] bool: which elements of a padded team action are real (None where no agent is padded)."""
+        return _mask(self.action_sizes, self.action_dim) if self.mixed_actions else None
+
+    def controls_of(self, agent: int) -> str:
+        """How a person's stick maps to agent ``agent``'s actions (``controls``, per agent where they differ)."""
+        return self.agent_controls[agent] if self.agent_controls else self.controls
+
+    def agent_units(self, agent: int) -> tuple:
+        """The names of agent ``agent``'s actions."""
+        return tuple(self.agent_actions[agent][2]) if self.agent_actions else tuple(self.action_units)
+
+    def agent_bounds(self, agent: int) -> Bounds:
+        """One agent's bounds over the padded width A (padding: -1 to 1, the identity)."""
+        if not self.agent_actions:
+            return self.bounds
+        low, high = _padded([self.agent_actions[agent]], self.action_dim)
+        return _bounds(low[0], high[0])
+
+    def env_actions(self, action: torch.Tensor) -> list:
+        """A team action [B, N, A] -> what VMAS steps with: one [B, size] per agent, the padding left out."""
+        return [action[:, i, :size] for i, size in enumerate(self.action_sizes)]
 
     @property
     def bounds(self) -> Bounds:
         """The action bounds as tensors, with the scaling to and from the unit box (r2bc.scaling; made once per
-        pair of bounds: read them, never write)."""
+        pair of bounds: read them, never write): [A], or [N, A] where the agents differ (``agent_actions``), so
+        that they broadcast over team actions [..., N, A] either way."""
+        if self.agent_actions:
+            return _bounds(*_padded(self.agent_actions, self.action_dim))
         return _bounds(tuple(self.action_low), tuple(self.action_high))
 
     @property
@@ -113,18 +170,23 @@ class Task:
         return self.bounds.unit
 
     def clamp(self, action: torch.Tensor) -> torch.Tensor:
+        """Team actions [..., N, A] within each element's bounds; every agent's padding 0."""
         bounds = self.bounds
         if bounds.unit:
-            return action.clamp(-1.0, 1.0)
-        return torch.maximum(torch.minimum(action, bounds.high), bounds.low)
+            clamped = action.clamp(-1.0, 1.0)
+        else:
+            clamped = torch.maximum(torch.minimum(action, bounds.high), bounds.low)
+        mask = self.action_mask
+        return clamped if mask is None else torch.where(mask, clamped, 0.0)
 
-    def from_unit(self, u: torch.Tensor) -> torch.Tensor:
-        """[-1, 1] per element (a tanh output, a stick) -> the task's action units."""
-        return self.bounds.from_unit(u)
+    def from_unit(self, u: torch.Tensor, agent: Optional[int] = None) -> torch.Tensor:
+        """[-1, 1] per element (a tanh output, a stick) -> the task's action units: team actions [..., N, A], or
+        one agent's [..., A] when ``agent`` is given."""
+        return (self.bounds if agent is None else self.agent_bounds(agent)).from_unit(u)
 
-    def to_unit(self, action: torch.Tensor) -> torch.Tensor:
+    def to_unit(self, action: torch.Tensor, agent: Optional[int] = None) -> torch.Tensor:
         """The task's action units -> [-1, 1] per element; the inverse of ``from_unit``."""
-        return self.bounds.to_unit(action)
+        return (self.bounds if agent is None else self.agent_bounds(agent)).to_unit(action)
 
     @property
     def episode_seconds(self) -> float:
@@ -140,3 +202,14 @@ class Task:
 @lru_cache(maxsize=None)
 def _bounds(low: tuple, high: tuple) -> Bounds:
     return Bounds(torch.tensor(low), torch.tensor(high))
+
+
+def _padded(agent_actions, width: int) -> tuple:
+    """Per-agent (low, high, units) -> nested (low, high) tuples [N][width], the padding at -1 and 1."""
+    pad = lambda values, fill: tuple(float(v) for v in values) + (fill,) * (width - len(values))
+    return (tuple(pad(lo, -1.0) for lo, _, _ in agent_actions), tuple(pad(hi, 1.0) for _, hi, _ in agent_actions))
+
+
+@lru_cache(maxsize=None)
+def _mask(sizes: tuple, width: int) -> torch.Tensor:
+    return torch.arange(width) < torch.tensor(sizes)[:, None]

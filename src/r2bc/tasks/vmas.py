@@ -127,15 +127,21 @@ def vmas_task(name: str) -> Task:
     if agents is not None and n != int(agents):
         raise ValueError(f"VMAS scenario {scenario} makes {n} agents, not {agents}"
                          + ("; it takes no n_agents: leave --agents out" if not takes_n_agents else ""))
-    sizes = {env.get_agent_action_size(a) for a in env.agents}
-    ranges = {tuple(a.action.u_range_tensor.tolist()) for a in env.agents}
+    sizes = [env.get_agent_action_size(a) for a in env.agents]
+    highs = [tuple(float(h) for h in a.action.u_range_tensor.tolist()) for a in env.agents]
     obs = env.reset()
     if not all(isinstance(o, torch.Tensor) for o in obs) or len({o.shape[-1] for o in obs}) != 1:
         raise ValueError(f"VMAS scenario {scenario}: r2bc's teams need one observation vector of one size per "
                          "agent; this scenario's agents observe differently")
-    if len(sizes) != 1 or len(ranges) != 1:
-        raise ValueError(f"VMAS scenario {scenario}: its agents have different action sizes or ranges")
-    (size,), (high,) = sizes, ranges
+    size = max(sizes)
+    names = lambda n: tuple(f"action {i} (VMAS units)" for i in range(n))
+    # agents that differ (diff_drive: 2 actions beside 3) keep their own sizes and bounds, padded to the largest
+    mixed = len(set(sizes)) > 1 or len(set(highs)) > 1
+    agent_actions = tuple((tuple(-h for h in high), high, names(len(high))) for high in highs) if mixed else ()
+    high = tuple(max(h[i] for h in highs if i < len(h)) for i in range(size))  # the widest, where they differ
+    # a person drives a differential-drive or bicycle agent forward and turning, any other by its force
+    steered = ("DiffDrive", "KinematicBicycle")
+    layouts = tuple("forward-turn" if type(a.dynamics).__name__ in steered else "holonomic" for a in env.agents)
     from vmas.simulator.scenario import BaseScenario
 
     has_success = True
@@ -149,8 +155,9 @@ def vmas_task(name: str) -> Task:
     # VMAS loads a scenario from its file without naming a module: look in the file's globals for its heuristic
     module_globals = type(env.scenario).make_world.__globals__
     task = Task(name, scenario, n_agents=n, kwargs=kwargs, horizon=horizon, action_dim=size,
-                action_low=tuple(-h for h in high), action_high=tuple(high),
-                action_units=tuple(f"action {i} (VMAS units)" for i in range(size)), success=succeeded,
+                action_low=tuple(-h for h in high), action_high=tuple(high), action_units=names(size),
+                agent_actions=agent_actions, controls=layouts[0],
+                agent_controls=layouts if len(set(layouts)) > 1 else (), success=succeeded,
                 passes_n_agents=takes_n_agents, has_heuristic="HeuristicPolicy" in module_globals,
                 has_success=has_success)
     _VMAS_TASKS[name] = task

@@ -42,6 +42,14 @@ DEFAULT_CONTROLS = {
 y axis]: two pads, three sticks, as in the paper's joint demonstrations. A session saves its own."""
 
 
+def action_layout(task) -> dict:
+    """What the page needs to turn sticks into actions: each agent's layout (holonomic or forward-turn) and number
+    of actions, the padded width every agent's actions are sent at, and the actions' names."""
+    return {"controls_layout": task.controls, "controls_layouts": [task.controls_of(i) for i in range(task.n_agents)],
+            "action_sizes": list(task.action_sizes), "action_dim": task.action_dim,
+            "action_units": list(task.action_units)}
+
+
 def agents_on_page(n_agents: int) -> list[dict]:
     """Each agent's colour name and hex, as the page's hello lists them."""
     return [{"name": agent_colour(i)[0], "color": agent_colour(i)[1]} for i in range(n_agents)]

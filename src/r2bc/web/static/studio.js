@@ -177,10 +177,16 @@ function robotControls(i) {  // joint mode: what drives robot i, short enough to
   const st = S.controls.sticks[i] || [0, 0, 1], keys = S.controls.keys[i] || [];
   return `${keys.length ? keyNames(keys) + " · " : ""}pad ${st[0] + 1} ${st[1] < 2 ? "left" : "right"}`;
 }
+// Agents that differ (VMAS's diff_drive) each have their own layout and number of actions; the page sends every
+// agent's actions padded to the task's widest (action_dim), the padding 0.
+const layoutOf = (i) => (S.hello.controls_layouts || [])[i] || S.hello.controls_layout;
+const sizeOf = (i) => (S.hello.action_sizes || [])[i] || 2;
 function controlsFor(plan) {
   if (!S.hello || !S.controls) return "";
-  const forwardTurn = S.hello.controls_layout === "forward-turn";
-  const how = forwardTurn ? "up drives forward, left and right turn" : "push the robot (up is up on the screen)";
+  const robot = plan.kind === "watch" ? S.selected : plan.drives[0];
+  const forwardTurn = layoutOf(robot) === "forward-turn";
+  const how = (forwardTurn ? "up drives forward, left and right turn" : "push the robot (up is up on the screen)") +
+    (sizeOf(robot) > 2 ? "; Q and E (or the right stick) turn it in place" : "");
   if (plan.kind === "watch") return touchUI() ? "Choose the robot with the d-pad of a gamepad; touch and hold the on-screen stick to drive it." :
     "Select a robot with Tab or the d-pad; hold RB or Shift to drive it.";
   if (plan.drives.length === 1) return touchUI() ? `The on-screen stick under the arena: ${how}.` :
@@ -232,7 +238,7 @@ function listEpisodes() {
 function drawChart() {
   const w = chart.width, h = chart.height, pad = 28;
   chartCtx.clearRect(0, 0, w, h);
-  const pts = S.scores;
+  const pts = S.scores.filter((p) => p.normalized_score !== null);  // null: the task gives no normalized score
   const maxX = Math.max(3, ...pts.map((p) => p.demos));
   const lo = Math.min(0, ...pts.map((p) => p.normalized_score)), hi = Math.max(1.05, ...pts.map((p) => p.normalized_score));
   const X = (d) => pad + (w - pad - 8) * d / maxX, Y = (v) => h - pad - (h - pad - 8) * (v - lo) / (hi - lo);
@@ -250,7 +256,10 @@ function drawChart() {
   }
   chartCtx.fillText("demonstrations", w / 2 - 40, h - 6);
   chartCtx.fillText(String(maxX), w - 24, h - pad + 14);
-  if (!pts.length) { chartCtx.fillText("no refit scored yet", w / 2 - 50, h / 2); return; }
+  if (!pts.length) {
+    const none = S.scores.length ? "no normalized score: the expert returns what random does" : "no refit scored yet";
+    chartCtx.fillText(none, w / 2 - (S.scores.length ? 140 : 50), h / 2); return;
+  }
   chartCtx.strokeStyle = "#0072B2"; chartCtx.fillStyle = "#0072B2"; chartCtx.lineWidth = 2; chartCtx.beginPath();
   pts.forEach((p, i) => (i ? chartCtx.lineTo : chartCtx.moveTo).call(chartCtx, X(p.demos), Y(p.normalized_score)));
   chartCtx.stroke();
@@ -328,7 +337,7 @@ function draw() {
       ctx.beginPath(); ctx.arc(0, 0, r, 0, 2 * Math.PI);
       if (g.agent !== undefined) {
         ctx.fillStyle = g.color; ctx.fill();
-        if (S.hello && S.hello.controls_layout === "forward-turn") {  // a differential-drive robot: its heading
+        if (S.hello && layoutOf(g.agent) === "forward-turn") {  // a differential-drive robot: its heading
           ctx.beginPath(); ctx.moveTo(0, 0); ctx.lineTo(r * 1.6, 0); ctx.lineWidth = 3; ctx.strokeStyle = "#1d1d1f"; ctx.stroke();
         }
         if (g.agent === selected) {  // watch mode: the robot RB / Shift would take over
@@ -462,12 +471,18 @@ function readButtons(list) {
   });
 }
 
-function toAction([x, y]) {
+function toAction([x, y], agent, turn) {
   // holonomic tasks: the stick is the force in screen directions (up is +y); differential-drive robots:
-  // stick up is forward velocity, stick left is turning left (positive angular velocity). The server scales
-  // these unit values to the robot's limits.
-  return S.hello && S.hello.controls_layout === "forward-turn" ? [y, -x] : [x, y];
+  // stick up is forward velocity, stick left is turning left (positive angular velocity). An agent with a third
+  // action (a holonomic robot that also rotates) takes ``turn`` for it. The server scales these unit values to
+  // the robot's limits.
+  if (!S.hello) return [x, y];
+  const action = layoutOf(agent) === "forward-turn" ? [y, -x] : [x, y];
+  if (sizeOf(agent) > 2) action.push(turn || 0);
+  while (action.length < (S.hello.action_dim || 2)) action.push(0);
+  return action;
 }
+function turnKeys() { return (keys.has("KeyQ") ? 1 : 0) - (keys.has("KeyE") ? 1 : 0); }  // Q: counter-clockwise
 function currentActions(list) {
   // gamepad y points down, the world's y up
   const pad0 = list[0];
@@ -477,11 +492,14 @@ function currentActions(list) {
   if (!plan) return [];
   if (plan.kind === "watch" || plan.drives.length === 1) {
     const clusters = S.controls ? S.controls.keys : [];
-    return [toAction(any(stick(pad0, 0, 1), touch.v, ...clusters.map(fromKeys)))];
+    const agent = plan.kind === "watch" ? S.selected : plan.drives[0];
+    const turn = turnKeys() || (pad0 ? -stick(pad0, 2, 3)[0] : 0);
+    return [toAction(any(stick(pad0, 0, 1), touch.v, ...clusters.map(fromKeys)), agent, turn)];
   }
   return plan.drives.map((i, n) => {
     const [p, xa, ya] = S.controls.sticks[i] || [0, 0, 1];
-    return toAction(any(stick(list[p], xa, ya), fromKeys(S.controls.keys[i] || []), n === 0 ? touch.v : [0, 0]));
+    return toAction(any(stick(list[p], xa, ya), fromKeys(S.controls.keys[i] || []), n === 0 ? touch.v : [0, 0]), i,
+                    turnKeys());
   });
 }
 
@@ -506,7 +524,7 @@ function inputFrame(now) {
   const actions = currentActions(list);
   S.hold = keys.has("ShiftLeft") || keys.has("ShiftRight") || (list[0] && pressed(list[0], 5)) || touch.active;
   const who = S.plan && S.plan.kind !== "watch" ? S.plan.drives : [S.selected];
-  setText("input-readout", actions.map((a, n) => `robot ${(who[n] ?? n) + 1}: [${a[0].toFixed(2)}, ${a[1].toFixed(2)}]`).join("\n") +
+  setText("input-readout", actions.map((a, n) => `robot ${(who[n] ?? n) + 1}: [${a.slice(0, sizeOf(who[n] ?? n)).map((v) => v.toFixed(2)).join(", ")}]`).join("\n") +
     (S.hold ? " hold" : ""));
   // send at about 30 Hz while the page is visible: this is also the deadman's heartbeat
   if (now - lastSend >= 30 && !document.hidden && S.driving) {
