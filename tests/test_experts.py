@@ -164,3 +164,36 @@ def test_expert_train_ends_with_the_expert_beside_random_still_and_the_heuristic
     assert good.endswith("it beats random and standing still") and "VMAS's heuristic 0.500" in good
     noisy = expert_verdict({**card, "validation_return": -3.26, "validation_sampled_return": 0.80})
     assert "noisy policy returns 0.800" in noisy and "--start-std 0.2" in noisy and "start-std" not in line
+
+
+@pytest.mark.parametrize("name", ["vmas:diff_drive", "vmas:kinematic_bicycle"])
+def test_an_expert_of_agents_that_differ_acts_like_each_benchmarl_group(name, tmp_path):
+    """Agents that differ are one BenchMARL group each (its own actor, its own action size and bounds): the
+    exported expert gives each group's deterministic MAPPO action, padded to the widest agent's with zeros."""
+    pytest.importorskip("benchmarl")
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from r2bc.experts.mappo import _groups, build_experiment, export_actor
+    from r2bc.experts.settings import MappoSettings
+
+    task = get_task(name)
+    settings = MappoSettings(frames=6000, hidden=(32, 32))
+    experiment = build_experiment(task, settings, tmp_path, callbacks=[])
+    groups = _groups(experiment, task)
+    assert sorted(a for _, agents in groups for a in agents) == [0, 1] and len(groups) == 2
+    obs = torch.randn(7, task.n_agents, obs_dim(task))
+    expected = torch.zeros(7, task.n_agents, task.action_dim)
+    for group, agents in groups:
+        policy = experiment.group_policies[group]
+        with torch.no_grad():
+            for p in policy.parameters():
+                p.mul_(3.0)  # push the Gaussian's mean into tanh's curved part
+        td = TensorDict({group: TensorDict({"observation": obs[:, agents]}, batch_size=[7, len(agents)])},
+                        batch_size=[7])
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            action = policy(td)[group, "action"]
+        expected[:, agents, : action.shape[-1]] = action
+    exported = export_actor(experiment, task, settings.hidden)
+    torch.testing.assert_close(exported(obs), expected)
+    assert (exported(obs)[:, 0, 2] == 0).all() and exported(obs)[:, 0, 1].abs().max() <= task.bounds.high[0, 1]

@@ -261,3 +261,49 @@ def test_a_phone_reaches_every_button_and_the_first_view_shows_the_arena(tmp_pat
             browser.close()
     finally:
         _stop(proc)
+
+
+def test_a_team_of_robots_that_differ_is_taught_in_the_browser(tmp_path):
+    """VMAS's diff_drive: robot 1 drives forward and turns (2 actions), robot 2 pushes and rotates (3 actions,
+    the third from Q and E). Each episode records what that robot's stick and keys asked for, the padding 0."""
+    from test_mixed_actions import _group_expert
+
+    task = get_task("vmas:diff_drive")
+    expert = tmp_path / "expert.pt"
+    _group_expert(task).save(expert, task)  # a reference to score refits against; its reward is always 0
+    folder = tmp_path / "s"
+    proc, url = _serve("teach", "--task", "vmas:diff_drive", "--session", str(folder), "--port", "0", "--speed", "4",
+                       "--countdown", "1", "--hidden", "16", "16", "--expert", str(expert), "--accept-weak-expert")
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
+            page = _open(browser, url)
+            _wait_card(page, "You control robot 1")
+            assert "up drives forward" in page.inner_text("#card-keys")
+            page.evaluate("window.__pad.axes = [0, -0.9, 0, 0]")  # the stick pushed up: forward
+            page.evaluate("window.__press(0)")
+            page.wait_for_function(HIDDEN_CARD, timeout=15_000)
+            _finish_episode(page, "You control robot 2")
+            assert "Q and E" in page.inner_text("#card-keys")
+            page.evaluate("window.__pad.axes = [0.8, 0.3, 0, 0]")
+            page.keyboard.down("KeyQ")  # turn counter-clockwise: robot 2's third action
+            page.evaluate("window.__press(0)")
+            page.wait_for_function(HIDDEN_CARD, timeout=15_000)
+            page.wait_for_timeout(800)
+            readout = page.inner_text("#input-readout")
+            assert "robot 2: [0.78, -0.29, 1.00]" in readout, readout
+            page.screenshot(path=str(_shot(tmp_path, "studio-diff-drive.png")))
+            _finish_episode(page, "You control robot 1")
+            page.keyboard.up("KeyQ")
+            browser.close()
+    finally:
+        _stop(proc)
+    records = _episodes(folder)
+    assert [r["agents"] for r in records] == [[0], [1]]
+    deadzoned = lambda v: v * min(1.0, (v.norm() - 0.1) / 0.9) / v.norm()
+    first = storage.read_episode(folder / records[0]["file"], task).label[:, 0]
+    forward = torch.tensor([deadzoned(torch.tensor([0.0, 0.9]))[1], 0.0, 0.0])  # [forward, turn], padding 0
+    assert ((first - forward).abs().max(-1).values < 1e-3).float().mean() >= 0.95, first[:5]
+    second = storage.read_episode(folder / records[1]["file"], task).label[:, 1]
+    pushed = torch.cat([deadzoned(torch.tensor([0.8, -0.3])), torch.tensor([1.0])])
+    assert ((second - pushed).abs().max(-1).values < 1e-3).float().mean() >= 0.9, second[:5]
