@@ -51,7 +51,7 @@ def _ordered(table: pd.DataFrame, tasks: list, levels: list) -> pd.DataFrame:
 
 
 def _p(p: float) -> str:
-    return "p<0.01" if p < 0.01 else f"p={p:.2f}"
+    return "p<0.001" if p < 0.001 else f"p={p:.3f}" if p < 0.1 else f"p={p:.2f}"
 EXPERT_FRAMES = {"navigation": 300_000, "balance": 2_000_000, "transport": 300_000}
 # How the shipped expert of each task was trained (its card's settings): transport's MAPPO from scratch stays
 # near 0, so its actor starts from a clone of VMAS's heuristic with the actions doubled, at a lower learning rate.
@@ -114,7 +114,17 @@ def main() -> None:
     parser.add_argument("--out", default="results/n-scaling")
     parser.add_argument("--experts-only", action="store_true",
                         help="train the missing experts and stop (e.g. one process per task, side by side)")
+    parser.add_argument("--summary-only", action="store_true",
+                        help="write summary.md and the figures again from --out's results.csv and experts.json")
     args = parser.parse_args()
+    if args.summary_only:
+        out = Path(args.out)
+        results = pd.read_csv(out / "results.csv")
+        timing = {f.stem: json.loads(f.read_text())["wall_seconds"] for f in sorted((out / "timing").glob("*.json"))}
+        write_summary(results, json.loads((out / "experts.json").read_text()), args, out, 0.0, timing)
+        figure(results, out / "n_scaling.png", args.per_agent)
+        people_figure(results, out / "simulated_people.png", args.per_agent)
+        return
     frames = {**EXPERT_FRAMES, **{k: int(v) for k, v in (x.split("=") for x in args.expert_frames)}}
     root = Path.cwd()
     out = Path(args.out)
@@ -164,6 +174,7 @@ def _at_budget(results: pd.DataFrame, per_agent: int) -> pd.DataFrame:
         at = g[g.eval_point == per_agent * n]
         scores = at.normalized_score
         rows.append({"task": task, "agents": n, "people": level, "method": method, "score": scores.mean(),
+                     "seeds": len(scores),
                      "se": scores.std(ddof=1) / math.sqrt(len(scores)) if len(scores) > 1 else float("nan"),
                      "labelled_steps": at.labelled_steps.mean(), "demos": at.demos.mean()})
     return pd.DataFrame(rows)
@@ -184,20 +195,30 @@ def _to_reach(results: pd.DataFrame, level_score: float = 0.8) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+#: The decision rule for every R2BC-versus-joint comparison: a two-sided Welch test, Holm-adjusted over the whole
+#: family (tasks x N x demonstrators x both joint methods), at this level.
+ALPHA = 0.05
+
+
 def _gaps(results: pd.DataFrame, per_agent: int) -> pd.DataFrame:
-    """R2BC minus JBC (and minus decentralized JBC) at the fixed budget, with one-tailed Welch p-values."""
-    from r2bc.experiment.stats import welch_greater
+    """R2BC minus JBC and minus decentralized JBC at the fixed budget: the difference, a two-sided Welch p
+    Holm-adjusted over the whole family, Hedges' g, and the verdict at ALPHA (higher, lower, or no difference
+    shown)."""
+    from r2bc.experiment.stats import hedges_g, holm, welch_p
 
     rows = []
     for (task, n, level), g in results.groupby(["base_task", "agents", "people"]):
         at = g[g.eval_point == per_agent * n]
-        r2 = at[at.method == "r2bc"].normalized_score
+        r2 = at[at.method == "r2bc"].normalized_score.to_numpy()
         for other in ("jbc", "dec_jbc"):
-            o = at[at.method == other].normalized_score
-            _, p = welch_greater(r2, o)
+            o = at[at.method == other].normalized_score.to_numpy()
             rows.append({"task": task, "agents": n, "people": level, "versus": other, "gap": r2.mean() - o.mean(),
-                         "p": p})
-    return pd.DataFrame(rows)
+                         "p": welch_p(r2, o, "two-sided"), "g": hedges_g(r2, o), "seeds": min(len(r2), len(o))})
+    gaps = pd.DataFrame(rows)
+    gaps["p_holm"] = holm(gaps.p.to_numpy())
+    gaps["verdict"] = ["higher" if p < ALPHA and d > 0 else "lower" if p < ALPHA else "no difference shown"
+                       for p, d in zip(gaps.p_holm, gaps.gap)]
+    return gaps
 
 
 def write_summary(results, experts, args, out: Path, minutes: float, timing: dict) -> None:
@@ -206,7 +227,7 @@ def write_summary(results, experts, args, out: Path, minutes: float, timing: dic
     gaps = _ordered(_gaps(results, args.per_agent), args.tasks, args.people)
     lines = [f"# Teams of {', '.join(map(str, args.agents))}: R2BC, JBC and decentralized JBC", "",
              f"Normalized score at {args.per_agent} demonstrations per agent (N x {args.per_agent} episodes: the "
-             f"same person-time for every method; mean ± s.e. over {args.seeds} training seeds), the labelled "
+             f"same person-time for every method; mean ± s.e. over {int(at.seeds.min())} training seeds), the labelled "
              "agent-steps behind it (an R2BC episode labels one agent, a JBC episode all N), and the demonstrations "
              "and person-minutes (episodes x episode seconds) to reach 0.8 of the expert (– : not within the "
              "budget). Demonstrators: " + "; ".join(f"{lvl} ({' '.join(PEOPLE[lvl]) or 'the expert itself'})"
@@ -222,12 +243,18 @@ def write_summary(results, experts, args, out: Path, minutes: float, timing: dic
             lines.append(f"| {r.agents} | {r.method} | {r.score:.3f} ± {r.se:.3f} | {r.demos:.0f} | "
                          f"{r.labelled_steps:,.0f} | {to} |")
         lines.append("")
+    counts = gaps.verdict.value_counts()
     lines += ["## R2BC minus JBC and decentralized JBC at the fixed budget", "",
-              "Normalized-score difference; p: one-tailed Welch test that R2BC is higher.", "",
-              "| task | demonstrator | versus | " + " | ".join(f"N={n}" for n in args.agents) + " |",
+              f"Normalized-score difference (R2BC minus the other), its two-sided Welch p Holm-adjusted over all "
+              f"{len(gaps)} comparisons of this table, and Hedges' g; over {int(gaps.seeds.min())} training seeds a "
+              f"side. Rule: R2BC is higher (or lower) where the adjusted p is under {ALPHA}, marked ▲ (▼); "
+              f"elsewhere no difference is shown. This run: {counts.get('higher', 0)} higher, "
+              f"{counts.get('lower', 0)} lower, {counts.get('no difference shown', 0)} without a difference shown.",
+              "", "| task | demonstrator | versus | " + " | ".join(f"N={n}" for n in args.agents) + " |",
               "|---|---|---|" + "---|" * len(args.agents)]
+    mark = {"higher": " ▲", "lower": " ▼", "no difference shown": ""}
     for (task, level, versus), g in gaps.groupby(["task", "people", "versus"], sort=False):
-        by_n = {r.agents: f"{r.gap:+.3f} ({_p(r.p)})" for r in g.itertuples()}
+        by_n = {r.agents: f"{r.gap:+.3f} ({_p(r.p_holm)}, g={r.g:+.1f}){mark[r.verdict]}" for r in g.itertuples()}
         lines.append(f"| {task} | {TITLES[level]} | {versus} | " + " | ".join(by_n.get(n, "–") for n in args.agents)
                      + " |")
     lines += ["", "## Experts", "", "| task | started from | frames | training minutes | return | random |",
@@ -280,8 +307,9 @@ def figure(results: pd.DataFrame, path: Path, per_agent: int) -> None:
 
 
 def people_figure(results: pd.DataFrame, path: Path, per_agent: int) -> None:
-    """R2BC minus JBC at the fixed budget against N, a line per demonstrator level: does R2BC get more from an
-    imperfect person than JBC, and more so as the team grows?"""
+    """R2BC minus JBC (top) and minus decentralized JBC (bottom) at the fixed budget against N, a line per
+    demonstrator level: does R2BC get more from an imperfect person than the joint methods, and more so as the
+    team grows?"""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -289,20 +317,24 @@ def people_figure(results: pd.DataFrame, path: Path, per_agent: int) -> None:
 
     at = _at_budget(results, per_agent)
     tasks, levels = list(dict.fromkeys(results.base_task)), list(dict.fromkeys(results.people))
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.4 * len(tasks), 3.5), squeeze=False)
+    others = [("jbc", "JBC"), ("dec_jbc", "decentralized JBC")]
+    fig, axes = plt.subplots(len(others), len(tasks), figsize=(4.4 * len(tasks), 3.3 * len(others)), squeeze=False,
+                             sharex=True)
     shades = plt.cm.Reds([0.35 + 0.6 * i / max(1, len(levels) - 1) for i in range(len(levels))])
-    for ax, task in zip(axes[0], tasks):
-        for level, shade in zip(levels, shades):
-            g = at[(at.task == task) & (at.people == level)]
-            r2, jbc = (g[g.method == m].set_index("agents").sort_index() for m in ("r2bc", "jbc"))
-            ax.errorbar(r2.index, r2.score - jbc.score, yerr=(r2.se ** 2 + jbc.se ** 2) ** 0.5, marker="o",
-                        color=shade, label=TITLES[level], capsize=3)
-        ax.axhline(0, color="k", lw=0.8)
-        ax.set_title(task, fontsize=10)
-        ax.set_xlabel("agents N")
-        ax.set_xticks(sorted(at.agents.unique()))
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel(f"R2BC minus JBC, normalized score\nat {per_agent} demos per agent")
+    for row, (other, name) in enumerate(others):
+        for ax, task in zip(axes[row], tasks):
+            for level, shade in zip(levels, shades):
+                g = at[(at.task == task) & (at.people == level)]
+                r2, o = (g[g.method == m].set_index("agents").sort_index() for m in ("r2bc", other))
+                ax.errorbar(r2.index, r2.score - o.score, yerr=(r2.se ** 2 + o.se ** 2) ** 0.5, marker="o",
+                            color=shade, label=TITLES[level], capsize=3)
+            ax.axhline(0, color="k", lw=0.8)
+            ax.set_title(f"{task}: R2BC minus {name}", fontsize=10)
+            ax.set_xticks(sorted(at.agents.unique()))
+            ax.grid(alpha=0.3)
+            if row == len(others) - 1:
+                ax.set_xlabel("agents N")
+        axes[row][0].set_ylabel(f"difference in normalized score\nat {per_agent} demos per agent")
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -99,7 +99,7 @@ def summarize(rows: pd.DataFrame, errors: pd.DataFrame, args, minutes: float) ->
         r = group[group.method == "r2bc"].normalized_score.to_numpy()
         for other in ("jbc", "dec_jbc"):
             o = group[group.method == other].normalized_score.to_numpy()
-            p = min(1.0, 2 * min(welch_p(r, o, "greater"), welch_p(r, o, "less")))
+            p = welch_p(r, o, "two-sided")
             tests.append({"task": task, "delay": delay, "versus": other, "difference": r.mean() - o.mean(),
                           "p": p, "g": hedges_g(r, o)})
     tests = pd.DataFrame(tests)

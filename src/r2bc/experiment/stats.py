@@ -76,14 +76,15 @@ def compare_to_baselines(results: pd.DataFrame, method: str = "r2bc", value: str
 # ---- decisions: tests with a margin, effect sizes, Holm, aggregates (r2bc.experiment.claims uses them) ---------
 
 def welch_p(x, y, alternative: str, margin: float = 0.0) -> float:
-    """One-sided Welch test of mean(x) - mean(y) against ``margin``: ``greater`` tests d > margin, ``less``
-    tests d < margin. NaN where either side has under 2 values."""
+    """Welch test of mean(x) - mean(y) against ``margin``: ``greater`` tests d > margin, ``less`` d < margin,
+    ``two-sided`` d != margin. NaN where either side has under 2 values."""
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     if len(x) < 2 or len(y) < 2:
         return math.nan
     if np.ptp(x) == 0 and np.ptp(y) == 0:  # no spread at all: the difference is exact
         d = x.mean() - y.mean()
-        return 0.0 if (d > margin if alternative == "greater" else d < margin) else 1.0
+        shown = {"greater": d > margin, "less": d < margin, "two-sided": d != margin}[alternative]
+        return 0.0 if shown else 1.0
     return float(_st.ttest_ind(x - margin, y, equal_var=False, alternative=alternative).pvalue)
 
 
