@@ -1,5 +1,7 @@
 import os
 
+import r2bc  # noqa: F401  (first: it chooses torch's batch-invariant kernels before torch is imported)
+
 import pytest
 from process_table import descendants, orphans, processes, wait_gone
 

@@ -9,6 +9,7 @@ learned policies) of M episodes each — and agents by N. A VMAS env of S*M epis
 
 from __future__ import annotations
 
+import time
 from typing import Callable, Optional, Union
 
 import torch
@@ -16,8 +17,9 @@ from vmas.simulator.environment import Environment
 
 from r2bc.rollout import Actor, Episodes, Roles, Rollout
 from r2bc.tasks import Task, make_env
+from r2bc.timing import ROLLOUT_BATCHES, ROLLOUT_SECONDS
 
-__all__ = ["Actor", "Episodes", "Roles", "collect", "zero_actor", "random_actor"]
+__all__ = ["Actor", "Episodes", "Roles", "collect", "collect_many", "zero_actor", "random_actor"]
 
 
 def collect(
@@ -40,21 +42,51 @@ def collect(
     device   where VMAS simulates a new env (``cuda`` on a GPU); the policies, the recording and what comes
              back stay on the CPU.
     """
-    if seeds.dim() != 2:
-        raise ValueError(f"seeds must be [S, M], got shape {tuple(seeds.shape)}")
-    if not isinstance(roles, Roles):
-        roles = Roles(others=roles)
-    S, M = seeds.shape
+    return collect_many(task, [(seeds, roles)], env, probe, device)[0]
+
+
+def collect_many(
+    task: Task,
+    requests: list[tuple[torch.Tensor, Union[Roles, Actor]]],
+    env: Optional[Environment] = None,
+    probe: Optional[Callable[[Environment], torch.Tensor]] = None,
+    device: str = "cpu",
+) -> list[Episodes]:
+    """Several ``collect`` calls as one VMAS batch: request i (seeds [S_i, M_i], roles) gets the Episodes
+    [S_i, M_i, ...] that ``collect`` alone gives it. Each request's roles act on their own episodes only, so what
+    one request's policies and demonstrators compute does not depend on the requests beside it."""
+    parts = []
+    for seeds, roles in requests:
+        if seeds.dim() != 2:
+            raise ValueError(f"seeds must be [S, M], got shape {tuple(seeds.shape)}")
+        parts.append((seeds, roles if isinstance(roles, Roles) else Roles(others=roles)))
     N = task.n_agents
-    rollout = Rollout(task, env if env is not None else make_env(task, S * M, device), seeds.reshape(-1).tolist(), probe)
-    roles.start(seeds)
+    sizes = [seeds.numel() for seeds, _ in parts]
+    B = sum(sizes)
+    clock = time.perf_counter()
+    all_seeds = torch.cat([seeds.reshape(-1) for seeds, _ in parts]).tolist()
+    rollout = Rollout(task, env if env is not None else make_env(task, B, device), all_seeds, probe)
+    for seeds, roles in parts:
+        roles.start(seeds)
+    ROLLOUT_SECONDS["resets"] += time.perf_counter() - clock
     with torch.no_grad():
         while not rollout.finished:
-            obs = rollout.obs.reshape(S, M, N, -1)
-            action, label, keep, driven = roles.act(obs, rollout.t)
-            rollout.step(action.reshape(S * M, N, -1), label.reshape(S * M, N, -1), keep.reshape(S * M, N),
-                         driven.reshape(S * M, N))
-    return rollout.episodes(S)
+            clock = time.perf_counter()
+            answers, offset = [], 0
+            for (seeds, roles), size in zip(parts, sizes):
+                obs = rollout.obs[offset : offset + size].reshape(*seeds.shape, N, -1)
+                answers.append(roles.act(obs, rollout.t))
+                offset += size
+            joined = [torch.cat([a[k].reshape(size, *a[k].shape[2:]) for a, size in zip(answers, sizes)])
+                      for k in range(4)]
+            ROLLOUT_SECONDS["acting"] += time.perf_counter() - clock
+            rollout.step(*joined)
+    ROLLOUT_BATCHES.append((B, rollout.t))
+    episodes, out, offset = rollout.episodes(1), [], 0
+    for (seeds, _), size in zip(parts, sizes):
+        out.append(episodes.part(offset, size, seeds.shape[0]))
+        offset += size
+    return out
 
 
 def zero_actor(task: Task) -> Actor:

@@ -42,12 +42,19 @@ def evaluate(task: Task, actor: Actor, groups: int = 1, namespace: int = EVAL_NA
     every visited state (for the loss gap) without driving. ``device``: where VMAS simulates. Returns the
     Episodes [groups, 50, ...]. ``episodes``: how many of the namespace's episodes (the held-out set: 200).
     """
+    seeds, roles = evaluation(task, actor, groups, namespace, labeller, episodes)
+    return collect(task, seeds, roles, probe=probe, device=device)
+
+
+def evaluation(task: Task, actor: Actor, groups: int = 1, namespace: int = EVAL_NAMESPACE,
+               labeller: Demonstrator | None = None, episodes: int = N_EVAL_EPISODES) -> tuple:
+    """What ``evaluate`` runs: (seeds [groups, episodes], roles), for a batch that holds other episodes too."""
     seeds = eval_seeds(episodes, namespace).expand(groups, -1)
     roles = actor
     if labeller is not None:
         nobody = torch.zeros(groups, len(seeds[0]), task.n_agents, dtype=torch.bool)
         roles = Roles(labeller, drives=nobody, others=actor, relabel=True)
-    return collect(task, seeds, roles, probe=probe, device=device)
+    return seeds, roles
 
 
 @dataclass(frozen=True)

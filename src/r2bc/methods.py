@@ -31,13 +31,13 @@ from typing import Callable, Optional
 import torch
 
 from r2bc.buffer import Buffers
-from r2bc.collect import Roles, collect, random_actor, zero_actor
+from r2bc.collect import Roles, random_actor, zero_actor
 from r2bc.demonstrators import Demonstrator
-from r2bc.fit import FitSettings, fit
+from r2bc.engine import Collect, Fit, Steps, run_alone
+from r2bc.fit import FitSettings
 from r2bc.policies import DECENTRALIZED, HIDDEN, JOINT, Team
 from r2bc.randomness import per_seed, seed_streams
 from r2bc.tasks import TRAIN_NAMESPACE, Task, episode_seed, observation_size
-from r2bc.timing import timed
 
 
 @dataclass(frozen=True)
@@ -158,13 +158,18 @@ class Context:
 class Method:
     name: str
     team_kind: str
-    advance: Callable[[Context, MethodState, Team, int], MethodState]
-    """(ctx, state, team, target demos) -> new state; ``team`` holds the state's policies and is updated."""
+    steps: Callable[[Context, MethodState, Team, int], Steps]
+    """(ctx, state, team, target demos) -> a generator (r2bc.engine) that asks for its episodes and fits and
+    returns the new state; ``team`` holds the state's policies and is updated."""
     description: str
     round_robin: bool = False
     """Moves in whole rounds of N demonstrations (one per agent), so it is evaluated after whole rounds."""
     needs_relabel: bool = False
     """Asks the demonstrator about states it did not visit (DAgger, DART): a person cannot be asked that."""
+
+    def advance(self, ctx: Context, state: MethodState, team: Team, target: int) -> MethodState:
+        """``steps`` answered one request at a time: the new state."""
+        return run_alone(ctx.task, self.steps(ctx, state, team, target), ctx.device)
 
     def unit(self, task: Task) -> int:
         """Demonstrations between two points this method can stop at."""
@@ -180,9 +185,8 @@ class Method:
                              f"{demonstrator.name} cannot")
 
 
-def _refit(ctx: Context, state: MethodState, team: Team) -> MethodState:
-    with timed("fitting"):
-        fit(team, state.buffer, ctx.fit_settings, fit_index=state.fits, device=ctx.device)
+def _refit(ctx: Context, state: MethodState, team: Team) -> Steps:
+    yield Fit(team, state.buffer, ctx.fit_settings, state.fits)
     return replace(state, fits=state.fits + 1)
 
 
@@ -195,7 +199,7 @@ def _round_robin(ctx: Context, episodes: range) -> torch.Tensor:
     return drives.expand(len(ctx.seeds), len(episodes), N)
 
 
-def _advance_r2bc(ctx: Context, state: MethodState, team: Team, target: int) -> MethodState:
+def _advance_r2bc(ctx: Context, state: MethodState, team: Team, target: int) -> Steps:
     """Algorithm 1 (``Schedule``): round c demonstrates agents 0..N-1 in turn, one episode each, while the other
     agents act with their current policies; after round c every policy is refit if c mod k == 0.
 
@@ -208,25 +212,30 @@ def _advance_r2bc(ctx: Context, state: MethodState, team: Team, target: int) -> 
     episodes = range(state.round * N, c * N)
     # act_each: bitwise the actions of a live session, which runs one episode at a time (Team.act_each)
     roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, episodes), others=team.act_each)
-    batch = collect(ctx.task, ctx.train_seeds(episodes), roles, device=ctx.device)
+    batch = yield Collect(ctx.train_seeds(episodes), roles)
     state = replace(state, round=c, demos=c * N, buffer=state.buffer.add(batch))
-    return _refit(ctx, state, team) if ctx.schedule.refit_after(c - 1) else state
+    return (yield from _refit(ctx, state, team)) if ctx.schedule.refit_after(c - 1) else state
 
 
-def _joint_demos(ctx: Context, n_episodes: int) -> Buffers:
-    """The demonstrator's joint demonstrations, episodes 0..n_episodes-1 of every seed (collected once per run)."""
+def _joint_demos(ctx: Context, n_episodes: int) -> Steps:
+    """The demonstrator's joint demonstrations, episodes 0..n_episodes-1 of every seed (collected once per run:
+    in lockstep, JBC and decentralized JBC ask together and the first answer is kept for both)."""
+    while ctx.cache.get("joint_demos_asked") == n_episodes:  # the other method asked for them: wait a round
+        yield None
     cached = ctx.cache.get("joint_demos")
     if cached is None or cached.n_episodes < n_episodes:
-        batch = collect(ctx.task, ctx.train_seeds(range(n_episodes)), Roles(ctx.demonstrator), device=ctx.device)
+        ctx.cache["joint_demos_asked"] = n_episodes
+        batch = yield Collect(ctx.train_seeds(range(n_episodes)), Roles(ctx.demonstrator))
         cached = ctx.cache["joint_demos"] = ctx.start().buffer.add(batch)
+        del ctx.cache["joint_demos_asked"]
     return cached.first(n_episodes)
 
 
-def _advance_joint_bc(ctx: Context, state: MethodState, team: Team, target: int) -> MethodState:
+def _advance_joint_bc(ctx: Context, state: MethodState, team: Team, target: int) -> Steps:
     """Joint BC (and its decentralized variant): the expert drives every agent and every label is kept; the
     policies are fit on the first ``target`` joint demonstrations, warm-started from the previous fit."""
-    buffer = _joint_demos(ctx, ctx.budget).first(target)
-    return _refit(ctx, replace(state, demos=target, round=target, buffer=buffer), team)
+    buffer = (yield from _joint_demos(ctx, ctx.budget)).first(target)
+    return (yield from _refit(ctx, replace(state, demos=target, round=target, buffer=buffer), team))
 
 
 def _round_episodes(ctx: Context, state: MethodState, target: int) -> tuple[range, int]:
@@ -245,7 +254,7 @@ def _joint_round(ctx: Context, state: MethodState, target: int) -> range:
 
 
 def _offline(others: str):
-    def advance(ctx: Context, state: MethodState, team: Team, target: int) -> MethodState:
+    def advance(ctx: Context, state: MethodState, team: Team, target: int) -> Steps:
         """Offline R2BC: round-robin demonstrations while the other agents stand still (no-op) or act uniformly
         at random; no policy is updated while collecting, so every round up to ``target`` is one batch and the
         policies are fit once on all of it (warm-started from the previous evaluation point's fit)."""
@@ -253,14 +262,14 @@ def _offline(others: str):
         streams = seed_streams(11, ctx.seeds, state.round)
         other = zero_actor(ctx.task) if others == "noop" else random_actor(ctx.task, streams)
         roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, episodes), others=other)
-        batch = collect(ctx.task, ctx.train_seeds(episodes), roles, device=ctx.device)
+        batch = yield Collect(ctx.train_seeds(episodes), roles)
         state = replace(state, round=c, demos=c * ctx.task.n_agents, buffer=state.buffer.add(batch))
-        return _refit(ctx, state, team)
+        return (yield from _refit(ctx, state, team))
 
     return advance
 
 
-def _advance_dagger(ctx: Context, state: MethodState, team: Team, target: int) -> MethodState:
+def _advance_dagger(ctx: Context, state: MethodState, team: Team, target: int) -> Steps:
     """DAgger with the joint oracle (Ross et al., 2011). A round is N joint episodes (the episodes of an R2BC
     round). In round r each step is driven by the demonstrator with probability beta_r = DAGGER_BETA**r and by
     the learned joint policy otherwise (the whole team at once); the demonstrator relabels every visited state
@@ -272,12 +281,12 @@ def _advance_dagger(ctx: Context, state: MethodState, team: Team, target: int) -
     demonstrator_drives = per_seed(streams, lambda g: torch.rand(M, T, generator=g) < beta)  # [S, M, T]
     roles = Roles(ctx.demonstrator, drives=demonstrator_drives[..., None].expand(S, M, T, N), others=team.act,
                   relabel=True)
-    batch = collect(ctx.task, ctx.train_seeds(episodes), roles, device=ctx.device)
+    batch = yield Collect(ctx.train_seeds(episodes), roles)
     state = replace(state, round=state.round + 1, demos=episodes.stop, buffer=state.buffer.add(batch))
-    return _refit(ctx, state, team)
+    return (yield from _refit(ctx, state, team))
 
 
-def _advance_dart(ctx: Context, state: MethodState, team: Team, target: int) -> MethodState:
+def _advance_dart(ctx: Context, state: MethodState, team: Team, target: int) -> Steps:
     """DART with the joint oracle (Laskey et al., 2017). A round is N joint episodes. The demonstrator drives
     every agent with Gaussian noise N(0, diag(sigma2_s)) added to its actions; the stored labels are its clean
     actions. After each refit, each training seed's sigma2_s is re-estimated as its refitted learner's squared
@@ -289,10 +298,9 @@ def _advance_dart(ctx: Context, state: MethodState, team: Team, target: int) -> 
     sigma = sigma2.sqrt()  # [S, A]
     streams = seed_streams(17, ctx.seeds, state.round)
     noise = per_seed(streams, lambda g: torch.randn(M, T, N, A, generator=g)) * sigma[:, None, None, None, :]
-    batch = collect(ctx.task, ctx.train_seeds(episodes), Roles(ctx.demonstrator, perturb=noise, relabel=True),
-                    device=ctx.device)
+    batch = yield Collect(ctx.train_seeds(episodes), Roles(ctx.demonstrator, perturb=noise, relabel=True))
     state = replace(state, round=state.round + 1, demos=episodes.stop, buffer=state.buffer.add(batch))
-    state = _refit(ctx, state, team)
+    state = yield from _refit(ctx, state, team)
     visited = batch.keep[..., None].float()  # [S, M, T, N, 1]
     error = team.act(batch.obs.flatten(1, 2)).view_as(batch.label) - batch.label
     sigma2 = ((error**2) * visited).sum((1, 2, 3)) / visited.sum((1, 2, 3)).clamp(min=1)

@@ -25,6 +25,7 @@ clamps them to the task's bounds, masks everything after each episode's first ``
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -33,6 +34,7 @@ from vmas.simulator.environment import Environment
 
 from r2bc.demonstrators import Demonstrator
 from r2bc.tasks import Task, goal_distance, reset_episodes
+from r2bc.timing import ROLLOUT_SECONDS
 
 #: obs [..., N, O] -> actions [..., N, A]
 Actor = Callable[[torch.Tensor], torch.Tensor]
@@ -151,6 +153,15 @@ class Episodes:
             if got[: len(shape)] != shape:
                 raise ValueError(f"Episodes.{name} has shape {got}, expected leading dims {shape}")
 
+    def part(self, start: int, size: int, S: int) -> "Episodes":
+        """Episodes [start, start + size) of a batch recorded as one group (S = 1), as S groups."""
+        def cut(x):
+            return None if x is None else x[0, start : start + size].reshape(S, size // S, *x.shape[2:])
+
+        return Episodes(**{name: cut(getattr(self, name)) for name in
+                           ("obs", "action", "label", "keep", "driven", "alive", "reward", "success", "probe",
+                            "final_distance")})
+
     @property
     def returns(self) -> torch.Tensor:
         """The episode return [S, M] (see r2bc.tasks for its one definition)."""
@@ -210,7 +221,9 @@ class Rollout:
         rec["driven"].append(driven)
         rec["alive"].append(self.alive.clone())
         device = self.env.device  # VMAS may simulate on a GPU; everything r2bc keeps stays on the CPU
+        clock = time.perf_counter()
         obs_list, rews, dones, _ = self.env.step([a.to(device) for a in self.task.env_actions(action)])
+        ROLLOUT_SECONDS["vmas stepping"] += time.perf_counter() - clock
         # some scenarios (wheel) give each agent's reward as [B, 1]: flatten to [B] before the team mean
         rewards = torch.stack([r.reshape(-1) for r in rews], dim=1).cpu()
         team_reward = torch.where(self.alive, rewards.mean(1), 0.0)

@@ -23,7 +23,8 @@ import numpy as np
 import pandas as pd
 import torch
 
-from r2bc.evaluate import N_HELDOUT_EPISODES, Reference, evaluate, heldout_reference
+from r2bc.engine import Collect
+from r2bc.evaluate import N_HELDOUT_EPISODES, Reference, evaluation, heldout_reference
 from r2bc.experiment.stats import resampled_means
 from r2bc.storage.files import atomic_write, write_json
 from r2bc.tasks import HELDOUT_NAMESPACE
@@ -46,10 +47,11 @@ def reference_of(folder: Path, task, expert, device: str = "cpu") -> Reference:
     return ref
 
 
-def score_final(ctx, team) -> torch.Tensor:
-    """Returns of the final policies on the held-out episodes, every training seed at once: [seeds, 200]."""
-    run = evaluate(ctx.task, team.act, groups=len(ctx.seeds), device=ctx.device, namespace=HELDOUT_NAMESPACE,
-                   episodes=N_HELDOUT_EPISODES)
+def score_final(ctx, team):
+    """Returns of the final policies on the held-out episodes, every training seed at once: [seeds, 200] (a
+    generator of r2bc.engine: it asks for the episodes)."""
+    seeds, roles = evaluation(ctx.task, team.act, len(ctx.seeds), HELDOUT_NAMESPACE, episodes=N_HELDOUT_EPISODES)
+    run = yield Collect(seeds, roles, phase="evaluation")
     return run.returns
 
 

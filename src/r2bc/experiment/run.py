@@ -37,7 +37,8 @@ from tqdm import tqdm
 from r2bc import __version__
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec, ExpertDemonstrator
-from r2bc.evaluate import Reference, check_reference, evaluate, reference
+from r2bc.engine import Collect, run_alone, run_lockstep
+from r2bc.evaluate import Reference, check_reference, evaluation, reference
 from r2bc.experiment import heldout
 from r2bc.experiment.table import conclusion, format_table
 from r2bc.experts import expert_path, load_expert
@@ -47,7 +48,6 @@ from r2bc.policies import HIDDEN, save_policy
 from r2bc.session import JOINT, Session, SessionConfig
 from r2bc.storage.files import FolderKind, atomic_write, load_torch, open_versioned, save_torch, write_json
 from r2bc.tasks import check_device, get_task, observation_size, task_slug
-from r2bc.timing import timed
 
 RUN_FOLDER = FolderKind("run folder", "config.json", "r2bc-run/2", "--out")
 _REFERENCES: dict = {}
@@ -197,8 +197,9 @@ def run_experiment(config: RunConfig, folder: Path, progress: bool = True,
     folder = Path(folder)
     task, expert, demonstrator, ref = prepare_run(config, folder, accept_weak_expert)
     ctx = _context(config, task, expert, demonstrator)  # JBC and decentralized JBC share its joint demonstrations
-    for name in config.methods:
-        _run_method(ctx, config, name, folder / name, ref, progress)
+    # every method in lockstep: each round's episodes and each evaluation of every method one VMAS batch
+    run_lockstep(task, [_run_method(ctx, config, name, folder / name, ref, progress) for name in config.methods],
+                 config.device)
     results = collect_results(config, folder)
     if progress:
         scale = (f"normalized score, 0 = random ({ref.random_return:.3f}), 1 = expert ({ref.expert_return:.3f})"
@@ -214,7 +215,8 @@ def run_one_method(config: RunConfig, folder: Path, name: str) -> list[dict]:
     """One method of ``config`` alone (a unit of a distributed sweep): the rows it gives are those it gives
     beside the others (every method draws from its own seeded streams; tests/test_run.py checks it)."""
     task, expert, demonstrator, ref = prepare_run(config, folder)
-    return _run_method(_context(config, task, expert, demonstrator), config, name, Path(folder) / name, ref, False)
+    steps = _run_method(_context(config, task, expert, demonstrator), config, name, Path(folder) / name, ref, False)
+    return run_alone(task, steps, config.device)
 
 
 def task_folder(folder: Path, task: str) -> Path:
@@ -260,8 +262,9 @@ def session_run(folder: Path) -> dict:
     return {"task": config.task, "expert": config.expert, "budget": Session(folder, config).demos}
 
 
-def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Reference, progress: bool) -> list:
-    """Run (or resume) one method to its budget, checkpointing after every step: rows, policies, buffers."""
+def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Reference, progress: bool):
+    """Run (or resume) one method to its budget, checkpointing after every step: rows, policies, buffers (a
+    generator of r2bc.engine: it asks for its episodes and fits; it returns the method's rows)."""
     method = get_method(name)
     out.mkdir(parents=True, exist_ok=True)
     team = ctx.new_team(method.team_kind)
@@ -278,16 +281,14 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
     while state.demos < targets[-1]:
         target = next(p for p in targets if p > state.demos)
         before = state.demos
-        with timed("collection and fitting"):
-            state = method.advance(ctx, state, team, target)
+        state = yield from method.steps(ctx, state, team, target)
         if state.demos in plan:
-            with timed("evaluation"):
-                here, returns = _evaluate_rows(ctx, name, team, state, ref)
-                if state.demos == targets[-1]:  # the final policies: the held-out episodes too
-                    final = {heldout.PAPER: returns, heldout.HELDOUT: heldout.score_final(ctx, team)}
-                    held = heldout.row_columns(final[heldout.HELDOUT], _heldout_ref(ctx, out.parent))
-                    here = [{**row, **columns} for row, columns in zip(here, held)]
-                new_rows = [{**row, "eval_point": point} for point in plan[state.demos] for row in here]
+            here, returns = yield from _evaluate_rows(ctx, name, team, state, ref)
+            if state.demos == targets[-1]:  # the final policies: the held-out episodes too
+                final = {heldout.PAPER: returns, heldout.HELDOUT: (yield from heldout.score_final(ctx, team))}
+                held = heldout.row_columns(final[heldout.HELDOUT], _heldout_ref(ctx, out.parent))
+                here = [{**row, **columns} for row, columns in zip(here, held)]
+            new_rows = [{**row, "eval_point": point} for point in plan[state.demos] for row in here]
             rows = rows + new_rows
             bar.set_postfix(score=f"{sum(r['normalized_score'] for r in new_rows) / len(new_rows):.2f}")
         save_torch(out / "state.pt", {**state.to_dict(), "rows": rows, "team": team.state_dict(),
@@ -309,15 +310,15 @@ def _heldout_ref(ctx: Context, folder: Path) -> Reference:
     return heldout.reference_of(folder, ctx.task, ctx.expert.expert, ctx.device)
 
 
-def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Reference) -> tuple[list, torch.Tensor]:
+def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Reference):
     """Score the policies on the 50 evaluation episodes, with the paper's loss gap (Fig. 3): the rows, and each
-    seed's return on each episode [seeds, 50].
+    seed's return on each episode [seeds, 50] (a generator of r2bc.engine: it asks for the episodes).
 
     train_loss: the policies' MSE on their own demonstrations (kept labels); test_loss: their MSE against the
     expert's labels on the states they visit in the evaluation episodes; loss_gap = test_loss - train_loss
     (lower is better: how much worse the policies imitate where they go than where they were taught).
     """
-    episodes = evaluate(ctx.task, team.act, groups=len(ctx.seeds), labeller=ctx.expert, device=ctx.device)
+    episodes = yield Collect(*evaluation(ctx.task, team.act, len(ctx.seeds), labeller=ctx.expert), phase="evaluation")
     buffer = state.buffer
     labelled = buffer.labelled_steps()
     train_loss = _mse(team.act(buffer.obs.flatten(1, 2)), buffer.label.flatten(1, 2), buffer.keep.flatten(1, 2))

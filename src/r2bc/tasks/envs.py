@@ -7,6 +7,7 @@ import random
 import numpy as np
 import torch
 import vmas
+from vmas.simulator.core import World
 from vmas.simulator.environment import Environment
 
 from r2bc.tasks.task import Task
@@ -16,6 +17,25 @@ from r2bc.tasks.task import Task
 #: starts from the same state), the studio's watch-and-intervene episodes, and the held-out evaluation
 #: episodes every report scores the final policies on beside the paper's 50.
 EVAL_NAMESPACE, VALIDATION_NAMESPACE, TRAIN_NAMESPACE, WATCH_NAMESPACE, HELDOUT_NAMESPACE = 1, 2, 3, 4, 5
+
+
+def _collides_per_episode(world: World, a, b) -> bool:
+    """VMAS's ``World.collides`` without its test over the whole batch.
+
+    VMAS skips a pair of entities in every episode of a batch unless some episode has the two within reach
+    (``(distance <= radii).any()``); what it skips is not nothing (contact forces have a soft margin; navigation
+    penalizes coming within 0.005 of another agent), so an episode's physics and reward depended on the other
+    episodes in its batch (measured: navigation's rewards from step 15, its states from step 43 of 100). Judged
+    per episode, an episode's arithmetic depends on itself alone, which is what lets r2bc batch any episodes
+    together (r2bc.engine); it costs 10-30% more per VMAS step on the paper's tasks (transport: 75%)."""
+    if (not a.collides(b)) or (not b.collides(a)) or a is b:
+        return False
+    if not a.movable and not a.rotatable and not b.movable and not b.rotatable:
+        return False
+    return {a.shape.__class__, b.shape.__class__} in world._collidable_pairs
+
+
+World.collides = _collides_per_episode
 
 
 def check_device(device: str) -> str:
