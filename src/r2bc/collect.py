@@ -79,8 +79,10 @@ def collect_many(
                 offset += size
             joined = [torch.cat([a[k].reshape(size, *a[k].shape[2:]) for a, size in zip(answers, sizes)])
                       for k in range(4)]
-            ROLLOUT_SECONDS["acting"] += time.perf_counter() - clock
+            stepped = time.perf_counter()
+            ROLLOUT_SECONDS["acting"] += stepped - clock
             rollout.step(*joined)
+            ROLLOUT_SECONDS["stepping and recording"] += time.perf_counter() - stepped
     ROLLOUT_BATCHES.append((B, rollout.t))
     episodes, out, offset = rollout.episodes(1), [], 0
     for (seeds, _), size in zip(parts, sizes):

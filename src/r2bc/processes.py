@@ -79,16 +79,19 @@ def _init_worker(lifeline, niceness: int, init: Optional[Callable]) -> None:
 
 
 class Worker:
-    """One background process for one kind of job: ``submit(fn, job)`` runs ``fn(job)`` there (fn and job must
-    pickle). The process exits with its parent (module docstring) and on ``close``."""
+    """Background processes (one unless ``processes`` says more) for one kind of job: ``submit(fn, job)`` runs
+    ``fn(job)`` there (fn and job must pickle). The processes exit with their parent (module docstring) and on
+    ``close``."""
 
-    def __init__(self, warm_up: Optional[Callable] = None, niceness: int = BACKGROUND_NICENESS):
+    def __init__(self, warm_up: Optional[Callable] = None, niceness: int = BACKGROUND_NICENESS, processes: int = 1):
         context = multiprocessing.get_context("spawn")  # a fork of a process with threads (uvicorn) can deadlock
         lifeline, self._lifeline = context.Pipe(duplex=False)  # the worker reads; only this process can write
-        self.pool = ProcessPoolExecutor(max_workers=1, mp_context=context, initializer=_init_worker,
+        self.pool = ProcessPoolExecutor(max_workers=processes, mp_context=context, initializer=_init_worker,
                                         initargs=(lifeline, niceness, warm_up))
         self.pool.submit(os.getpid)  # start the process now, not when the first real job needs it
-        lifeline.close()  # the worker got its own copy at spawn; the parent keeps only the writing end
+        # the reading end stays open here until close: a pool of several starts its processes as jobs come, and
+        # each gets its copy at its start (it never stops the workers' end from closing: that waits on writers)
+        self._reading_end = lifeline
 
     def submit(self, fn: Callable, job) -> Future:
         return self.pool.submit(fn, job)
@@ -103,6 +106,7 @@ class Worker:
         for process in processes:
             process.join(timeout=5)
         self._lifeline.close()
+        self._reading_end.close()
 
 
 class Interrupted(KeyboardInterrupt):

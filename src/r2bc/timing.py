@@ -24,7 +24,7 @@ def timed(phase: str):
 
 
 def phases(start: float) -> dict:
-    """Wall seconds since ``start`` (a ``time.perf_counter()``) and the collection / fitting / evaluation split."""
-    out = {"wall_seconds": round(time.perf_counter() - start, 1), **{k: round(v, 1) for k, v in SECONDS.items()}}
-    out["collection"] = round(out.pop("collection and fitting", 0.0) - out.get("fitting", 0.0), 1)
-    return out
+    """Wall seconds since ``start`` (a ``time.perf_counter()``) and the collection / fitting / evaluation split
+    (a lockstep batch holding both demonstrations and evaluations counts as collection)."""
+    return {"wall_seconds": round(time.perf_counter() - start, 1),
+            **{k: round(SECONDS.get(k, 0.0), 1) for k in ("collection", "fitting", "evaluation")}}

@@ -87,8 +87,9 @@ class SweepOptions:
     out: Optional[str] = option(None, "folder (default results/<profile>)")
     quiet: bool = option(False, "no progress bars")
     device: str = option("cpu", DEVICE_HELP)
-    engine: str = option("local", "local: one unit after another; ray: units (task x method) as Ray tasks on every "
-                                  "core (the ray extra)", choices=ENGINES)
+    engine: str = option("local", "local: each task's methods and seeds in lockstep, --jobs tasks at a time; ray: "
+                                  "units (task x method) as Ray tasks on every core (the ray extra)", choices=ENGINES)
+    jobs: int = option(0, "local: tasks run side by side, each in its own process (default: one per core)")
     address: Optional[str] = option(None, "ray: join this cluster (e.g. ray://head:10001 or auto); the --out folder "
                                           "must be on a filesystem every node sees")
     accept_weak_expert: bool = option(False, "score against experts no better than random or standing still")
@@ -100,7 +101,8 @@ def sweep(options: SweepOptions, argv: tuple = ()) -> None:
     out = Path(options.out or f"results/{options.profile}")
     try:
         run_sweep(options.profile, out, tasks=tasks, progress=not options.quiet, engine=options.engine,
-                  address=options.address, device=options.device, accept_weak_expert=options.accept_weak_expert)
+                  address=options.address, device=options.device, accept_weak_expert=options.accept_weak_expert,
+                  jobs=options.jobs)
     except SweepFailed as exc:
         print(f"r2bc sweep: {exc}", file=sys.stderr)
         raise SystemExit(1) from None

@@ -57,11 +57,14 @@ def run_on_ray(configs: dict[str, RunConfig], folder: Path, progress: bool, addr
         raise ValueError("the ray engine needs Ray: pip install -c constraints.txt -e '.[ray]'") from None
     started_here = not ray.is_initialized()
     if started_here:
+        # one torch thread and torch's kernels, chosen before a worker imports torch: the local engine's
+        # (r2bc/__init__.py), for the same rows
+        env = {"env_vars": {"R2BC_THREADS": os.environ.get("R2BC_THREADS", "1"),
+                            "ATEN_CPU_CAPABILITY": os.environ.get("ATEN_CPU_CAPABILITY", "")}}
         if address:
-            ray.init(address=address, log_to_driver=False)
+            ray.init(address=address, log_to_driver=False, runtime_env=env)
         else:  # a local Ray on every core of this machine
-            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False,
-                     runtime_env={"env_vars": {"R2BC_THREADS": os.environ.get("R2BC_THREADS", "1")}})
+            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False, runtime_env=env)
     cpus = int(ray.cluster_resources().get("CPU", 0))
     try:
         units = []

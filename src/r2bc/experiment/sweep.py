@@ -5,11 +5,11 @@
     r2bc sweep --engine ray        the same units of work as Ray tasks: every core here, or a cluster
     r2bc report --results DIR      figures and the claim-by-claim reproduction report from a sweep folder
 
-Each task is one run folder (r2bc.run), so a killed sweep resumes where it stopped; within a task the training
-seeds share every VMAS batch and every fit. The unit of work is one method on one task with all its training
-seeds (they share batches, and a method's rows are the same alone as beside the others): the local engine runs
-the units one after another (JBC and decentralized JBC then share their demonstrations), the Ray engine as
-Ray tasks, as many at once as there are CPUs, and both give the same rows. Finished units are skipped on a
+Each task is one run folder (r2bc.run), so a killed sweep resumes where it stopped. The local engine runs each
+task as one lockstep run (r2bc.engine: every method and training seed of the task advancing together, each
+round's episodes and each evaluation one VMAS batch), as many tasks at once as there are cores, each in a
+worker process that ends with the sweep. The Ray engine's unit is one method on one task with all its seeds,
+as Ray tasks; a seed's rows do not depend on what shares its batches, so both engines give the same rows. Finished units are skipped on a
 rerun; an unfinished one resumes from its checkpoint. A unit that fails is retried once, then recorded in
 ``failures.json`` with its error, and the sweep ends with an error naming it after every other unit is done.
 """
@@ -17,7 +17,9 @@ rerun; an unfinished one resumes from its checkpoint. A unit that fails is retri
 from __future__ import annotations
 
 import json
+import os
 import time
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -25,8 +27,12 @@ from typing import Optional
 import pandas as pd
 
 from r2bc.experiment import heldout
-from r2bc.experiment.run import RunConfig, run_experiment, task_folder
+from tqdm import tqdm
+
+from r2bc.engine import batch_invariant
+from r2bc.experiment.run import RunConfig, prepare_run, run_experiment, task_folder
 from r2bc.methods import METHODS
+from r2bc.processes import Worker
 from r2bc.storage.files import atomic_write, write_json
 from r2bc.tasks import PAPER_TASKS, get_task
 from r2bc.timing import SECONDS, phases
@@ -78,8 +84,59 @@ def sweep_configs(profile_name: str, tasks=None, device: str = "cpu") -> dict[st
     return configs
 
 
+def _task_unit(job: tuple) -> dict:
+    """One task in a worker process of the local engine: every method and seed in lockstep; its time."""
+    config_json, folder, accept_weak_expert = job
+    SECONDS.clear()
+    start = time.perf_counter()
+    run_experiment(RunConfig.from_json(config_json), Path(folder), progress=False,
+                   accept_weak_expert=accept_weak_expert)
+    return {**phases(start), "batch_invariant": batch_invariant()}
+
+
+def _expected_seconds(folder: Path, task: str, config: RunConfig) -> float:
+    """A task's cost: its time in an earlier run into this folder, else a guess (buzz wire's contacts make its
+    VMAS steps about 6x navigation's)."""
+    timing = folder / "timing.json"
+    if timing.exists() and "wall_seconds" in json.loads(timing.read_text()).get(task, {}):
+        return json.loads(timing.read_text())[task]["wall_seconds"]
+    return config.budget * config.seeds * (6.0 if task == "buzz_wire" else 1.0)
+
+
+def _run_local(configs: dict, folder: Path, progress: bool, accept_weak_expert: bool, jobs: int) -> tuple:
+    """The local engine: each task one lockstep run, ``jobs`` tasks at a time in worker processes (that end with
+    this one), the longest first so that the last to finish is a short one."""
+    for task, config in configs.items():  # the folders and references first, with any error said here
+        prepare_run(config, task_folder(folder, task), accept_weak_expert)
+    order = sorted(configs, key=lambda t: -_expected_seconds(folder, t, configs[t]))
+    jobs = max(1, min(jobs, len(order)))
+    if jobs == 1:
+        return {t: _task_unit((configs[t].to_json(), str(task_folder(folder, t)), accept_weak_expert))
+                for t in order}, 1
+    pool = Worker(niceness=0, processes=jobs)
+    timing = {}
+    try:
+        futures = {pool.submit(_task_unit, (configs[t].to_json(), str(task_folder(folder, t)), accept_weak_expert)): t
+                   for t in order}
+        bar = tqdm(total=len(futures), desc=f"sweep ({jobs} processes, every method of a task in lockstep)",
+                   unit="task", disable=not progress)
+        for future in as_completed(futures):
+            task = futures[future]
+            timing[task] = future.result()
+            bar.set_postfix_str(f"{task} {timing[task]['wall_seconds']:.0f} s")
+            bar.update(1)
+        bar.close()
+        pool.pool.shutdown(wait=True)  # every task done: let the processes end on their own
+    finally:
+        pool.close()
+    return {t: timing[t] for t in order}, jobs
+
+
 def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True, engine: str = "local",
-              address: Optional[str] = None, device: str = "cpu", accept_weak_expert: bool = False) -> pd.DataFrame:
+              address: Optional[str] = None, device: str = "cpu", accept_weak_expert: bool = False,
+              jobs: int = 0) -> pd.DataFrame:
+    """``jobs``: the local engine's processes (0: one per core)."""
+    jobs = jobs or os.cpu_count() or 1
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(ENGINES)}")
     configs = sweep_configs(profile_name, tasks, device)
@@ -87,13 +144,8 @@ def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True
     folder.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     if engine == "local":
-        timing = {}
-        for task, config in configs.items():
-            SECONDS.clear()
-            task_start = time.perf_counter()
-            run_experiment(config, task_folder(folder, task), progress=progress, accept_weak_expert=accept_weak_expert)
-            timing[task] = phases(task_start)
-        failures, cpus = [], 1
+        timing, cpus = _run_local(configs, folder, progress, accept_weak_expert, jobs)
+        failures = []
     else:
         from r2bc.experiment.ray_engine import run_on_ray  # Ray is an extra: imported only for its engine
 

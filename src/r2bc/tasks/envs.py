@@ -101,11 +101,18 @@ def reset_episodes(env: Environment, seeds: list[int] | np.ndarray) -> list[torc
     policy updates, and several training seeds, as one batch (the same algorithm, not an approximation: the
     episodes between two policy updates are independent given the policies).
 
+    A seed that comes back in the same batch (the 50 evaluation episodes of every method and training seed in a
+    lockstep batch) is reset once and copied: a VMAS ``reset_at`` costs about a millisecond, and some scenarios'
+    (balance) grow with the batch.
+
     Returns the observations: a list over agents of [num_envs, obs_dim].
     """
     seeds = [int(s) for s in seeds]
     if len(seeds) != env.num_envs:
         raise ValueError(f"got {len(seeds)} seeds for an env of {env.num_envs} episodes")
+    first: dict[int, int] = {}
+    for i, seed in enumerate(seeds):
+        first.setdefault(seed, i)
     state = Environment.vmas_random_state
     saved = list(state)
     # On a GPU VMAS draws initial states from the device's generator, which its random state does not hold: seed
@@ -113,7 +120,7 @@ def reset_episodes(env: Environment, seeds: list[int] | np.ndarray) -> list[torc
     # distributions), and leave it as it was.
     cuda = torch.device(env.device).type == "cuda"
     with torch.random.fork_rng(devices=[env.device] if cuda else [], enabled=cuda):
-        for i, seed in enumerate(seeds):
+        for seed, i in first.items():
             state[0] = torch.Generator().manual_seed(seed).get_state()
             state[1] = np.random.RandomState(seed % 2**32).get_state()
             rng = random.Random(seed)
@@ -123,5 +130,39 @@ def reset_episodes(env: Environment, seeds: list[int] | np.ndarray) -> list[torc
                     torch.cuda.manual_seed(seed)
             env.reset_at(i, return_observations=False)
     state[:] = saved  # leave VMAS's shared random state as we found it
+    copies = [(i, first[seed]) for i, seed in enumerate(seeds) if first[seed] != i]
+    if copies:
+        dst, src = (torch.tensor(x, device=env.device) for x in zip(*copies))
+        for tensor in _episode_tensors(env):
+            tensor[dst] = tensor[src]
     obs = env.get_from_scenario(get_observations=True, get_rewards=False, get_infos=False, get_dones=False)[0]
     return [o.cpu() for o in obs]  # r2bc's own tensors (policies, buffers, masks) stay on the CPU
+
+
+def _episode_tensors(env: Environment) -> list[torch.Tensor]:
+    """Every tensor of the env, its scenario, world, entities, joints and sensors that holds one row per episode:
+    the whole state an episode's future depends on (VMAS keeps no other per-episode state)."""
+    from vmas.simulator.scenario import BaseScenario
+
+    B, seen, found = env.num_envs, set(), []
+
+    def walk(obj, depth: int) -> None:
+        if id(obj) in seen or depth > 8:
+            return
+        seen.add(id(obj))
+        if isinstance(obj, torch.Tensor):
+            if obj.dim() >= 1 and obj.shape[0] == B:
+                found.append(obj)
+        elif isinstance(obj, (list, tuple, set, frozenset)):
+            for item in obj:
+                walk(item, depth + 1)
+        elif isinstance(obj, dict):
+            for item in obj.values():
+                walk(item, depth + 1)
+        elif hasattr(obj, "__dict__") and (type(obj).__module__.startswith(("vmas", "r2bc"))
+                                           or isinstance(obj, BaseScenario)):
+            for item in vars(obj).values():
+                walk(item, depth + 1)
+
+    walk(env, 0)
+    return found
