@@ -7,7 +7,8 @@ sent the answer (the Episodes, the FitReport). Who answers decides how the work 
     run_alone(task, steps)            each request as it comes: one method of one run (a Ray unit, a test)
     run_lockstep(task, [steps, ...])  every generator advanced to its next request, then every pending
                                       collection (training rounds and evaluations of every method and seed) run
-                                      as one VMAS batch (r2bc.collect.collect_many), and every pending fit
+                                      as one VMAS batch (r2bc.collect.collect_many), and the pending fits of
+                                      networks of one shape as one ensemble (r2bc.fit.fit_many)
 
 Both give the same answers: each request's policies and demonstrators act on their own episodes only, every
 demonstrator call is made per training seed (r2bc.demonstrators.ExpertDemonstrator), and VMAS judges contacts
@@ -24,7 +25,7 @@ import torch
 
 from r2bc.buffer import Buffers
 from r2bc.collect import collect_many
-from r2bc.fit import FitSettings, fit
+from r2bc.fit import FitSettings, fit_many
 from r2bc.policies import Team
 from r2bc.rollout import Actor, Roles
 from r2bc.tasks import Task
@@ -87,12 +88,16 @@ def run_lockstep(task: Task, many: list[Steps], device: str = "cpu") -> list:
             with timed(phase):
                 episodes = collect_many(task, [(r.seeds, r.roles) for _, r in collects], device=device)
             answers.update({i: ep for (i, _), ep in zip(collects, episodes)})
+        fits: dict = {}  # refits of networks of one shape and settings: one ensemble
         for i, r in asked.items():
             if r is None:  # "after this round": waiting on another generator's answer (shared demonstrations)
                 answers[i] = None
             elif isinstance(r, Fit):
-                with timed("fitting"):
-                    answers[i] = fit(r.team, r.buffer, r.settings, fit_index=r.fit_index, device=device)
+                fits.setdefault((tuple(r.team.net.sizes), r.settings), []).append((i, r))
+        for (_, settings), group in fits.items():
+            with timed("fitting"):
+                reports = fit_many([(r.team, r.buffer, r.fit_index) for _, r in group], settings, device)
+            answers.update({i: report for (i, _), report in zip(group, reports)})
         for i in asked:
             resume(i, answers[i])
     return results

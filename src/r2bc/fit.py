@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 
 from r2bc.buffer import Buffers
-from r2bc.policies import DECENTRALIZED, Team
+from r2bc.policies import DECENTRALIZED, EnsembleMLP, Team
 from r2bc.randomness import hash_uniform
 
 
@@ -126,26 +126,55 @@ def fit(team: Team, buffer: Buffers, settings: FitSettings = FitSettings(), fit_
     """Train every model of ``team`` on its buffer until its held-out loss plateaus (warm start).
 
     ``device``: where the training runs (``cuda`` on a GPU); the team's networks are back on the CPU after."""
-    train, val = (_to(d, device) for d in model_data(team, buffer, settings.holdout))
-    team.net.to(device)
-    try:
-        return _fit(team, train, val, settings, fit_index, device)
-    finally:
-        team.net.to("cpu")
+    return fit_many([(team, buffer, fit_index)], settings, device)[0]
+
+
+def fit_many(jobs: list[tuple[Team, Buffers, int]], settings: FitSettings = FitSettings(),
+             device: str = "cpu") -> list[FitReport]:
+    """``fit`` of several teams (team, buffer, fit index) with networks of one shape as one ensemble: every
+    model's minibatches, steps and stopping are its own, so each team ends where ``fit`` alone takes it."""
+    if len({tuple(team.net.sizes) for team, _, _ in jobs}) != 1:
+        raise ValueError("fit_many needs teams whose networks have one shape")
+    data = [model_data(team, buffer, settings.holdout) for team, buffer, _ in jobs]
+    train, val = (_to(_joined([d[k] for d in data]), device) for k in (0, 1))
+    net = EnsembleMLP.joined([team.net for team, _, _ in jobs]).to(device)
+    seeds = [seed for team, _, _ in jobs for seed in team.model_seeds]
+    fit_index = torch.tensor([i for team, _, i in jobs for _ in team.model_seeds], device=device)
+    report = _fit(net, seeds, fit_index, train, val, settings, device)
+    reports, start = [], 0
+    with torch.no_grad():
+        for team, _, _ in jobs:
+            team.net.to("cpu")  # (the same module as ``net`` for one team)
+            end = start + team.net.n_models
+            for mine, joined in zip(team.net.parameters(), net.parameters()):
+                mine.copy_(joined[start:end].cpu())
+            reports.append(FitReport(report.steps, report.train_loss[start:end], report.holdout_loss[start:end]))
+            start = end
+    return reports
+
+
+def _joined(parts: list[ModelData]) -> ModelData:
+    """Several teams' model data as one: models concatenated, rows padded to the longest."""
+    if len(parts) == 1:
+        return parts[0]
+    K = max(p.x.shape[1] for p in parts)
+    pad = lambda t: torch.cat([t, t.new_zeros(t.shape[0], K - t.shape[1], t.shape[2])], 1)
+    return ModelData(*(torch.cat([pad(getattr(p, k)) for p in parts]) for k in ("x", "y", "w")),
+                     torch.cat([p.count for p in parts]))
 
 
 def _to(data: ModelData, device: str) -> ModelData:
     return ModelData(data.x.to(device), data.y.to(device), data.w.to(device), data.count.to(device))
 
 
-def _fit(team: Team, train: ModelData, val: ModelData, settings: FitSettings, fit_index: int,
-         device: str) -> FitReport:
-    net = team.net
+def _fit(net, model_seeds: list[int], fit_index: torch.Tensor, train: ModelData, val: ModelData,
+         settings: FitSettings, device: str) -> FitReport:
     params = list(net.parameters())  # weights then biases, each [E, ...]
     n_layers = len(net.weights)
     E = net.n_models
     active = train.count > 0
-    model_seeds = torch.tensor(team.model_seeds, dtype=torch.long, device=device)[:, None]
+    model_seeds = torch.tensor(model_seeds, dtype=torch.long, device=device)[:, None]
+    fit_index = fit_index[:, None]
     j = torch.arange(settings.batch_size, device=device)[None, :]
     counts = train.count.clamp(min=1)[:, None]
 
@@ -164,7 +193,7 @@ def _fit(team: Team, train: ModelData, val: ModelData, settings: FitSettings, fi
         everyone = len(ids) == E
         block = torch.arange(step, min(step + settings.check_every, settings.max_steps), device=device)
         # the block's minibatches at once: the same numbers as step by step (a hash of (model, fit, step, row))
-        u = hash_uniform(model_seeds[ids][None], torch.tensor(fit_index, device=device), block[:, None, None], j[None])
+        u = hash_uniform(model_seeds[ids][None], fit_index[ids][None], block[:, None, None], j[None])
         idx = (u * counts[ids][None]).long()  # [steps, active models, batch]
         rows = ids[None, :, None]
         xb, yb, wb = train.x[rows, idx], train.y[rows, idx], train.w[rows, idx]

@@ -55,6 +55,20 @@ class EnsembleMLP(nn.Module):
                     w[e].uniform_(-bound, bound, generator=g)
                     b[e].uniform_(-bound, bound, generator=g)
 
+    @classmethod
+    def joined(cls, nets: list["EnsembleMLP"]) -> "EnsembleMLP":
+        """One ensemble holding copies of the models of ``nets`` (one shape), in order."""
+        if len(nets) == 1:
+            return nets[0]
+        joined = cls.__new__(cls)
+        nn.Module.__init__(joined)
+        joined.sizes = list(nets[0].sizes)
+        joined.weights = nn.ParameterList([nn.Parameter(torch.cat([n.weights[i].detach() for n in nets]))
+                                           for i in range(len(nets[0].weights))])
+        joined.biases = nn.ParameterList([nn.Parameter(torch.cat([n.biases[i].detach() for n in nets]))
+                                          for i in range(len(nets[0].biases))])
+        return joined
+
     @property
     def n_models(self) -> int:
         return self.weights[0].shape[0]
