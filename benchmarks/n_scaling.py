@@ -204,7 +204,7 @@ def _gaps(results: pd.DataFrame, per_agent: int) -> pd.DataFrame:
     """R2BC minus JBC and minus decentralized JBC at the fixed budget: the difference, a two-sided Welch p
     Holm-adjusted over the whole family, Hedges' g, and the verdict at ALPHA (higher, lower, or no difference
     shown)."""
-    from r2bc.experiment.stats import hedges_g, holm, welch_p
+    from r2bc.stats import hedges_g, holm, welch_p
 
     rows = []
     for (task, n, level), g in results.groupby(["base_task", "agents", "people"]):

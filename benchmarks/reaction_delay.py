@@ -75,7 +75,7 @@ def label_errors(folder: Path, task_name: str) -> dict:
 
 
 def summarize(rows: pd.DataFrame, errors: pd.DataFrame, args, minutes: float) -> str:
-    from r2bc.experiment.stats import hedges_g, holm, welch_p
+    from r2bc.stats import hedges_g, holm, welch_p
 
     final = rows[rows.demos == rows.groupby(["task", "delay", "method"]).demos.transform("max")]
     lines = ["# What a reaction delay costs each method", "",

@@ -166,7 +166,7 @@ def rewards(rows: list[dict], task: str, method: str, budget: int, s: dict) -> n
 def hierarchical_bootstrap(a: np.ndarray, b: np.ndarray, resamples: int, seed: int = 0) -> np.ndarray:
     """Mean of a − b after resampling each method's training seeds (its own) and the configurations (shared,
     paired): [resamples]."""
-    from r2bc.experiment.stats import resampled_means
+    from r2bc.stats import resampled_means
 
     rng = np.random.default_rng(seed)
     S, C = a.shape

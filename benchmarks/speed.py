@@ -3,10 +3,11 @@
     python benchmarks/speed.py            # the measurement in the README (takes several minutes)
     python benchmarks/speed.py --quick    # a smoke run with small settings
 
-(a) collection throughput: r2bc.collect running an R2BC round batch (expert for the demonstrated agent,
-    learned policies for the others, labels and masks recorded) against raw VMAS stepping with uniform random
-    actions, both at the same batch size, in env-steps per second; the collection includes r2bc's seeded
-    per-episode resets, the raw loop one plain batched reset.
+(a) collection throughput: one lockstep round of the full profile on navigation (r2bc.collect.collect_many:
+    R2BC, centralized R2BC, DAgger and DART, 10 training seeds, one round of 3 episodes each, as the local
+    engine batches them: the expert and the learned policies acting per request, labels and masks recorded)
+    against raw VMAS stepping with uniform random actions at the same batch size, in env-steps per second;
+    the collection includes r2bc's seeded per-episode resets, the raw loop one plain batched reset.
 (b) one R2BC experiment (navigation, 3 agents, 96 demonstrations, 3 training seeds, evaluated on the 50
     evaluation episodes at every 24 demonstrations): the batched schedule of r2bc.methods against
     tests/literal_r2bc.py (one seed at a time, one episode at a time) with the same settings.
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from r2bc.collect import Roles, collect
+from r2bc.collect import Roles
 from r2bc.demonstrators import ExpertDemonstrator
 from r2bc.evaluate import evaluate, reference
 from r2bc.experts import load_expert
@@ -46,17 +47,26 @@ def raw_steps_per_second(task, batch: int, steps: int) -> float:
     return batch * steps / (time.perf_counter() - start_time)
 
 
-def collect_steps_per_second(task, expert, groups: int, per_group: int) -> float:
-    team = Team.for_task(task, DECENTRALIZED, list(range(groups)))
+def collect_steps_per_second(task, expert, seeds: int) -> float:
+    """One lockstep round of four methods' requests, each its own roles and policies, as one VMAS batch."""
+    from r2bc.collect import collect_many
+    from r2bc.policies import JOINT
+
     N = task.n_agents
-    demonstrated = (torch.arange(per_group)[:, None] % N == torch.arange(N)[None, :]).expand(groups, per_group, N)
-    seeds = torch.arange(groups * per_group).view(groups, per_group)
-    env = make_env(task, groups * per_group)
+    train_seeds = torch.arange(seeds * N).view(seeds, N)
+    demonstrated = (torch.arange(N)[:, None] == torch.arange(N)[None, :]).expand(seeds, N, N)
+    decentralized, joint = (Team.for_task(task, kind, list(range(seeds))) for kind in (DECENTRALIZED, JOINT))
+    requests = [(train_seeds, Roles(expert, drives=demonstrated, others=decentralized.act_each)),  # R2BC
+                (train_seeds + 1000, Roles(expert, drives=demonstrated, others=joint.act_each)),  # centralized R2BC
+                (train_seeds + 2000, Roles(expert, drives=torch.rand(seeds, N, task.horizon, N) < 0.5,
+                                           others=joint.act, relabel=True)),  # DAgger
+                (train_seeds + 3000, Roles(expert, perturb=0.1 * torch.randn(seeds, N, task.horizon, N, 2),
+                                           relabel=True))]  # DART
     start_time = time.perf_counter()
-    # every episode runs the full horizon: time only steps that both loops take (no early stop of the batch)
-    episodes = collect(task, seeds, Roles(expert, drives=demonstrated, others=team.act), env=env)
+    episodes = collect_many(task, requests)
     seconds = time.perf_counter() - start_time
-    return groups * per_group * task.horizon / seconds, episodes
+    # every episode runs the full horizon: both loops take the same steps (no early stop of the batch)
+    return sum(r[0].numel() for r in requests) * task.horizon / seconds, episodes
 
 
 def batched_r2bc(task, expert, seeds, budget, eval_every):
@@ -80,12 +90,12 @@ def main() -> None:
     expert = load_expert(task)
     budget, seeds, eval_every = (12, 2, 6) if args.quick else (96, 3, 24)
 
-    # (a) one R2BC update's batch for 3 seeds with k = 6 rounds: 3 x 18 = 54 episodes
-    groups, per_group = 3, 6 * task.n_agents
-    batch = groups * per_group
+    # (a) one lockstep round of the full profile: 4 methods x 10 seeds x 3 episodes = 120 episodes
+    seeds_a = 2 if args.quick else 10
+    batch = 4 * seeds_a * task.n_agents
     raw = raw_steps_per_second(task, batch, task.horizon)
     demonstrator = ExpertDemonstrator(expert)
-    coll, _ = collect_steps_per_second(task, demonstrator, groups, per_group)
+    coll, _ = collect_steps_per_second(task, demonstrator, seeds_a)
     raw2 = raw_steps_per_second(task, batch, task.horizon)
     raw = (raw + raw2) / 2  # measured before and after, on a noisy machine
     print(f"(a) batch {batch}: raw VMAS {raw:,.0f} env-steps/s, r2bc.collect {coll:,.0f} env-steps/s")

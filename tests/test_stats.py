@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from scipy import stats as st
 
-from r2bc.experiment.stats import mean_ci, probability_of_improvement, summarize, welch_greater
+from r2bc.stats import mean_ci, probability_of_improvement, summarize, welch_greater
 
 
 def test_mean_ci_is_the_student_t_interval():

@@ -7,6 +7,7 @@
     r2bc sweep / report                    the paper's study and its reproduction report
     r2bc export / deploy                   policies to robots, and running them there
     r2bc expert train / eval               synthetic experts (MAPPO)
+    r2bc study simulate / report           a user study of teaching conditions, with simulated participants
 
 Each command is an options record of its application (r2bc.options); its parser is made from the record's
 fields — defaults, help, groups — and the parsed arguments become the record again.
@@ -27,6 +28,7 @@ from r2bc.experiment import commands as experiment
 from r2bc.processes import run_as_batch_work, set_threads, signals_interrupt, stop_reason
 from r2bc.robot import commands as robot
 from r2bc.studio import commands as studio
+from r2bc.studio.study import commands as study
 
 #: command -> (its options record, what runs it); "expert train" is a subcommand of "expert"
 COMMANDS: dict[str, tuple[type, Callable]] = {
@@ -39,8 +41,10 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "report": (experiment.ReportOptions, experiment.report),
     "expert train": (experiment.ExpertTrainOptions, experiment.expert_train),
     "expert eval": (experiment.ExpertEvalOptions, experiment.expert_eval),
+    "study simulate": (study.StudySimulateOptions, study.run_simulate),
+    "study report": (study.StudyReportOptions, study.run_report),
 }
-SUMMARY = {"expert": "synthetic experts (MAPPO)"}
+SUMMARY = {"expert": "synthetic experts (MAPPO)", "study": "a user study of teaching conditions (the paper's future work)"}
 
 
 def _summary(cls) -> str:

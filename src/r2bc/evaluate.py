@@ -14,13 +14,17 @@ episodes of a task like transport carry about ±0.07 of sampling error, which a 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Optional
 
 import torch
 
 from r2bc.collect import Actor, Episodes, Roles, collect, random_actor
 from r2bc.demonstrators import Demonstrator
+from r2bc.storage.files import write_json
 from r2bc.tasks import EVAL_NAMESPACE, HELDOUT_NAMESPACE, Task, episode_seed
 
 N_EVAL_EPISODES = 50
@@ -142,3 +146,30 @@ def reference(task: Task, expert: Actor, namespace: int = EVAL_NAMESPACE, device
 def heldout_reference(task: Task, expert: Actor, device: str = "cpu") -> Reference:
     """The reference on the 200 held-out episodes, which normalizes the held-out scores."""
     return reference(task, expert, HELDOUT_NAMESPACE, device, N_HELDOUT_EPISODES)
+
+
+def cached_reference(task: Task, expert: Actor, expert_file: Path, heldout: bool = False,
+                     device: str = "cpu") -> Reference:
+    """``reference`` (or ``heldout_reference``) measured once per expert checkpoint: kept beside it, in
+    ``<expert>.references.json``, for its weights (by content), this task, device and r2bc version, and read
+    back by every run and sweep after. Measured and not kept where that folder cannot be written."""
+    from r2bc import __version__
+
+    expert_file = Path(expert_file)
+    key = f"{task.name}|{device}|{'heldout' if heldout else 'paper'}"
+    cache = expert_file.with_name(expert_file.stem + ".references.json")
+    stamp = {"r2bc_version": __version__, "expert_sha256": hashlib.sha256(expert_file.read_bytes()).hexdigest()}
+    try:
+        kept = json.loads(cache.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        kept = {}
+    if {k: kept.get(k) for k in stamp} != stamp:
+        kept = dict(stamp)
+    if key in kept:
+        return Reference(**kept[key])
+    ref = heldout_reference(task, expert, device) if heldout else reference(task, expert, device=device)
+    try:
+        write_json(cache, {**kept, key: asdict(ref)})
+    except OSError:
+        pass  # a read-only install: measured every time, as before
+    return ref

@@ -31,6 +31,18 @@ HIDDEN = (64, 64)
 """The networks' hidden sizes unless a command says otherwise (``--hidden``)."""
 
 
+def _relu(x: torch.Tensor) -> torch.Tensor:
+    """ReLU. Under torch's scalar CPU kernels (the batch-invariant ones r2bc chooses, r2bc/__init__.py) its
+    backward (threshold_backward) takes 42% of a fit, twice a multiply by the mask, which gives the same values
+    and gradients (a negative input becomes -0.0, which no sum tells from 0.0)."""
+    if _SCALAR_KERNELS:
+        return x * (x > 0)
+    return torch.relu(x)
+
+
+_SCALAR_KERNELS = torch.backends.cpu.get_cpu_capability() == "DEFAULT"
+
+
 class EnsembleMLP(nn.Module):
     """E independent MLPs: x [E, B, in] -> tanh(...) [E, B, out], ReLU hidden layers.
 
@@ -82,7 +94,7 @@ class EnsembleMLP(nn.Module):
         last = len(weights) - 1
         for i, (w, b) in enumerate(zip(weights, biases)):
             x = torch.baddbmm(b[:, None, :], x, w)
-            x = torch.relu(x) if i < last else torch.tanh(x)  # tanh: actions stay in VMAS's [-1, 1]
+            x = _relu(x) if i < last else torch.tanh(x)  # tanh: actions stay in VMAS's [-1, 1]
         return x
 
 

@@ -98,7 +98,7 @@ class Worker:
 
     def close(self) -> None:
         """Stop the worker now: a job in flight is abandoned (its result would be for a studio that closed)."""
-        processes = list(getattr(self.pool, "_processes", {}).values())
+        processes = list((getattr(self.pool, "_processes", None) or {}).values())  # None once shut down
         self.pool.shutdown(wait=False, cancel_futures=True)
         for process in processes:
             if process.is_alive():

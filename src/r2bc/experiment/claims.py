@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from r2bc.experiment.stats import (brown_forsythe_p, final_rows, hedges_g, holm, iqm_difference, tost_p,
+from r2bc.stats import (brown_forsythe_p, final_rows, hedges_g, holm, iqm_difference, tost_p,
                                    welch_p)
 
 ALPHA = 0.05

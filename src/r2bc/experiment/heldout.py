@@ -24,8 +24,8 @@ import pandas as pd
 import torch
 
 from r2bc.engine import Collect
-from r2bc.evaluate import N_HELDOUT_EPISODES, Reference, evaluation, heldout_reference
-from r2bc.experiment.stats import resampled_means
+from r2bc.evaluate import N_HELDOUT_EPISODES, Reference, cached_reference, evaluation
+from r2bc.stats import resampled_means
 from r2bc.storage.files import atomic_write, write_json
 from r2bc.tasks import HELDOUT_NAMESPACE
 
@@ -37,12 +37,13 @@ TIE = 0.005
 """Rank flips where both sets put two methods closer than this are ties, not flips: left out."""
 
 
-def reference_of(folder: Path, task, expert, device: str = "cpu") -> Reference:
-    """The held-out reference of a run folder: measured once, when its first method ends, then read back."""
+def reference_of(folder: Path, task, expert, expert_file: Path, device: str = "cpu") -> Reference:
+    """The held-out reference of a run folder: taken, when its first method ends, from the expert's
+    (r2bc.evaluate.cached_reference), then read back."""
     path = Path(folder) / "heldout_reference.json"
     if path.exists():
         return Reference(**json.loads(path.read_text()))
-    ref = heldout_reference(task, expert, device=device)
+    ref = cached_reference(task, expert, expert_file, heldout=True, device=device)
     write_json(path, asdict(ref))
     return ref
 

@@ -17,7 +17,7 @@ matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from r2bc.experiment.stats import final_rows, summarize  # noqa: E402
+from r2bc.stats import final_rows, summarize  # noqa: E402
 from r2bc.storage.files import atomic_write  # noqa: E402
 
 STYLE = {

@@ -12,7 +12,7 @@ import pandas as pd
 from r2bc.experiment import heldout
 from r2bc.experiment.claims import ALPHA, MARGIN, MIN_SEEDS, RULES, check_claims
 from r2bc.experiment.plots import ablation_figure, loss_gap_figure, scores_figure, task_level_figure
-from r2bc.experiment.stats import (aggregate_probability_of_improvement, compare_to_baselines, final_rows, iqm,
+from r2bc.stats import (aggregate_probability_of_improvement, compare_to_baselines, final_rows, iqm,
                                    stratified_bootstrap, summarize)
 from r2bc.experiment.table import format_table
 from r2bc.storage.files import write_text

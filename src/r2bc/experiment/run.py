@@ -38,7 +38,7 @@ from r2bc import __version__
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec, ExpertDemonstrator
 from r2bc.engine import Collect, run_alone, run_lockstep
-from r2bc.evaluate import Reference, check_reference, evaluation, reference
+from r2bc.evaluate import Reference, cached_reference, check_reference, evaluation
 from r2bc.experiment import heldout
 from r2bc.experiment.table import conclusion, format_table
 from r2bc.experts import expert_path, load_expert
@@ -50,7 +50,6 @@ from r2bc.storage.files import FolderKind, atomic_write, load_torch, open_versio
 from r2bc.tasks import check_device, get_task, observation_size, task_slug
 
 RUN_FOLDER = FolderKind("run folder", "config.json", "r2bc-run/2", "--out")
-_REFERENCES: dict = {}
 RESULT_COLUMNS = ["task", "method", "seed", "eval_point", "demos", "labelled_steps", "return", "normalized_score",
                   "success", "final_distance", "train_loss", "test_loss", "loss_gap", "heldout_return",
                   "heldout_score"]
@@ -171,10 +170,8 @@ def prepare_run(config: RunConfig, folder: Path, accept_weak_expert: bool = Fals
     if ref_file.exists():
         ref = Reference(**json.loads(ref_file.read_text()))
     else:
-        key = (task.name, str(config.expert or expert_path(task)), config.device)
-        if key not in _REFERENCES:  # the same 50 episodes give the same numbers: measure once per process
-            _REFERENCES[key] = reference(task, expert, device=config.device)
-        ref = _REFERENCES[key]
+        # the same 50 episodes give the same numbers: measured once per expert, kept beside it
+        ref = cached_reference(task, expert, expert_file, device=config.device)
         check_reference(ref, task, accept_weak_expert)  # once, when the folder begins: a resume goes on as begun
     open_run_folder(config, folder, hashlib.sha256(expert_file.read_bytes()).hexdigest())
     if not ref_file.exists():
@@ -186,6 +183,7 @@ def _context(config: RunConfig, task, expert, demonstrator) -> Context:
     ctx = Context(task, demonstrator, list(range(config.seeds)), budget=config.budget,
                   k=config.k, hidden=config.hidden, fit_settings=config.fit, expert=ExpertDemonstrator(expert),
                   device=config.device)
+    ctx.cache["expert_file"] = Path(config.expert) if config.expert else expert_path(task)  # its references
     if config.session is not None:
         ctx.cache["joint_demos"] = recorded_joint_demos(Path(config.session), task, config.budget, config.seeds)
     return ctx
@@ -293,6 +291,7 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
             bar.set_postfix(score=f"{sum(r['normalized_score'] for r in new_rows) / len(new_rows):.2f}")
         save_torch(out / "state.pt", {**state.to_dict(), "rows": rows, "team": team.state_dict(),
                                       "final_returns": final, "r2bc_version": __version__})
+        _note_progress(out.parent, name, state.demos)
         bar.update(state.demos - before)
     bar.close()
     save_policy(out / "policy.pt", team, ctx.task, method=name)
@@ -306,8 +305,28 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
     return rows
 
 
+PROGRESS = "progress.json"
+
+
+def _note_progress(folder: Path, name: str, demos: int) -> None:
+    """``progress.json`` in the run folder: demonstrations done per method, for a sweep showing its progress
+    from another process (and anyone who looks)."""
+    path = folder / PROGRESS
+    done = json.loads(path.read_text()) if path.exists() else {}
+    write_json(path, {**done, name: demos})
+
+
+def progress_of(folder: Path) -> dict:
+    """The run folder's demonstrations done per method (empty before its first step)."""
+    path = Path(folder) / PROGRESS
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {}
+
+
 def _heldout_ref(ctx: Context, folder: Path) -> Reference:
-    return heldout.reference_of(folder, ctx.task, ctx.expert.expert, ctx.device)
+    return heldout.reference_of(folder, ctx.task, ctx.expert.expert, ctx.cache["expert_file"], ctx.device)
 
 
 def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Reference):

@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from concurrent.futures import as_completed
+from concurrent.futures import wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -30,7 +30,7 @@ from r2bc.experiment import heldout
 from tqdm import tqdm
 
 from r2bc.engine import batch_invariant
-from r2bc.experiment.run import RunConfig, prepare_run, run_experiment, task_folder
+from r2bc.experiment.run import RunConfig, prepare_run, progress_of, run_experiment, task_folder
 from r2bc.methods import METHODS
 from r2bc.processes import Worker
 from r2bc.storage.files import atomic_write, write_json
@@ -94,13 +94,17 @@ def _task_unit(job: tuple) -> dict:
     return {**phases(start), "batch_invariant": batch_invariant()}
 
 
+#: Seconds per demonstration and training seed of each task's lockstep run, measured on the full profile on a
+#: 2-core CPU (r2bc 0.5.0): the local engine's guess at a task's cost before it has run into a folder.
+SECONDS_PER_DEMO = {"navigation": 0.25, "balance": 0.21, "buzz_wire": 0.53, "transport": 0.29}
+
+
 def _expected_seconds(folder: Path, task: str, config: RunConfig) -> float:
-    """A task's cost: its time in an earlier run into this folder, else a guess (buzz wire's contacts make its
-    VMAS steps about 6x navigation's)."""
+    """A task's cost: its time in an earlier run into this folder, else the measured rate (SECONDS_PER_DEMO)."""
     timing = folder / "timing.json"
     if timing.exists() and "wall_seconds" in json.loads(timing.read_text()).get(task, {}):
         return json.loads(timing.read_text())[task]["wall_seconds"]
-    return config.budget * config.seeds * (6.0 if task == "buzz_wire" else 1.0)
+    return config.budget * config.seeds * SECONDS_PER_DEMO.get(task, 0.25)
 
 
 def _run_local(configs: dict, folder: Path, progress: bool, accept_weak_expert: bool, jobs: int) -> tuple:
@@ -115,16 +119,21 @@ def _run_local(configs: dict, folder: Path, progress: bool, accept_weak_expert: 
                 for t in order}, 1
     pool = Worker(niceness=0, processes=jobs)
     timing = {}
+    total = sum(configs[t].budget * len(configs[t].methods) for t in order)
     try:
         futures = {pool.submit(_task_unit, (configs[t].to_json(), str(task_folder(folder, t)), accept_weak_expert)): t
                    for t in order}
-        bar = tqdm(total=len(futures), desc=f"sweep ({jobs} processes, every method of a task in lockstep)",
-                   unit="task", disable=not progress)
-        for future in as_completed(futures):
-            task = futures[future]
-            timing[task] = future.result()
-            bar.set_postfix_str(f"{task} {timing[task]['wall_seconds']:.0f} s")
-            bar.update(1)
+        bar = tqdm(total=total, desc=f"sweep ({jobs} processes, each task's methods in lockstep)", unit="demo",
+                   disable=not progress)
+        waiting = set(futures)
+        while waiting:
+            finished, waiting = wait(waiting, timeout=5)
+            for future in finished:
+                task = futures[future]
+                timing[task] = future.result()
+                tqdm.write(f"{task}: {timing[task]['wall_seconds'] / 60:.1f} min")
+            bar.n = sum(sum(progress_of(task_folder(folder, t)).values()) for t in order)
+            bar.refresh()
         bar.close()
         pool.pool.shutdown(wait=True)  # every task done: let the processes end on their own
     finally:

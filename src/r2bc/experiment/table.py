@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from r2bc.experiment.stats import summarize
+from r2bc.stats import summarize
 
 #: Up to this many training seeds the table shows each seed's score beside the mean: a 99% interval from two
 #: or three seeds (Student t with 1-2 degrees of freedom) is honest but too wide to read.

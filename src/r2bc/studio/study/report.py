@@ -1,0 +1,230 @@
+"""``r2bc study report DIR``: the study's tables, paired comparisons, questionnaires, figures and power.
+
+Outcomes per participant and condition: the team's normalized score after the condition (its last refit on the
+50 evaluation episodes), the person-minutes taught, and raw TLX. Conditions are compared within participants:
+Wilcoxon signed-rank on the paired values (two-sided), the matched-pairs rank-biserial correlation as its
+effect size, Holm over the family (the score, RTLX and the six subscales); with more than two conditions every
+pair. Order effects: the paired difference compared between the groups that taught in one order and the other
+(Mann-Whitney). Power: participants drawn with replacement from this study's paired score differences, at each
+n the share of Wilcoxon tests under 0.05 — an estimate under the study's own (for a simulated study: the
+simulation's) assumptions.
+"""
+
+from __future__ import annotations
+
+import math
+from itertools import combinations
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy import stats as st
+
+from r2bc.session import Session
+from r2bc.stats import holm
+from r2bc.storage.files import write_text
+from r2bc.studio.study.folder import StudyFolder
+from r2bc.studio.study.instruments import TLX, raw_tlx, sus_score
+from r2bc.tasks import get_task
+
+ALPHA = 0.05
+
+
+def tables(study: StudyFolder) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """(responses, outcomes, curves) of the study folder."""
+    plan = study.plan()
+    task = get_task(plan.task if plan.agents is None else f"{plan.task}[agents={plan.agents}]")
+    responses = pd.DataFrame(study.responses(), columns=["participant", "condition", "position", "instrument",
+                                                          "item", "value", "simulated", "time"])
+    outcomes, curves = [], []
+    for record in study.participants():
+        for position, name in enumerate(record["order"], 1):
+            folder = study.session_folder(record["id"], name)
+            if not (folder / "session.json").exists():
+                continue
+            session = Session.open(folder)
+            tlx = responses[(responses.participant == record["id"]) & (responses.condition == name)
+                            & (responses.instrument == "tlx")]
+            answers = {r.item: int(r.value) for r in tlx.itertuples()}
+            for v, s in sorted(session.scores.items()):
+                score = s["normalized_score"] if s["normalized_score"] is not None else math.nan
+                curves.append({"participant": record["id"], "condition": name, "version": v, "demos": s["demos"],
+                               "person_minutes": s["demos"] * task.episode_seconds / 60, "normalized_score": score})
+            last = session.scores[max(session.scores)] if session.scores else None
+            outcomes.append({"participant": record["id"], "condition": name, "position": position,
+                             "order": "-".join(record["order"]), "simulated": record.get("simulated", False),
+                             "status": record["status"], "demos": session.demos,
+                             "person_minutes": session.demos * task.episode_seconds / 60,
+                             "normalized_score": (last["normalized_score"] if last and last["normalized_score"]
+                                                  is not None else math.nan),
+                             "rtlx": raw_tlx(answers) if len(answers) == len(TLX) else math.nan,
+                             **{f"tlx_{k}": answers.get(k, math.nan) for k, *_ in TLX}})
+    return responses, pd.DataFrame(outcomes), pd.DataFrame(curves)
+
+
+def rank_biserial(d: np.ndarray) -> float:
+    """Matched-pairs rank-biserial correlation of paired differences: (positive - negative rank sums) / total."""
+    d = d[d != 0]
+    if not len(d):
+        return 0.0
+    ranks = st.rankdata(np.abs(d))
+    return float((ranks[d > 0].sum() - ranks[d < 0].sum()) / ranks.sum())
+
+
+def paired_tests(outcomes: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
+    measures = ["normalized_score", "rtlx"] + [f"tlx_{k}" for k, *_ in TLX]
+    rows = []
+    for a, b in combinations(conditions, 2):
+        wide = {m: outcomes.pivot(index="participant", columns="condition", values=m)[[a, b]].dropna()
+                for m in measures}
+        for m in measures:
+            d = (wide[m][a] - wide[m][b]).to_numpy(dtype=float)
+            p = st.wilcoxon(d).pvalue if len(d) >= 2 and np.any(d != 0) else math.nan
+            rows.append({"measure": m, "a": a, "b": b, "n": len(d), "median_a": wide[m][a].median(),
+                         "median_b": wide[m][b].median(), "median_difference": float(np.median(d)) if len(d) else
+                         math.nan, "p": p, "rank_biserial": rank_biserial(d)})
+    tests = pd.DataFrame(rows)
+    tests["p_holm"] = holm(tests.p.to_numpy())
+    return tests
+
+
+def order_effect(outcomes: pd.DataFrame, a: str, b: str) -> dict:
+    """The paired difference a - b of the score, between the participants who taught a first and b first."""
+    wide = outcomes.pivot(index="participant", columns="condition", values="normalized_score")
+    first = outcomes[outcomes.position == 1].set_index("participant").condition
+    d = (wide[a] - wide[b]).dropna()
+    ab, ba = d[first[d.index] == a], d[first[d.index] == b]
+    p = st.mannwhitneyu(ab, ba).pvalue if len(ab) and len(ba) else math.nan
+    return {"a_first": len(ab), "b_first": len(ba), "median_a_first": ab.median(), "median_b_first": ba.median(),
+            "p": p}
+
+
+def power(differences: np.ndarray, sizes=range(4, 41, 2), reps: int = 2000, seed: int = 0) -> pd.DataFrame:
+    g = np.random.default_rng(seed)
+    rows = []
+    for n in sizes:
+        hits = 0
+        for _ in range(reps):
+            d = g.choice(differences, size=n, replace=True)
+            hits += bool(np.any(d != 0)) and st.wilcoxon(d).pvalue < ALPHA
+        rows.append({"participants": n, "power": hits / reps})
+    return pd.DataFrame(rows)
+
+
+def figures(outcomes: pd.DataFrame, curves: pd.DataFrame, conditions: list[str], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = dict(zip(conditions, ["#0072B2", "#D55E00", "#009E73", "#CC79A7"]))
+    fig, ax = plt.subplots(figsize=(6.4, 4))
+    for (pid, name), g in curves.groupby(["participant", "condition"]):
+        ax.plot(g.person_minutes, g.normalized_score, color=colors[name], alpha=0.45, lw=1)
+    for name in conditions:
+        ax.plot([], [], color=colors[name], label=name)
+    ax.set_xlabel("person-minutes taught")
+    ax.set_ylabel("team's normalized score")
+    ax.set_title("each participant's team after each refit")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "learning_curves.png", dpi=120)
+    plt.close(fig)
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.6))
+    for ax, (m, label) in zip(axes, [("normalized_score", "normalized score after teaching"),
+                                     ("rtlx", "raw TLX (higher: more workload)")]):
+        data = [outcomes[outcomes.condition == c][m].dropna() for c in conditions]
+        ax.boxplot(data, tick_labels=conditions)
+        for i, (c, values) in enumerate(zip(conditions, data), 1):
+            ax.scatter(np.full(len(values), i) + np.linspace(-0.08, 0.08, len(values)), values, s=12,
+                       color=colors[c], zorder=3)
+        wide = outcomes.pivot(index="participant", columns="condition", values=m)
+        for _, row in wide.iterrows():  # each participant's pair
+            ax.plot(range(1, len(conditions) + 1), [row.get(c) for c in conditions], color="#999", lw=0.6, zorder=1)
+        ax.set_title(label, fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(out / "conditions.png", dpi=120)
+    plt.close(fig)
+
+
+def write_report(folder: Path, command: str = "") -> Path:
+    study = StudyFolder(folder)
+    plan = study.plan()
+    out = Path(folder) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    responses, outcomes, curves = tables(study)
+    if outcomes.empty:
+        raise ValueError(f"{folder}: no participant has taught a condition yet")
+    responses.to_csv(out / "responses.csv", index=False)
+    outcomes.to_csv(out / "outcomes.csv", index=False)
+    curves.to_csv(out / "curves.csv", index=False)
+    conditions = [c.name for c in plan.conditions]
+    complete = outcomes.groupby("participant").condition.nunique() == len(conditions)
+    paired = outcomes[outcomes.participant.isin(complete[complete].index)]
+    tests = paired_tests(paired, conditions)
+    simulated = bool(outcomes.simulated.all())
+    lines = [f"# {plan.title}" + (" (simulated participants)" if simulated else ""), "",
+             f"Task {plan.task}; conditions {', '.join(f'{c.name} ({c.mode})' for c in plan.conditions)}; "
+             f"{plan.minutes_per_condition:g} person-minutes each; order: {plan.order}. "
+             f"{len(study.participants())} participants, {int(complete.sum())} with every condition"
+             + (f"; made by `{command}`" if command else "") + ".", ""]
+    if simulated:
+        lines += ["**Every answer and demonstration here is simulated** (`r2bc study simulate`): the expert behind "
+                  "a simulated person whose traits are drawn per participant, the questionnaires answered by the "
+                  "workload model stated in `r2bc/studio/study/simulate.py`. It shows what the study's analysis "
+                  "gives and how many people it needs under those assumptions; it says nothing about people.", ""]
+    lines += ["## Outcomes per condition (median [IQR] over participants)", "",
+              "| condition | person-minutes | normalized score | raw TLX |", "|---|---|---|---|"]
+    q = lambda s: f"{s.median():.3f} [{s.quantile(0.25):.3f}, {s.quantile(0.75):.3f}]"
+    for c in conditions:
+        g = paired[paired.condition == c]
+        lines.append(f"| {c} | {g.person_minutes.median():.1f} | {q(g.normalized_score)} | {q(g.rtlx)} |")
+    lines += ["", f"## Paired comparisons (Wilcoxon signed-rank, two-sided; p Holm-adjusted over these {len(tests)}; "
+              f"r: matched-pairs rank-biserial)", "",
+              "| measure | A | B | n | median A | median B | median A - B | p (Holm) | r |", "|---|---|---|---|---|---|---|---|---|"]
+    for t in tests.itertuples():
+        lines.append(f"| {t.measure} | {t.a} | {t.b} | {t.n} | {t.median_a:.3f} | {t.median_b:.3f} | "
+                     f"{t.median_difference:+.3f} | {t.p_holm:.4f} | {t.rank_biserial:+.2f} |")
+    if len(conditions) == 2:
+        o = order_effect(paired, *conditions)
+        lines += ["", "## Order", "", f"Score difference {conditions[0]} - {conditions[1]}: median "
+                  f"{o['median_a_first']:+.3f} for the {o['a_first']} who taught {conditions[0]} first, "
+                  f"{o['median_b_first']:+.3f} for the {o['b_first']} who taught {conditions[1]} first "
+                  f"(Mann-Whitney p = {o['p']:.3f})."]
+    sus = responses[responses.instrument == "sus"]
+    if len(sus):
+        scores = pd.Series({pid: sus_score([int(v) for v in g.sort_values("item").value])
+                            for pid, g in sus.groupby("participant") if len(g) == 10})
+        lines += ["", "## SUS (the whole studio, after every condition)", "",
+                  f"{len(scores)} participants: median {scores.median():.1f} [IQR {scores.quantile(0.25):.1f}, "
+                  f"{scores.quantile(0.75):.1f}], mean {scores.mean():.1f} (about 68 is the usual average)."]
+    lines += ["", "## NASA-TLX subscales (mean ± sd)", "", "| subscale | " + " | ".join(conditions) + " |",
+              "|---|" + "---|" * len(conditions)]
+    for key, name, *_ in TLX:
+        lines.append(f"| {name} | " + " | ".join(f"{paired[paired.condition == c][f'tlx_{key}'].mean():.1f} ± "
+                                                f"{paired[paired.condition == c][f'tlx_{key}'].std():.1f}"
+                                                for c in conditions) + " |")
+    if len(conditions) == 2:
+        wide = paired.pivot(index="participant", columns="condition", values="normalized_score")
+        d = (wide[conditions[0]] - wide[conditions[1]]).dropna().to_numpy()
+        table = power(d)
+        table.to_csv(out / "power.csv", index=False)
+        enough = table[table.power >= 0.8]
+        need = int(enough.participants.iloc[0]) if len(enough) else None
+        lines += ["", "## Power", "",
+                  f"Participants drawn with replacement from these {len(d)} paired score differences "
+                  f"({conditions[0]} - {conditions[1]}, median {np.median(d):+.3f}), 2000 studies at each size: "
+                  + (f"**{need} participants** give 80% power to detect the difference (Wilcoxon, α = {ALPHA})."
+                     if need else "80% power is not reached with 40 participants.")
+                  + " An estimate under this study's assumptions (`power.csv`).", "",
+                  "| participants | " + " | ".join(str(n) for n in table.participants) + " |",
+                  "|---|" + "---|" * len(table), "| power | " + " | ".join(f"{p:.2f}" for p in table.power) + " |"]
+    figures(outcomes, curves, conditions, out)
+    lines += ["", "![learning curves](learning_curves.png)", "", "![conditions](conditions.png)", "",
+              "Tables: `responses.csv` (every answer, tidy), `outcomes.csv` (one row per participant and condition, "
+              "ready for R or statsmodels, e.g. `mixedlm('normalized_score ~ condition + position', groups="
+              "'participant')`), `curves.csv` (each refit's score against person-minutes); `../meta/schema.json` "
+              "describes them."]
+    return write_text(out / "report.md", "\n".join(lines) + "\n")
