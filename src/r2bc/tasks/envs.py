@@ -64,7 +64,7 @@ def make_env(task: Task, num_envs: int, device: str = "cpu") -> Environment:
     """
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-    return vmas.make_env(
+    env = vmas.make_env(
         task.make_scenario() if task.make_scenario is not None else task.scenario,
         num_envs=num_envs,
         device=device,
@@ -73,6 +73,8 @@ def make_env(task: Task, num_envs: int, device: str = "cpu") -> Environment:
         seed=0,
         **task.scenario_kwargs(),
     )
+    env.r2bc_task = task  # what reset_episodes needs to check that copying an episode is exact
+    return env
 
 
 _OBS_SIZES: dict = {}
@@ -113,6 +115,23 @@ def reset_episodes(env: Environment, seeds: list[int] | np.ndarray) -> list[torc
     first: dict[int, int] = {}
     for i, seed in enumerate(seeds):
         first.setdefault(seed, i)
+    for seed, i in first.items():
+        _reset_one(env, i, seed)
+    copies = [(i, first[seed]) for i, seed in enumerate(seeds) if first[seed] != i]
+    if copies and not _copies_are_exact(env):  # some per-episode state lies where the copy does not reach
+        for i, seed in copies:
+            _reset_one(env, i, seed)
+        copies = []
+    if copies:
+        dst, src = (torch.tensor(x, device=env.device) for x in zip(*copies))
+        for tensor in _episode_tensors(env):
+            tensor[dst] = tensor[src]
+    obs = env.get_from_scenario(get_observations=True, get_rewards=False, get_infos=False, get_dones=False)[0]
+    return [o.cpu() for o in obs]  # r2bc's own tensors (policies, buffers, masks) stay on the CPU
+
+
+def _reset_one(env: Environment, i: int, seed: int) -> None:
+    """Reset env i from ``seed`` alone (reset_episodes), leaving VMAS's shared random state as it was."""
     state = Environment.vmas_random_state
     saved = list(state)
     # On a GPU VMAS draws initial states from the device's generator, which its random state does not hold: seed
@@ -120,23 +139,45 @@ def reset_episodes(env: Environment, seeds: list[int] | np.ndarray) -> list[torc
     # distributions), and leave it as it was.
     cuda = torch.device(env.device).type == "cuda"
     with torch.random.fork_rng(devices=[env.device] if cuda else [], enabled=cuda):
-        for seed, i in first.items():
-            state[0] = torch.Generator().manual_seed(seed).get_state()
-            state[1] = np.random.RandomState(seed % 2**32).get_state()
-            rng = random.Random(seed)
-            state[2] = rng.getstate()
-            if cuda:
-                with torch.cuda.device(env.device):
-                    torch.cuda.manual_seed(seed)
-            env.reset_at(i, return_observations=False)
-    state[:] = saved  # leave VMAS's shared random state as we found it
-    copies = [(i, first[seed]) for i, seed in enumerate(seeds) if first[seed] != i]
-    if copies:
-        dst, src = (torch.tensor(x, device=env.device) for x in zip(*copies))
-        for tensor in _episode_tensors(env):
-            tensor[dst] = tensor[src]
-    obs = env.get_from_scenario(get_observations=True, get_rewards=False, get_infos=False, get_dones=False)[0]
-    return [o.cpu() for o in obs]  # r2bc's own tensors (policies, buffers, masks) stay on the CPU
+        state[0] = torch.Generator().manual_seed(seed).get_state()
+        state[1] = np.random.RandomState(seed % 2**32).get_state()
+        state[2] = random.Random(seed).getstate()
+        if cuda:
+            with torch.cuda.device(env.device):
+                torch.cuda.manual_seed(seed)
+        env.reset_at(i, return_observations=False)
+    state[:] = saved
+
+
+_EXACT_COPIES: dict = {}
+
+
+def _copies_are_exact(env: Environment) -> bool:
+    """Whether copying an episode's tensors (``_episode_tensors``) copies the episode, for this env's scenario:
+    checked once per scenario and process on a batch of two episodes from one seed, one reset and one copied,
+    stepped 100 times with the same random actions (buzz wire's joints keep state the copy misses: its copies
+    collided at once). Where it is not exact, every episode is reset on its own."""
+    task = getattr(env, "r2bc_task", None)
+    if task is None:  # an env make_env did not make: nothing to check the copy against
+        return False
+    key = (task.name, str(env.device))
+    if key not in _EXACT_COPIES:
+        probe = make_env(task, 2, env.device)
+        _reset_one(probe, 0, 12345)
+        _reset_one(probe, 1, 54321)
+        for tensor in _episode_tensors(probe):
+            tensor[1] = tensor[0]
+        g, exact = torch.Generator().manual_seed(0), True
+        for _ in range(100):
+            actions = [torch.rand(1, probe.get_agent_action_size(a), generator=g).expand(2, -1) * 2 - 1
+                       for a in probe.agents]
+            obs, rews, _, _ = probe.step([a.to(env.device) for a in actions])
+            if not all(torch.equal(o[0], o[1]) for o in obs) or not all(torch.equal(r.reshape(2, -1)[0],
+                                                                                  r.reshape(2, -1)[1]) for r in rews):
+                exact = False
+                break
+        _EXACT_COPIES[key] = exact
+    return _EXACT_COPIES[key]
 
 
 def _episode_tensors(env: Environment) -> list[torch.Tensor]:
