@@ -21,7 +21,8 @@ from r2bc.fit import FitSettings
 from r2bc.methods import METHODS
 from r2bc.options import TASK_HELP, DemonstratorOptions, ScenarioOptions, group, option
 from r2bc.policies import HIDDEN
-from r2bc.storage.files import write_text
+from r2bc import __version__
+from r2bc.storage.files import write_json, write_text
 from r2bc.tasks import TASKS, check_device, get_task, observation_size
 
 DEVICE_HELP = ("where VMAS simulates the episodes and the fits train: cpu (default) or cuda[:index]; the policies "
@@ -204,6 +205,18 @@ class ExpertEvalOptions:
     checkpoint: Optional[str] = option(None, "the expert checkpoint to score (default: the task's)")
     out: Optional[str] = option(None, "also write the table (Markdown) to this file, with the command that made "
                                       "it (the README's experts table is results/experts.md)")
+    update_cards: bool = option(False, "write the measured returns into each expert's card (after a change of "
+                                       "r2bc or VMAS that moves them)")
+
+
+def update_card(checkpoint: Path, row: dict) -> None:
+    """The card's measured returns as measured now, and which r2bc measured them."""
+    card_path = checkpoint.with_suffix(".json")
+    card = json.loads(card_path.read_text()) if card_path.exists() else {}
+    card.update(eval_return=row["expert"], eval_success=row["expert_success"], random_return=row["random"],
+                random_success=row["random_success"], still_return=row["still"], heuristic_return=row["heuristic"],
+                measured_by_r2bc=__version__)
+    write_json(card_path, card)
 
 
 def expert_eval(options: ExpertEvalOptions) -> None:
@@ -219,6 +232,8 @@ def expert_eval(options: ExpertEvalOptions) -> None:
         checkpoint = Path(options.checkpoint) if options.checkpoint else expert_path(task)
         expert = load_expert(task, checkpoint, obs_dim=observation_size(task))
         rows.append(expert_table(task, expert, checkpoint))
+        if options.update_cards:
+            update_card(checkpoint, rows[-1])
     table = format_expert_rows(rows)
     print(table)
     if options.out:
