@@ -7,7 +7,7 @@ from collections import defaultdict
 from contextlib import contextmanager
 
 SECONDS: dict[str, float] = defaultdict(float)
-#: Inside every batched rollout (r2bc.collect.collect_many), for the profile (benchmarks/profile.py): seconds
+#: Inside every batched rollout (r2bc.collect.collect_many), for the profile (benchmarks/profile_sweep.py): seconds
 #: resetting, acting (policies and demonstrators), stepping VMAS and recording, and the (episodes in the batch,
 #: steps taken) of each rollout, whose raw VMAS stepping is the lower bound.
 ROLLOUT_SECONDS: dict[str, float] = defaultdict(float)

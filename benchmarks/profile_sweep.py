@@ -1,13 +1,15 @@
 """Where a sweep's time goes, per task, beside its lower bound: raw VMAS stepping of the same env-steps.
 
-    python benchmarks/profile.py [--profile full|quick] [--tasks ...] [--out results/profile]
+    python benchmarks/profile_sweep.py [--profile full|quick] [--tasks ...] [--out results/profile]
 
 Each task runs as the local engine runs it (r2bc.engine: every method and seed in lockstep), in this process, one
 task after another, into a scratch folder. Phases: resets (seeding each episode), acting (the policies and
 demonstrators of every request), VMAS stepping, recording (the rest of each rollout step), fitting, and
 bookkeeping (everything else: evaluation rows, checkpoints, results). The lower bound steps a fresh VMAS env of
 each batch size the run used, as many steps as it took, with zero actions: what the same simulation costs with
-nothing of r2bc around it. ``summary.md``: the table; ``profile.json``: the numbers.
+nothing of r2bc around it. ``summary.md``: the table; ``profile.json``: the numbers. (Not ``profile.py``: with
+benchmarks/ on sys.path, as the tests put it, that name hides the standard library's profile module, which
+cProfile and torch import.)
 """
 
 from __future__ import annotations
@@ -71,7 +73,7 @@ def profile_task(task_name: str, config, scratch: Path) -> dict:
 
 def write_summary(results: dict, args, out: Path) -> None:
     lines = ["# Where the time goes", "",
-             f"`python benchmarks/profile.py --profile {args.profile}` ({os.cpu_count()}-core CPU, one task at a time "
+             f"`python benchmarks/profile_sweep.py --profile {args.profile}` ({os.cpu_count()}-core CPU, one task at a time "
              f"in one process, every method and seed of a task in lockstep; batch-invariant kernels: "
              f"{'yes' if batch_invariant() else 'no'}). Seconds per phase; lower bound: raw VMAS stepping of the "
              "same env-steps at the same batch sizes, zero actions, nothing of r2bc around it.", "",
