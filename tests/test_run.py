@@ -50,13 +50,13 @@ def test_every_method_resumes_after_a_kill_to_identical_results(every_method_run
     calls = {"n": 0}
     method = get_method(name)
 
-    def advance(*args):
+    def steps(*args):
         calls["n"] += 1
         if calls["n"] == 2:  # after the first evaluation point was checkpointed
             raise KeyboardInterrupt
-        return method.advance(*args)
+        return (yield from method.steps(*args))
 
-    monkeypatch.setattr(run_module, "get_method", lambda n: dataclasses.replace(method, advance=advance))
+    monkeypatch.setattr(run_module, "get_method", lambda n: dataclasses.replace(method, steps=steps))
     with pytest.raises(KeyboardInterrupt):
         run_experiment(config, tmp_path / "killed", progress=False)
     assert torch.load(tmp_path / "killed" / name / "state.pt", weights_only=True)["rows"]
