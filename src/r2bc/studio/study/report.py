@@ -99,7 +99,7 @@ def order_effect(outcomes: pd.DataFrame, a: str, b: str) -> dict:
             "p": p}
 
 
-def power(differences: np.ndarray, sizes=range(4, 41, 2), reps: int = 2000, seed: int = 0) -> pd.DataFrame:
+def power(differences: np.ndarray, sizes=range(4, 41, 4), reps: int = 500, seed: int = 0) -> pd.DataFrame:
     g = np.random.default_rng(seed)
     rows = []
     for n in sizes:
@@ -215,7 +215,7 @@ def write_report(folder: Path, command: str = "") -> Path:
         need = int(enough.participants.iloc[0]) if len(enough) else None
         lines += ["", "## Power", "",
                   f"Participants drawn with replacement from these {len(d)} paired score differences "
-                  f"({conditions[0]} - {conditions[1]}, median {np.median(d):+.3f}), 2000 studies at each size: "
+                  f"({conditions[0]} - {conditions[1]}, median {np.median(d):+.3f}), 500 studies at each size: "
                   + (f"**{need} participants** give 80% power to detect the difference (Wilcoxon, α = {ALPHA})."
                      if need else "80% power is not reached with 40 participants.")
                   + " An estimate under this study's assumptions (`power.csv`).", "",
