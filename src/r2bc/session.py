@@ -183,6 +183,21 @@ class Session:
         self.scores: dict[int, dict] = {}
         self._resume()
 
+    @staticmethod
+    def progress_of(folder: Path) -> dict:
+        """A session's demonstrations, the refits they are due and the scores of its versions, from its manifest alone
+        (no episode or policy is read: cheap enough to ask while a studio ticks). None without a session."""
+        folder = Path(folder)
+        if not (folder / SESSION.marker).exists():
+            return None
+        config = SessionConfig.of_folder(folder)
+        records = read_manifest(folder / "manifest.jsonl")
+        demos = len({r["index"] for r in records if r.get("event") == "episode" and r.get("kind") == "demonstration"
+                     and r.get("kept")})
+        due = Schedule(get_task(config.task).n_agents, config.k, round_robin=config.mode == ROUND_ROBIN).refits_due(demos)
+        return {"demos": demos, "refits_due": due,
+                "scores": {r["version"]: r for r in records if r.get("event") == "score"}}
+
     @classmethod
     def open(cls, folder: Path, config: Optional[SessionConfig] = None) -> "Session":
         """The session in ``folder``: created with ``config``, or resumed (``config`` None: as it was made)."""

@@ -96,6 +96,8 @@ def plan_from(raw: dict, where: str = "the plan") -> StudyPlan:
         need(set(c) <= {"name", "mode"}, f"conditions[{i}]: unknown field(s) {', '.join(sorted(set(c) - {'name', 'mode'}))}")
         need(c["name"].replace("-", "").replace("_", "").isalnum(),
              f"conditions[{i}]: name {c['name']!r} may hold letters, digits, - and _ only (it names a folder)")
+        need(c["name"] != "practice", f"conditions[{i}]: practice names the practice session's folder; call it "
+                                      "something else")
         parsed.append(Condition(c["name"], c["mode"]))
     need(len({c.name for c in parsed}) == len(parsed), "condition names must differ")
     minutes = raw["minutes_per_condition"]

@@ -28,6 +28,7 @@ from r2bc.studio.study.instruments import TLX, raw_tlx, sus_score
 from r2bc.tasks import get_task
 
 ALPHA = 0.05
+POWER_REPS = 2000
 
 
 def tables(study: StudyFolder) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
@@ -39,22 +40,22 @@ def tables(study: StudyFolder) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame
     outcomes, curves = [], []
     for record in study.participants():
         for position, name in enumerate(record["order"], 1):
-            folder = study.session_folder(record["id"], name)
-            if not (folder / "session.json").exists():
+            progress = Session.progress_of(study.session_folder(record["id"], name))  # the manifest alone
+            if progress is None:
                 continue
-            session = Session.open(folder)
+            scores, demos = progress["scores"], progress["demos"]
             tlx = responses[(responses.participant == record["id"]) & (responses.condition == name)
                             & (responses.instrument == "tlx")]
             answers = {r.item: int(r.value) for r in tlx.itertuples()}
-            for v, s in sorted(session.scores.items()):
+            for v, s in sorted(scores.items()):
                 score = s["normalized_score"] if s["normalized_score"] is not None else math.nan
                 curves.append({"participant": record["id"], "condition": name, "version": v, "demos": s["demos"],
                                "person_minutes": s["demos"] * task.episode_seconds / 60, "normalized_score": score})
-            last = session.scores[max(session.scores)] if session.scores else None
+            last = scores[max(scores)] if scores else None
             outcomes.append({"participant": record["id"], "condition": name, "position": position,
                              "order": "-".join(record["order"]), "simulated": record.get("simulated", False),
-                             "status": record["status"], "demos": session.demos,
-                             "person_minutes": session.demos * task.episode_seconds / 60,
+                             "status": record["status"], "demos": demos,
+                             "person_minutes": demos * task.episode_seconds / 60,
                              "normalized_score": (last["normalized_score"] if last and last["normalized_score"]
                                                   is not None else math.nan),
                              "rtlx": raw_tlx(answers) if len(answers) == len(TLX) else math.nan,
@@ -99,15 +100,18 @@ def order_effect(outcomes: pd.DataFrame, a: str, b: str) -> dict:
             "p": p}
 
 
-def power(differences: np.ndarray, sizes=range(4, 41, 4), reps: int = 500, seed: int = 0) -> pd.DataFrame:
+def power(differences: np.ndarray, sizes=range(4, 41, 4), reps: int = POWER_REPS, seed: int = 0) -> pd.DataFrame:
+    """At each study size, the share of ``reps`` resampled studies whose Wilcoxon test is under ALPHA. Drawn with
+    replacement, a resample has ties, which rule out the exact test: the normal approximation with the tie
+    correction (all of a size's resamples in one vectorized call)."""
     g = np.random.default_rng(seed)
     rows = []
     for n in sizes:
-        hits = 0
-        for _ in range(reps):
-            d = g.choice(differences, size=n, replace=True)
-            hits += bool(np.any(d != 0)) and st.wilcoxon(d).pvalue < ALPHA
-        rows.append({"participants": n, "power": hits / reps})
+        d = g.choice(differences, size=(reps, n), replace=True)
+        nonzero = np.any(d != 0, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            p = st.wilcoxon(d[nonzero], axis=1, method="approx").pvalue if nonzero.any() else np.array([])
+        rows.append({"participants": n, "power": float(np.sum(p < ALPHA)) / reps})
     return pd.DataFrame(rows)
 
 
@@ -215,7 +219,8 @@ def write_report(folder: Path, command: str = "") -> Path:
         need = int(enough.participants.iloc[0]) if len(enough) else None
         lines += ["", "## Power", "",
                   f"Participants drawn with replacement from these {len(d)} paired score differences "
-                  f"({conditions[0]} - {conditions[1]}, median {np.median(d):+.3f}), 500 studies at each size: "
+                  f"({conditions[0]} - {conditions[1]}, median {np.median(d):+.3f}), {POWER_REPS} studies at each size "
+                  "(normal approximation with ties corrected): "
                   + (f"**{need} participants** give 80% power to detect the difference (Wilcoxon, α = {ALPHA})."
                      if need else "80% power is not reached with 40 participants.")
                   + " An estimate under this study's assumptions (`power.csv`).", "",

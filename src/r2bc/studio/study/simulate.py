@@ -5,8 +5,9 @@ with traits drawn, per participant, from stated distributions (TRAITS). For each
 participant's counterbalanced order, it teaches a studio session over the page's websocket — the same
 ``r2bc teach`` a person's page talks to, at full speed — for the plan's person-minutes (whole episodes of the
 task's episode time), then answers NASA-TLX from the workload model (``tlx_answers``); at the end SUS and a
-comment. Every answer is marked simulated. Conditions already taught are skipped on a rerun, so a killed
-simulation resumes where it stopped.
+comment — the walk a person's page takes in ``r2bc study run`` (r2bc.studio.study.walk: consent, practice,
+the conditions, their questionnaires, the breaks). Every answer is marked simulated. The walk is the folder's
+state, so a killed simulation resumes where it stopped.
 
 Workload model (stated, not measured: it is what the power analysis assumes). A participant drives ``sticks``
 sticks at once (1 in round-robin, N in joint). Each TLX subscale is a base, plus a rise per extra stick, plus
@@ -26,10 +27,11 @@ import numpy as np
 from r2bc.demonstrators import DemonstratorSpec, Imperfections
 from r2bc.options import ServerOptions
 from r2bc.session import Session, SessionConfig
-from r2bc.studio.study.design import order_of, participant_id
+from r2bc.studio.study.design import participant_id
 from r2bc.studio.study.folder import StudyFolder
 from r2bc.studio.study.instruments import SUS, TLX
 from r2bc.studio.study.plan import StudyPlan
+from r2bc.studio.study.walk import PRACTICE, Walk, enroll, plan_task
 from r2bc.studio.timing import StudioOptions
 from r2bc.tasks import get_task
 
@@ -83,43 +85,45 @@ def final_score(session: Session) -> float:
 
 
 def simulate(folder, plan: StudyPlan, participants: int, seed: int = 0, log=print) -> StudyFolder:
-    """Run ``participants`` simulated participants through ``plan`` into ``folder`` (resumes)."""
+    """Walk ``participants`` simulated participants through ``plan`` into ``folder`` (resumes): the walk of
+    ``r2bc study run`` (r2bc.studio.study.walk), every answer marked simulated."""
     study = StudyFolder(folder)
     study.begin(plan)
     if any(c.mode == "watch" for c in plan.conditions):
         raise ValueError("simulated participants teach round-robin and joint conditions; watch-and-intervene needs "
                          "a person (r2bc study run)")
-    task = get_task(plan.task if plan.agents is None else f"{plan.task}[agents={plan.agents}]")
-    episodes = plan.episodes_per_condition(task.episode_seconds)
+    if any(not r.get("simulated") for r in study.participants()):
+        raise ValueError(f"{folder} holds participants who are people; simulate into a folder of its own")
+    task = plan_task(plan)
     for index in range(participants):
         pid = participant_id(index)
-        record = study.participant(pid) or {
-            "id": pid, "simulated": True, "traits": draw_traits(index, seed), "status": "enrolled",
-            "order": [plan.conditions[i].name for i in order_of(index, len(plan.conditions), plan.order)]}
-        study.save_participant(record)
-        if record["status"] == "completed":
-            continue
-        g = np.random.default_rng([seed, index, 1])
-        if not study.answered(pid, "consent"):
-            study.record(pid, "consent", True, simulated=True)
-        for position, name in enumerate(record["order"], 1):
-            if study.answered(pid, "tlx", name):
-                continue
-            mode = next(c.mode for c in plan.conditions if c.name == name)
-            log(f"{pid} ({position}/{len(record['order'])}): {name}, {episodes} episodes "
-                f"({episodes * task.episode_seconds / 60:.1f} person-minutes)")
-            session = asyncio.run(_teach(study.session_folder(pid, name), plan, mode, index, record["traits"],
-                                         episodes))
-            sticks = task.n_agents if mode == "joint" else 1
-            g_item = np.random.default_rng([seed, index, 2, position])
-            for item, value in tlx_answers(record["traits"], sticks, final_score(session), g_item).items():
-                study.record(pid, "tlx", value, name, position, item, simulated=True)
-            if position < len(record["order"]):
-                study.record(pid, "break", plan.break_seconds, name, position, simulated=True)
-        if plan.questionnaires.get("sus") and not study.answered(pid, "sus"):
-            for item, value in enumerate(sus_answers(g), 1):
-                study.record(pid, "sus", value, item=item, simulated=True)
-        if plan.questionnaires.get("comment") and not study.answered(pid, "comment"):
-            study.record(pid, "comment", "(simulated participant: no comment)", simulated=True)
-        study.save_participant({**record, "status": "completed"})
+        if not study.participant(pid):
+            enroll(study, plan, simulated=True, traits=draw_traits(index, seed))
+        walk = Walk(study, plan, pid)
+        traits = walk.record["traits"]
+        while (step := walk.current()).kind not in ("thanks", "withdrawn"):
+            g = np.random.default_rng([seed, index, 2, step.position or 0, hash_kind(step.kind)])
+            if step.kind in (PRACTICE, "teach"):
+                log(f"{pid}: {step.condition}" + (f" ({step.position}/{len(walk.record['order'])})"
+                                                 if step.position else "")
+                    + f", {step.episodes} episodes ({step.episodes * task.episode_seconds / 60:.1f} person-minutes)")
+                asyncio.run(_teach(study.session_folder(pid, step.condition), plan, step.mode,
+                                   index if step.kind == "teach" else 10_000 + index, traits, step.episodes))
+            elif step.kind == "consent":
+                walk.answer("consent", True, simulated=True)
+            elif step.kind == "tlx":
+                sticks = task.n_agents if walk.mode_of(step.condition) == "joint" else 1
+                session = Session.open(study.session_folder(pid, step.condition))
+                walk.answer("tlx", tlx_answers(traits, sticks, final_score(session), g), simulated=True)
+            elif step.kind == "break":
+                walk.answer("break", plan.break_seconds, simulated=True)
+            elif step.kind == "sus":
+                walk.answer("sus", sus_answers(g), simulated=True)
+            elif step.kind == "comment":
+                walk.answer("comment", "(simulated participant: no comment)", simulated=True)
     return study
+
+
+def hash_kind(kind: str) -> int:
+    """A stable number per step kind (Python's hash of a string changes between runs)."""
+    return sum(ord(c) * 31 ** i for i, c in enumerate(kind)) % 1_000_003
