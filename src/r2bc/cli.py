@@ -7,7 +7,7 @@
     r2bc sweep / report                    the paper's study and its reproduction report
     r2bc export / deploy                   policies to robots, and running them there
     r2bc expert train / eval               synthetic experts (MAPPO)
-    r2bc study simulate / report           a user study of teaching conditions, with simulated participants
+    r2bc study run / simulate / report     a user study of teaching conditions: people, or simulated participants
 
 Each command is an options record of its application (r2bc.options); its parser is made from the record's
 fields — defaults, help, groups — and the parsed arguments become the record again.
@@ -41,6 +41,7 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "report": (experiment.ReportOptions, experiment.report),
     "expert train": (experiment.ExpertTrainOptions, experiment.expert_train),
     "expert eval": (experiment.ExpertEvalOptions, experiment.expert_eval),
+    "study run": (study.StudyRunOptions, study.run_study),
     "study simulate": (study.StudySimulateOptions, study.run_simulate),
     "study report": (study.StudyReportOptions, study.run_report),
 }

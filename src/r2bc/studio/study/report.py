@@ -213,6 +213,10 @@ def write_report(folder: Path, command: str = "") -> Path:
     if len(conditions) == 2:
         wide = paired.pivot(index="participant", columns="condition", values="normalized_score")
         d = (wide[conditions[0]] - wide[conditions[1]]).dropna().to_numpy()
+    if len(conditions) == 2 and len(d) < 2:
+        lines += ["", "## Power", "", f"Not estimated: {len(d)} participant(s) have a score in both conditions "
+                  "(at least 2 are needed to resample from)."]
+    elif len(conditions) == 2:
         table = power(d)
         table.to_csv(out / "power.csv", index=False)
         enough = table[table.power >= 0.8]
