@@ -38,13 +38,17 @@ def test_a_plan_is_read_from_json_or_toml_and_bad_settings_are_one_line(tmp_path
     assert [c.mode for c in plan.conditions] == ["round-robin", "joint"] and plan.order == "balanced-latin-square"
     assert plan.episodes_per_condition(10.0) == 18
     (tmp_path / "plan.toml").write_text('task = "navigation"\nminutes_per_condition = 2\n[[conditions]]\n'
-                                        'name = "rr"\nmode = "round-robin"\n[[conditions]]\nname = "watch"\n'
-                                        'mode = "watch"\n')
-    assert read_plan(tmp_path / "plan.toml").conditions[1].mode == "watch"
+                                        'name = "rr"\nmode = "round-robin"\n[[conditions]]\nname = "jbc"\n'
+                                        'mode = "joint"\n')
+    assert read_plan(tmp_path / "plan.toml").conditions[1].mode == "joint"
     for change, message in [({"conditions": PLAN["conditions"][:1]}, "at least two"),
                             ({"minutes_per_condition": 0}, "minutes_per_condition"),
                             ({"order": "random"}, "order must be one of"),
                             ({"conditions": [{"name": "a", "mode": "solo"}, {"name": "b", "mode": "joint"}]}, "mode"),
+                            ({"conditions": [{"name": "a", "mode": "watch"}, {"name": "b", "mode": "joint"}]},
+                             "never refit"),
+                            ({"conditions": [{"name": "practice", "mode": "round-robin"}, {"name": "b", "mode": "joint"}]},
+                             "practice names"),
                             ({"questionnaires": {"tlx": "yes"}}, "questionnaires"),
                             ({"participants": ["Alice"]}, "unknown setting")]:
         (tmp_path / "bad.json").write_text(json.dumps({**PLAN, **change}))
@@ -62,3 +66,83 @@ def test_tlx_and_sus_are_scored_as_their_authors_define_them():
     assert sus_score([4, 2, 4, 2, 4, 2, 4, 2, 4, 2]) == 75.0  # Brooke: odd - 1, 5 - even, x 2.5
     with pytest.raises(ValueError, match="SUS item 3"):
         check_sus([3, 3, 6, 3, 3, 3, 3, 3, 3, 3])
+
+
+def _study(tmp_path, **change):
+    from r2bc.studio.study.folder import StudyFolder
+    from r2bc.studio.study.plan import plan_from
+
+    plan = plan_from({**PLAN, **change})
+    study = StudyFolder(tmp_path / "study")
+    study.begin(plan)
+    return study, plan
+
+
+def test_the_walk_is_the_folder_and_answers_out_of_turn_are_refused(tmp_path):
+    from r2bc.studio.study.folder import StudyFolder
+    from r2bc.studio.study.plan import plan_from
+    from r2bc.studio.study.walk import Walk, enroll
+
+    study, plan = _study(tmp_path)
+    first, second = enroll(study, plan), enroll(study, plan)
+    assert (first["id"], second["id"]) == ("P01", "P02") and second["order"] == ["joint", "round-robin"]
+    assert set(first) == {"id", "index", "simulated", "status", "order", "key"}  # nothing that names a person
+    walk = Walk(study, plan, "P01")
+    assert [s.kind for s in walk.steps()] == ["consent", "practice", "teach", "tlx", "break", "teach", "tlx", "sus",
+                                              "comment", "thanks"]
+    assert walk.steps()[1].mode == "round-robin" and walk.steps()[2].episodes == 18  # practice: the first mode
+    with pytest.raises(ValueError, match="P01 is at consent, not at tlx"):
+        walk.answer("tlx", {})
+    with pytest.raises(ValueError, match="accepting"):
+        walk.answer("consent", "maybe")
+    assert walk.answer("consent", True).kind == "practice"
+    with pytest.raises(ValueError, match="taught in the studio"):
+        walk.answer("practice", None)
+    # the same folder, read again (a restarted server): the same step; a withdrawal keeps every answer
+    again = Walk(StudyFolder(study.folder), plan, "P01")
+    assert again.current().kind == "practice" and again.progress()["next_condition"] == "round-robin"
+    again.withdraw("participant", "tired")
+    assert again.current().kind == "withdrawn" and study.participant("P01")["status"] == "withdrawn"
+    kinds = [(r["instrument"], r["value"]) for r in study.responses()]
+    assert kinds == [("consent", True), ("withdrawal", {"by": "participant", "reason": "tired", "at": "practice"})]
+    with pytest.raises(ValueError, match="another plan"):
+        study.begin(plan_from({**PLAN, "minutes_per_condition": 5}))
+
+
+@pytest.mark.slow
+def test_simulated_participants_walk_the_plan_and_the_report_reads_the_folder(tmp_path):
+    """r2bc study simulate and report from the command line, on a plan small enough for the suite: two
+    participants, one episode per condition; a rerun adds a third and redoes nothing."""
+    import csv
+    import subprocess
+    import sys
+
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps({**PLAN, "minutes_per_condition": 0.17, "practice_episodes": 0, "break_seconds": 5}))
+    folder = tmp_path / "study"
+
+    def r2bc(*args):
+        done = subprocess.run([sys.executable, "-m", "r2bc.cli", "study", *args], capture_output=True, text=True,
+                              timeout=600)
+        assert done.returncode == 0, done.stdout + done.stderr
+        return done.stdout
+
+    r2bc("simulate", str(folder), "--plan", str(plan), "--participants", "2")
+    responses = (folder / "responses.jsonl").read_text().splitlines()
+    assert len(responses) == 2 * (1 + 12 + 1 + 10 + 1)  # consent, 2 x TLX, a break, SUS, a comment
+    assert all(json.loads(line)["simulated"] for line in responses)
+    out = r2bc("simulate", str(folder), "--plan", str(plan), "--participants", "3")
+    assert "P01" not in out and "P03" in out  # resumed: the first two are done
+    assert len((folder / "responses.jsonl").read_text().splitlines()) == 3 * 25
+    r2bc("report", str(folder))
+    with open(folder / "report" / "outcomes.csv") as f:
+        outcomes = list(csv.DictReader(f))
+    assert [(o["participant"], o["condition"], o["position"]) for o in outcomes] == [
+        ("P01", "round-robin", "1"), ("P01", "joint", "2"), ("P02", "joint", "1"), ("P02", "round-robin", "2"),
+        ("P03", "round-robin", "1"), ("P03", "joint", "2")]
+    assert all(o["simulated"] == "True" and o["demos"] == "1" for o in outcomes)
+    report = (folder / "report" / "report.md").read_text()
+    assert "Every answer and demonstration here is simulated" in report and "Wilcoxon" in report
+    assert (folder / "report" / "conditions.png").stat().st_size > 10_000
+    schema = json.loads((folder / "meta" / "schema.json").read_text())
+    assert set(schema["tables"]) >= {"responses.jsonl", "report/outcomes.csv", "report/curves.csv"}

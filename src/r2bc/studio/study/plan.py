@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Optional
 
-MODES = ("round-robin", "joint", "watch")
+MODES = ("round-robin", "joint")
 ORDERS = ("balanced-latin-square", "as-listed")
 QUESTIONNAIRES = ("tlx", "sus", "comment")
 
@@ -37,7 +37,7 @@ QUESTIONNAIRES = ("tlx", "sus", "comment")
 class Condition:
     name: str
     mode: str
-    """A studio mode: round-robin (R2BC), joint (JBC's demonstrations), watch (watch and intervene)."""
+    """A studio mode: round-robin (R2BC) or joint (JBC's demonstrations)."""
 
 
 @dataclass(frozen=True)
@@ -92,6 +92,9 @@ def plan_from(raw: dict, where: str = "the plan") -> StudyPlan:
     for i, c in enumerate(conditions):
         need(isinstance(c, dict) and isinstance(c.get("name"), str) and c["name"].strip(),
              f"conditions[{i}] must have a name")
+        need(c.get("mode") != "watch", f"conditions[{i}] ({c.get('name')}): watch and intervene is not a study "
+             "condition yet: the studio refits on its demonstrations' schedule, so a condition taught by takeovers "
+             "alone would never refit")
         need(c.get("mode") in MODES, f"conditions[{i}] ({c.get('name')}): mode must be one of {', '.join(MODES)}")
         need(set(c) <= {"name", "mode"}, f"conditions[{i}]: unknown field(s) {', '.join(sorted(set(c) - {'name', 'mode'}))}")
         need(c["name"].replace("-", "").replace("_", "").isalnum(),

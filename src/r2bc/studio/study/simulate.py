@@ -89,9 +89,6 @@ def simulate(folder, plan: StudyPlan, participants: int, seed: int = 0, log=prin
     ``r2bc study run`` (r2bc.studio.study.walk), every answer marked simulated."""
     study = StudyFolder(folder)
     study.begin(plan)
-    if any(c.mode == "watch" for c in plan.conditions):
-        raise ValueError("simulated participants teach round-robin and joint conditions; watch-and-intervene needs "
-                         "a person (r2bc study run)")
     if any(not r.get("simulated") for r in study.participants()):
         raise ValueError(f"{folder} holds participants who are people; simulate into a folder of its own")
     task = plan_task(plan)
