@@ -29,6 +29,7 @@ from r2bc.tasks import get_task
 
 ALPHA = 0.05
 POWER_REPS = 2000
+POWER_SIZES = (*range(4, 41, 4), 60, 80, 100, 150, 200)
 
 
 def tables(study: StudyFolder) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
@@ -100,7 +101,7 @@ def order_effect(outcomes: pd.DataFrame, a: str, b: str) -> dict:
             "p": p}
 
 
-def power(differences: np.ndarray, sizes=range(4, 41, 4), reps: int = POWER_REPS, seed: int = 0) -> pd.DataFrame:
+def power(differences: np.ndarray, sizes=POWER_SIZES, reps: int = POWER_REPS, seed: int = 0) -> pd.DataFrame:
     """At each study size, the share of ``reps`` resampled studies whose Wilcoxon test is under ALPHA. Drawn with
     replacement, a resample has ties, which rule out the exact test: the normal approximation with the tie
     correction (all of a size's resamples in one vectorized call)."""
@@ -211,25 +212,32 @@ def write_report(folder: Path, command: str = "") -> Path:
                                                 f"{paired[paired.condition == c][f'tlx_{key}'].std():.1f}"
                                                 for c in conditions) + " |")
     if len(conditions) == 2:
-        wide = paired.pivot(index="participant", columns="condition", values="normalized_score")
-        d = (wide[conditions[0]] - wide[conditions[1]]).dropna().to_numpy()
-    if len(conditions) == 2 and len(d) < 2:
-        lines += ["", "## Power", "", f"Not estimated: {len(d)} participant(s) have a score in both conditions "
-                  "(at least 2 are needed to resample from)."]
-    elif len(conditions) == 2:
-        table = power(d)
-        table.to_csv(out / "power.csv", index=False)
-        enough = table[table.power >= 0.8]
-        need = int(enough.participants.iloc[0]) if len(enough) else None
-        lines += ["", "## Power", "",
-                  f"Participants drawn with replacement from these {len(d)} paired score differences "
-                  f"({conditions[0]} - {conditions[1]}, median {np.median(d):+.3f}), {POWER_REPS} studies at each size "
-                  "(normal approximation with ties corrected): "
-                  + (f"**{need} participants** give 80% power to detect the difference (Wilcoxon, α = {ALPHA})."
-                     if need else "80% power is not reached with 40 participants.")
-                  + " An estimate under this study's assumptions (`power.csv`).", "",
-                  "| participants | " + " | ".join(str(n) for n in table.participants) + " |",
-                  "|---|" + "---|" * len(table), "| power | " + " | ".join(f"{p:.2f}" for p in table.power) + " |"]
+        lines += ["", "## Power", "", f"Participants drawn with replacement from this study's paired differences "
+                  f"({conditions[0]} - {conditions[1]}), {POWER_REPS} studies at each size, the share whose Wilcoxon "
+                  f"test is under α = {ALPHA} (normal approximation with ties corrected): an estimate under this "
+                  "study's assumptions (`power.csv`).", ""]
+        rows, columns = [], {}
+        for measure, label in (("normalized_score", "the team's score"), ("rtlx", "raw TLX")):
+            wide = paired.pivot(index="participant", columns="condition", values=measure)
+            d = (wide[conditions[0]] - wide[conditions[1]]).dropna().to_numpy()
+            if len(d) < 2:
+                rows.append(f"- {label}: not estimated ({len(d)} participant(s) have it in both conditions; at "
+                            "least 2 are needed to resample from)")
+                continue
+            table = power(d)
+            columns[measure] = table.set_index("participants").power
+            enough = table[table.power >= 0.8]
+            rows.append(f"- {label} (median difference {np.median(d):+.3f}): " + (
+                f"**{int(enough.participants.iloc[0])} participants** give 80% power" if len(enough) else
+                f"80% power is not reached with {max(POWER_SIZES)} participants"))
+        lines += rows
+        if columns:
+            frame = pd.DataFrame(columns).rename_axis("participants").reset_index()
+            frame.to_csv(out / "power.csv", index=False)
+            lines += ["", "| participants | " + " | ".join(str(n) for n in frame.participants) + " |",
+                      "|---|" + "---|" * len(frame)]
+            lines += [f"| power: {m.replace('normalized_score', 'score')} | " + " | ".join(f"{v:.2f}" for v in frame[m])
+                      + " |" for m in columns]
     figures(outcomes, curves, conditions, out)
     lines += ["", "![learning curves](learning_curves.png)", "", "![conditions](conditions.png)", "",
               "Tables: `responses.csv` (every answer, tidy), `outcomes.csv` (one row per participant and condition, "
