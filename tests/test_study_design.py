@@ -103,6 +103,7 @@ def test_the_walk_is_the_folder_and_answers_out_of_turn_are_refused(tmp_path):
     assert again.current().kind == "practice" and again.progress()["next_condition"] == "round-robin"
     again.withdraw("participant", "tired")
     assert again.current().kind == "withdrawn" and study.participant("P01")["status"] == "withdrawn"
+    assert again.progress()["next_condition"] is None
     kinds = [(r["instrument"], r["value"]) for r in study.responses()]
     assert kinds == [("consent", True), ("withdrawal", {"by": "participant", "reason": "tired", "at": "practice"})]
     with pytest.raises(ValueError, match="another plan"):

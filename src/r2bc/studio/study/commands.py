@@ -87,6 +87,10 @@ def run_study(options: StudyRunOptions) -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
     run_as_live_loop()  # people teach here: their ticks come first
     server = StudyServer(study, plan, options.server, options.speed)
+    if options.server.host not in ("127.0.0.1", "localhost", "::1"):
+        print("\n" + "!" * 78 + f"\nWARNING: the study listens on {options.server.host}: anyone on this network who "
+              "has a link can\nopen it. Give the experimenter's link to no one; each participant gets their own.\n"
+              + "!" * 78, file=sys.stderr)
 
     def ready(s):
         done = sum(r["status"] != "enrolled" for r in study.participants())

@@ -117,7 +117,8 @@ class Walk:
         """Where the participant is: the step, how many of the walk's steps are done, the next condition."""
         steps, step = self.steps(), self.current()
         finished = sum(self.done(s) for s in steps)
-        upcoming = [s.condition for s in steps if s.kind == "teach" and not self.done(s) and s != step]
+        upcoming = [s.condition for s in steps if s.kind == "teach" and not self.done(s) and s != step
+                    and step.kind != "withdrawn"]
         return {"step": step.to_json(), "done": finished, "of": len(steps) - 1,
                 "next_condition": step.condition if step.kind == "teach" else (upcoming[0] if upcoming else None)}
 
