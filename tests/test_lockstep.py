@@ -1,7 +1,7 @@
 """Batch invariance: a training seed's rows do not depend on which seeds and methods share its batches. Every
 method alone with seed 0 gives bitwise the rows of seed 0 in the lockstep run of all methods and two seeds (the
-local engine, r2bc.engine) — on navigation and on transport (contacts: VMAS's soft contact forces). Not yet on buzz
-wire, whose episodes still depend on their batch (see issue 18's note)."""
+local engine, r2bc.engine) — on navigation, on transport (contacts: VMAS's soft contact forces) and on buzz wire
+(joints: VMAS recomputes them over the whole batch whenever an entity is placed)."""
 
 import pandas as pd
 import pytest
@@ -20,12 +20,13 @@ def test_this_process_uses_the_batch_invariant_kernels():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task,budget", [("navigation", 6), ("transport", 8)])
-def test_every_method_alone_equals_its_seed_in_the_lockstep_run(task, budget, tmp_path):
+@pytest.mark.parametrize("task,budget,methods", [("navigation", 6, tuple(METHODS)), ("transport", 8, tuple(METHODS)),
+                                                 ("buzz_wire", 4, ("r2bc", "dagger"))])  # its episodes are long
+def test_every_method_alone_equals_its_seed_in_the_lockstep_run(task, budget, methods, tmp_path):
     small = dict(task=task, budget=budget, eval_every=budget // 2, hidden=(16, 16), fit=FitSettings(max_steps=100))
-    lockstep = run_experiment(RunConfig(methods=tuple(METHODS), seeds=2, **small), tmp_path / "all", progress=False)
-    assert set(lockstep.method) == set(METHODS)
-    for method in METHODS:
+    lockstep = run_experiment(RunConfig(methods=methods, seeds=2, **small), tmp_path / "all", progress=False)
+    assert set(lockstep.method) == set(methods)
+    for method in methods:
         alone = pd.DataFrame(run_one_method(RunConfig(methods=(method,), seeds=1, **small), tmp_path / method,
                                             method))
         beside = lockstep[(lockstep.method == method) & (lockstep.seed == 0)].reset_index(drop=True)

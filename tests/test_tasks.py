@@ -25,6 +25,27 @@ def test_initial_state_depends_only_on_its_seed(name):
         torch.testing.assert_close(a[0], b[2])
 
 
+@pytest.mark.parametrize("name", PAPER_TASKS)
+def test_an_episode_is_bitwise_the_same_alone_and_in_any_batch(name):
+    """Its seed comes back in the batch (reset once and copied, or reset again where copies are not exact),
+    rows are reset after it (buzz wire's joints were recomputed then): 40 steps of the same actions, bitwise."""
+    task = get_task(name)
+
+    def run(seeds):
+        env = make_env(task, len(seeds))
+        obs, frames = reset_episodes(env, seeds), []
+        for t in range(40):
+            frames.append(torch.stack([o.clone() for o in obs]))
+            actions = [torch.sin(o[:, :1] * 3 + 0.1 * t + a).expand(-1, env.get_agent_action_size(agent))
+                       for a, (o, agent) in enumerate(zip(obs, env.agents))]  # elementwise: row by row
+            obs = env.step(actions)[0]
+        return torch.stack(frames)  # [step, agent, episode, obs]
+
+    alone = run([1234])[:, :, 0]
+    batch = run([7, 1234, 8, 1234, 9])
+    assert torch.equal(alone, batch[:, :, 1]) and torch.equal(alone, batch[:, :, 3])
+
+
 def test_evaluation_episodes_do_not_depend_on_what_ran_before(nav):
     first = evaluate(nav, lambda o: torch.zeros(*o.shape[:-1], 2))
     # disturb every random state VMAS and torch hold, then build envs of other sizes

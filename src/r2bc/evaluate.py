@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Optional
@@ -148,6 +149,21 @@ def heldout_reference(task: Task, expert: Actor, device: str = "cpu") -> Referen
     return reference(task, expert, HELDOUT_NAMESPACE, device, N_HELDOUT_EPISODES)
 
 
+def _measuring_code_hash() -> str:
+    """The source of what measures a reference (resets, rollouts, collection, scoring, VMAS's patches): a change
+    to any of it within a version makes the kept references stale (0.5.0's buzz wire reference was measured by a
+    reset that gave copies the wrong seed)."""
+    import r2bc.collect
+    import r2bc.rollout
+    import r2bc.tasks.envs
+    import r2bc.tasks.task
+
+    digest = hashlib.sha256()
+    for module in (sys.modules[__name__], r2bc.collect, r2bc.rollout, r2bc.tasks.envs, r2bc.tasks.task):
+        digest.update(Path(module.__file__).read_bytes())
+    return digest.hexdigest()
+
+
 def cached_reference(task: Task, expert: Actor, expert_file: Path, heldout: bool = False,
                      device: str = "cpu") -> Reference:
     """``reference`` (or ``heldout_reference``) measured once per expert checkpoint: kept beside it, in
@@ -158,7 +174,8 @@ def cached_reference(task: Task, expert: Actor, expert_file: Path, heldout: bool
     expert_file = Path(expert_file)
     key = f"{task.name}|{device}|{'heldout' if heldout else 'paper'}"
     cache = expert_file.with_name(expert_file.stem + ".references.json")
-    stamp = {"r2bc_version": __version__, "expert_sha256": hashlib.sha256(expert_file.read_bytes()).hexdigest()}
+    stamp = {"r2bc_version": __version__, "expert_sha256": hashlib.sha256(expert_file.read_bytes()).hexdigest(),
+             "code_sha256": _measuring_code_hash()}
     try:
         kept = json.loads(cache.read_text())
     except (FileNotFoundError, json.JSONDecodeError):

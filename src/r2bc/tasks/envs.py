@@ -119,15 +119,30 @@ def reset_episodes(env: Environment, seeds: list[int] | np.ndarray) -> list[torc
         _reset_one(env, i, seed)
     copies = [(i, first[seed]) for i, seed in enumerate(seeds) if first[seed] != i]
     if copies and not _copies_are_exact(env):  # some per-episode state lies where the copy does not reach
-        for i, seed in copies:
-            _reset_one(env, i, seed)
+        for i, _ in copies:
+            _reset_one(env, i, seeds[i])
         copies = []
     if copies:
         dst, src = (torch.tensor(x, device=env.device) for x in zip(*copies))
         for tensor in _episode_tensors(env):
             tensor[dst] = tensor[src]
+    _settle_joints(env)
     obs = env.get_from_scenario(get_observations=True, get_rewards=False, get_infos=False, get_dones=False)[0]
     return [o.cpu() for o in obs]  # r2bc's own tensors (policies, buffers, masks) stay on the CPU
+
+
+def _settle_joints(env: Environment) -> None:
+    """Recompute every joint once, after all of a batch's resets. A VMAS joint recomputes its landmark's pose in
+    every episode whenever one of its entities is placed (``Joint.notify``, over the whole batch), so a reset
+    episode kept the pose its own reset drew only until a later episode's reset recomputed it, rounded otherwise
+    (buzz wire: row 1 of seeds [11, 22] differed from row 1 of [11, 22, 33] by 5e-8 in its joints' rotation,
+    then in its trajectory). Recomputed here, each episode's joints are a function of its own entities."""
+    seen: set[int] = set()
+    for entity in env.world.entities:
+        for observer in getattr(entity, "_observers", ()):
+            if id(observer) not in seen:
+                seen.add(id(observer))
+                observer.notify(entity)
 
 
 def _reset_one(env: Environment, i: int, seed: int) -> None:
