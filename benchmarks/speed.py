@@ -8,9 +8,9 @@
     engine batches them: the expert and the learned policies acting per request, labels and masks recorded)
     against raw VMAS stepping with uniform random actions at the same batch size, in env-steps per second;
     the collection includes r2bc's seeded per-episode resets, the raw loop one plain batched reset.
-(b) one R2BC experiment (navigation, 3 agents, 96 demonstrations, 3 training seeds, evaluated on the 50
-    evaluation episodes at every 24 demonstrations): the batched schedule of r2bc.methods against
-    tests/literal_r2bc.py (one seed at a time, one episode at a time) with the same settings.
+(b) one R2BC experiment (navigation, 3 agents, 96 demonstrations, the full profile's 10 training seeds (--seeds),
+    evaluated on the 50 evaluation episodes at every 24 demonstrations): the batched schedule of r2bc.methods
+    against tests/literal_r2bc.py (one seed at a time, one episode at a time) with the same settings.
 Prints ``collection_vs_raw: X`` and ``speedup_vs_literal: Y`` on lines of their own at the end.
 """
 
@@ -84,11 +84,12 @@ def batched_r2bc(task, expert, seeds, budget, eval_every):
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--seeds", type=int, default=10, help="(b)'s training seeds (the full profile's 10)")
     args = parser.parse_args()
     set_threads()
     task = get_task("navigation")
     expert = load_expert(task)
-    budget, seeds, eval_every = (12, 2, 6) if args.quick else (96, 3, 24)
+    budget, seeds, eval_every = (12, 2, 6) if args.quick else (96, args.seeds, 24)
 
     # (a) one lockstep round of the full profile: 4 methods x 10 seeds x 3 episodes = 120 episodes
     seeds_a = 2 if args.quick else 10
@@ -104,12 +105,12 @@ def main() -> None:
     t0 = time.perf_counter()
     batched = batched_r2bc(task, demonstrator, seeds, budget, eval_every)
     batched_s = time.perf_counter() - t0
-    print(f"(b) batched R2BC: {batched_s:.1f} s")
+    print(f"(b) batched R2BC, {seeds} seeds: {batched_s:.1f} s")
     t0 = time.perf_counter()
     literal = [literal_r2bc(task, demonstrator, s, budget, eval_points=range(eval_every, budget + 1, eval_every))
                for s in range(seeds)]
     literal_s = time.perf_counter() - t0
-    print(f"(b) literal R2BC: {literal_s:.1f} s")
+    print(f"(b) literal R2BC, {seeds} seeds one after another: {literal_s:.1f} s")
     ref = reference(task, expert)
     for d in batched:
         lit = torch.tensor([sum(r["returns"][d]) / len(r["returns"][d]) for r in literal])

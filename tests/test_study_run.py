@@ -151,7 +151,9 @@ def test_a_participant_walks_the_study_and_another_resumes_after_a_kill_then_wit
             _shot(page, tmp_path, "study-consent.png")
             page.click("#agree")
             _where(page, "Practice")
-            _teach(page)
+            frame = _teach(page)
+            # a condition is teaching only: its person-minutes are all demonstrations
+            assert frame.is_hidden('#views button[data-view="watch"]') and frame.is_hidden('#views button[data-view="replay"]')
             _where(page, "Part 1 of 2")
             _teach(page, "study-condition.png", tmp_path)
             assert "of teaching left" in page.inner_text("#timer") or "Time is up" in page.inner_text("#timer")

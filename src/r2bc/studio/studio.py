@@ -1,14 +1,14 @@
 """The studio's loop: cards, countdowns, deadline ticks, pauses and discards around a Session.
 
 Everything here runs on one asyncio event loop. A tick applies the person's latest input, steps the episode
-(r2bc.studio.live), records it and sends the state to every page; ticks follow a deadline schedule
-(``t_next += period``), so the mean rate is exact and a late tick does not shift the ones after it. Fits and
-evaluations run in worker processes (r2bc.studio.background); their results are swapped in between episodes.
+(r2bc.studio.live), records it and sends the state to every page; ticks follow a deadline schedule (``t_next +=
+period``): the mean rate is exact, a late tick does not shift the ones after it. Fits and evaluations run in
+worker processes (r2bc.studio.background); their results are swapped in between episodes.
 
 Phases: ready (a card: who you control; press A) -> countdown -> waiting for the refit (only if it has not
 finished) -> running -> ready for the next episode. Pause (Start / Esc, a hidden tab, a closed page, or input
-older than the deadman time) stops the clock; A resumes after a countdown. B discards the episode in flight
-and replays the same agent from the same initial state. Watch and intervene, and replay: r2bc.studio.views."""
+older than the deadman time) stops the clock; A resumes after a countdown. B discards the episode in flight and
+replays the same agent from the same initial state. Watch and intervene, replay: r2bc.studio.views."""
 
 from __future__ import annotations
 
@@ -112,11 +112,11 @@ class Studio(Pages):
     def hello(self) -> dict:
         s = self.session
         return {"type": "hello", "task": self.task.name, "mode": s.config.mode, "n_agents": self.task.n_agents,
-                **action_layout(self.task),
-                "dt": self.task.dt, "horizon": self.task.horizon, "speed": self.options.speed,
+                **action_layout(self.task), "dt": self.task.dt, "horizon": self.task.horizon, "speed": self.options.speed,
                 "agents": agents_on_page(self.task.n_agents), "controls": self.controls.mapping,
                 "interventions": s.config.interventions, "intervention_seconds": s.config.intervention_seconds,
-                "deadman": self.options.deadman, "session": str(s.folder), **self._progress()}
+                "deadman": self.options.deadman, "session": str(s.folder), "views": list(self.options.views),
+                **self._progress()}
 
     def _progress(self) -> dict:
         s = self.session
@@ -206,8 +206,8 @@ class Studio(Pages):
             asyncio.ensure_future(self.broadcast(self.card()))
 
     async def _set_view(self, client: int, view: str) -> None:
-        if view == self.view:
-            return
+        if view == self.view or view not in self.options.views:
+            return  # the page offers no other view
         if self.episode is not None or self.phase != "ready":  # switch between episodes only
             await self.refuse(client, "an episode is under way: finish it, or redo it with B, then switch views")
             return

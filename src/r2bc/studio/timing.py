@@ -29,6 +29,8 @@ class StudioOptions:
     stop_after: Optional[int] = None
     """Stop (and close the studio) once the session holds this many demonstrations and their refit and score
     are in."""
+    views: tuple = ("teach", "watch", "replay")
+    """The views the page offers (a study's condition: teach only, so its person-minutes are all teaching)."""
 
 
 class Clock:

@@ -133,7 +133,7 @@ class StudyServer:
         seed = record["index"] + (10_000 if step.kind == PRACTICE else 0)  # every condition: the same initial states
         session = Session(self.study.session_folder(pid, step.condition),
                           SessionConfig(task=task.name, mode=step.mode, seed=seed, demonstrator=DemonstratorSpec("person")))
-        await serve(session, StudioOptions(speed=self.speed, stop_after=step.episodes),
+        await serve(session, StudioOptions(speed=self.speed, stop_after=step.episodes, views=("teach",)),
                     ServerOptions(host=self.options.host, port=0),
                     on_ready=lambda server: setattr(teaching, "server", server))
 

@@ -56,6 +56,7 @@ function onMessage(msg) {
       S.hello = msg; S.controls = msg.controls; S.period = 1000 * msg.dt / (msg.speed > 0 ? msg.speed : 1);
       $("task").textContent = `${msg.task} · ${msg.mode} · ${msg.session}`;
       if (msg.mode === "deploy") deployLayout();
+      if (msg.views) document.querySelectorAll("#views button").forEach((b) => { if (!msg.views.includes(b.dataset.view)) b.hidden = true; });
       progress(msg); buildHelp(); break;
     case "card": onCard(msg); progress(msg); break;
     case "role": setRole(msg.driving); break;
