@@ -21,7 +21,7 @@ def test_this_process_uses_the_batch_invariant_kernels():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("task,budget,methods", [("navigation", 6, tuple(METHODS)), ("transport", 8, tuple(METHODS)),
-                                                 ("buzz_wire", 4, ("r2bc", "dagger"))])  # its episodes are long
+                                                 ("buzz_wire", 4, ("dagger",))])  # long episodes: the method whose rows moved with the batch
 def test_every_method_alone_equals_its_seed_in_the_lockstep_run(task, budget, methods, tmp_path):
     small = dict(task=task, budget=budget, eval_every=budget // 2, hidden=(16, 16), fit=FitSettings(max_steps=100))
     lockstep = run_experiment(RunConfig(methods=methods, seeds=2, **small), tmp_path / "all", progress=False)

@@ -112,8 +112,8 @@ def test_the_walk_is_the_folder_and_answers_out_of_turn_are_refused(tmp_path):
 
 @pytest.mark.slow
 def test_simulated_participants_walk_the_plan_and_the_report_reads_the_folder(tmp_path):
-    """r2bc study simulate and report from the command line, on a plan small enough for the suite: two
-    participants, one episode per condition; a rerun adds a third and redoes nothing."""
+    """r2bc study simulate and report from the command line, on a plan small enough for the suite: one
+    participant, then a rerun with two adds the second and redoes nothing; one episode per condition."""
     import csv
     import subprocess
     import sys
@@ -128,19 +128,18 @@ def test_simulated_participants_walk_the_plan_and_the_report_reads_the_folder(tm
         assert done.returncode == 0, done.stdout + done.stderr
         return done.stdout
 
-    r2bc("simulate", str(folder), "--plan", str(plan), "--participants", "2")
+    r2bc("simulate", str(folder), "--plan", str(plan), "--participants", "1")
     responses = (folder / "responses.jsonl").read_text().splitlines()
-    assert len(responses) == 2 * (1 + 12 + 1 + 10 + 1)  # consent, 2 x TLX, a break, SUS, a comment
+    assert len(responses) == 1 + 12 + 1 + 10 + 1  # consent, 2 x TLX, a break, SUS, a comment
     assert all(json.loads(line)["simulated"] for line in responses)
-    out = r2bc("simulate", str(folder), "--plan", str(plan), "--participants", "3")
-    assert "P01" not in out and "P03" in out  # resumed: the first two are done
-    assert len((folder / "responses.jsonl").read_text().splitlines()) == 3 * 25
+    out = r2bc("simulate", str(folder), "--plan", str(plan), "--participants", "2")
+    assert "P01" not in out and "P02" in out  # resumed: the first is done
+    assert len((folder / "responses.jsonl").read_text().splitlines()) == 2 * 25
     r2bc("report", str(folder))
     with open(folder / "report" / "outcomes.csv") as f:
         outcomes = list(csv.DictReader(f))
     assert [(o["participant"], o["condition"], o["position"]) for o in outcomes] == [
-        ("P01", "round-robin", "1"), ("P01", "joint", "2"), ("P02", "joint", "1"), ("P02", "round-robin", "2"),
-        ("P03", "round-robin", "1"), ("P03", "joint", "2")]
+        ("P01", "round-robin", "1"), ("P01", "joint", "2"), ("P02", "joint", "1"), ("P02", "round-robin", "2")]
     assert all(o["simulated"] == "True" and o["demos"] == "1" for o in outcomes)
     report = (folder / "report" / "report.md").read_text()
     assert "Every answer and demonstration here is simulated" in report and "Wilcoxon" in report

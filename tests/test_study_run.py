@@ -128,7 +128,7 @@ def test_a_participant_walks_the_study_and_another_resumes_after_a_kill_then_wit
     folder, plan = tmp_path / "study", tmp_path / "plan.json"
     plan.write_text(json.dumps(PLAN))
     port = str(_free_port())
-    args = (str(folder), "--plan", str(plan), "--port", port, "--speed", "4")
+    args = (str(folder), "--plan", str(plan), "--port", port, "--speed", "6", "--countdown", "1")
     server = Server(*args)
     try:
         with sync_playwright() as p:

@@ -17,6 +17,7 @@ class StudyRunOptions:
     plan: str = option(None, "the plan file (.json or .toml); a study folder that has one keeps it")
     server: ServerOptions = group(ServerOptions)
     speed: float = option(1.0, "simulated seconds per second in the studio: 1 real time, 0.5 slow motion")
+    countdown: float = option(3.0, "seconds of 3-2-1 before each episode")
 
 
 @dataclass(frozen=True)
@@ -86,7 +87,9 @@ def run_study(options: StudyRunOptions) -> None:
     for name in ("r2bc.studio", "r2bc.web"):
         logging.getLogger(name).setLevel(logging.WARNING)
     run_as_live_loop()  # people teach here: their ticks come first
-    server = StudyServer(study, plan, options.server, options.speed)
+    if options.countdown < 0:
+        raise ValueError(f"--countdown must be >= 0, got {options.countdown}")
+    server = StudyServer(study, plan, options.server, options.speed, options.countdown)
     if options.server.host not in ("127.0.0.1", "localhost", "::1"):
         print("\n" + "!" * 78 + f"\nWARNING: the study listens on {options.server.host}: anyone on this network who "
               "has a link can\nopen it. Give the experimenter's link to no one; each participant gets their own.\n"

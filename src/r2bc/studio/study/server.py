@@ -62,8 +62,9 @@ class Teaching:
 
 
 class StudyServer:
-    def __init__(self, study: StudyFolder, plan: StudyPlan, options: ServerOptions, speed: float = 1.0):
-        self.study, self.plan, self.options, self.speed = study, plan, options, speed
+    def __init__(self, study: StudyFolder, plan: StudyPlan, options: ServerOptions, speed: float = 1.0,
+                 countdown: float = StudioOptions.countdown):
+        self.study, self.plan, self.options, self.speed, self.countdown = study, plan, options, speed, countdown
         self.token = folder_token(study.folder)
         self.teaching: dict[str, Teaching] = {}
         self.finishing: set[asyncio.Task] = set()
@@ -133,7 +134,8 @@ class StudyServer:
         seed = record["index"] + (10_000 if step.kind == PRACTICE else 0)  # every condition: the same initial states
         session = Session(self.study.session_folder(pid, step.condition),
                           SessionConfig(task=task.name, mode=step.mode, seed=seed, demonstrator=DemonstratorSpec("person")))
-        await serve(session, StudioOptions(speed=self.speed, stop_after=step.episodes, views=("teach",)),
+        await serve(session, StudioOptions(countdown=self.countdown, speed=self.speed, stop_after=step.episodes,
+                                           views=("teach",)),
                     ServerOptions(host=self.options.host, port=0),
                     on_ready=lambda server: setattr(teaching, "server", server))
 
