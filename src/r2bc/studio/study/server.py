@@ -23,7 +23,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import secrets
-import time
 from dataclasses import dataclass
 from importlib import resources
 from typing import Optional
@@ -148,7 +147,7 @@ class StudyServer:
     def participant_state(self, pid: str) -> dict:
         walk = Walk(self.study, self.plan, pid)
         progress = walk.progress()
-        step = walk.current()
+        step = Step(**progress["step"])
         state = {"participant": pid, "title": self.plan.title, **progress,
                  "conditions": len(walk.record["order"])}
         if step.kind == "consent":
@@ -253,17 +252,22 @@ class StudyServer:
             log.info("enrolled %s (order %s)", record["id"], ", ".join(record["order"]))
             return JSONResponse({"id": record["id"], "link": f"/p/{record['id']}?key={record['key']}"})
 
-        @app.post("/api/participants/{pid}/withdraw")
-        async def withdraw_participant(pid: str, request: Request):
-            if not experimenter(request) or not self.study.participant(pid):
-                return refused("not allowed", 403)
+        async def withdrawal(request: Request, pid: str, by: str) -> JSONResponse:
+            """Record a withdrawal (by the participant or the experimenter) and stop their studio."""
             try:
                 data = await body(request)
             except ValueError as exc:
                 return refused(str(exc))
-            Walk(self.study, self.plan, pid).withdraw("experimenter", str(data.get("reason", "")))
+            Walk(self.study, self.plan, pid).withdraw(by, str(data.get("reason", "")))
             self.stop_teaching(pid)
-            return JSONResponse({"id": pid, "status": "withdrawn"})
+            log.info("%s withdrawn by the %s", pid, by)
+            return JSONResponse(self.participant_state(pid))
+
+        @app.post("/api/participants/{pid}/withdraw")
+        async def withdraw_participant(pid: str, request: Request):
+            if not experimenter(request) or not self.study.participant(pid):
+                return refused("not allowed", 403)
+            return await withdrawal(request, pid, "experimenter")
 
         @app.get("/p/{pid}")
         async def participant_page(pid: str, request: Request):
@@ -275,16 +279,18 @@ class StudyServer:
                 return response
             return page("participant") if participant(request, pid) else HTMLResponse(FORBIDDEN, status_code=403)
 
+        not_theirs = "this page's link is not valid here"
+
         @app.get("/p/{pid}/api/step")
         async def step(pid: str, request: Request):
             if participant(request, pid) is None:
-                return refused("this page's link is not valid here", 403)
+                return refused(not_theirs, 403)
             return JSONResponse(self.participant_state(pid))
 
         @app.post("/p/{pid}/api/answer")
         async def answer(pid: str, request: Request):
             if participant(request, pid) is None:
-                return refused("this page's link is not valid here", 403)
+                return refused(not_theirs, 403)
             try:
                 data = await body(request)
                 Walk(self.study, self.plan, pid).answer(str(data.get("kind")), data.get("value"))
@@ -295,14 +301,7 @@ class StudyServer:
         @app.post("/p/{pid}/api/withdraw")
         async def withdraw(pid: str, request: Request):
             if participant(request, pid) is None:
-                return refused("this page's link is not valid here", 403)
-            try:
-                data = await body(request)
-            except ValueError as exc:
-                return refused(str(exc))
-            Walk(self.study, self.plan, pid).withdraw("participant", str(data.get("reason", "")))
-            self.stop_teaching(pid)
-            log.info("%s withdrew at %s", pid, time.strftime("%H:%M:%S"))
-            return JSONResponse(self.participant_state(pid))
+                return refused(not_theirs, 403)
+            return await withdrawal(request, pid, "participant")
 
         return app
