@@ -197,3 +197,16 @@ def test_an_expert_of_agents_that_differ_acts_like_each_benchmarl_group(name, tm
     exported = export_actor(experiment, task, settings.hidden)
     torch.testing.assert_close(exported(obs), expected)
     assert (exported(obs)[:, 0, 2] == 0).all() and exported(obs)[:, 0, 1].abs().max() <= task.bounds.high[0, 1]
+
+
+@pytest.mark.parametrize("name", ["navigation", "buzz_wire", "block_pushing"])
+def test_the_experts_labels_for_many_seeds_at_once_are_each_seeds_alone_bitwise(name):
+    """Expert.per_group (every training seed's rows in one batched call) must give each seed's labels as a call
+    on that seed alone gives them, for any number of seeds and episodes: the lockstep engine relies on it."""
+    task = get_task(name)
+    expert = load_expert(task)
+    torch.manual_seed(0)
+    for seeds, episodes in [(1, 1), (4, 3), (10, 50)]:
+        obs = torch.randn(seeds, episodes, task.n_agents, obs_dim(task))
+        alone = torch.cat([expert(obs[s : s + 1]) for s in range(seeds)])
+        assert torch.equal(expert.per_group(obs), alone)

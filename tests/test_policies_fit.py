@@ -88,3 +88,15 @@ def test_bounded_actions_are_fit_in_the_unit_box_and_come_out_in_the_task_units(
     a = random_actor(task, torch.Generator().manual_seed(0))(torch.zeros(4, 1000, 3, 18))
     assert a[..., 0].abs().max() <= 0.2 and a[..., 1].abs().max() > 7
     torch.testing.assert_close(task.clamp(torch.tensor([1.0, -9.0])), torch.tensor([0.2, -8.0]))
+
+
+def test_the_hidden_layers_relu_is_torchs_bitwise_values_and_gradients():
+    from r2bc.policies import _relu
+
+    x = torch.randn(7, 33, 64).requires_grad_()
+    g = torch.randn(7, 33, 64)
+    ours = _relu(x)
+    (ours_grad,) = torch.autograd.grad(ours, x, g)
+    theirs = torch.relu(x)
+    (theirs_grad,) = torch.autograd.grad(theirs, x, g)
+    assert torch.equal(ours, theirs) and torch.equal(ours_grad, theirs_grad)

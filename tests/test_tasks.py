@@ -46,6 +46,35 @@ def test_an_episode_is_bitwise_the_same_alone_and_in_any_batch(name):
     assert torch.equal(alone, batch[:, :, 1]) and torch.equal(alone, batch[:, :, 3])
 
 
+@pytest.mark.parametrize("name", PAPER_TASKS)
+def test_resets_give_vmas_reset_at_seeded_alone_and_leave_every_random_state_as_it_was(name):
+    """reset_episodes seeds the generators in place around VMAS's unwrapped reset (its speed): it must give
+    the episodes a seeded ``reset_at`` gives, and leave the process's and VMAS's random states untouched."""
+    import random
+
+    import numpy as np
+    from vmas.simulator.environment import Environment
+
+    from r2bc.tasks.envs import _episode_tensors, _reset_one, _settle_joints
+
+    task, seeds = get_task(name), [5, 6, 7, 8]
+    states = lambda: (torch.random.get_rng_state(), np.random.get_state()[1].copy(), random.getstate(),
+                      [torch.Tensor(s) if isinstance(s, torch.Tensor) else s for s in Environment.vmas_random_state])
+    torch.manual_seed(3), np.random.seed(3), random.seed(3)
+    fast = make_env(task, len(seeds))
+    before = states()
+    reset_episodes(fast, seeds)
+    after = states()
+    assert torch.equal(before[0], after[0]) and np.array_equal(before[1], after[1]) and before[2] == after[2]
+    assert torch.equal(before[3][0], after[3][0]) and before[3][2] == after[3][2]
+    slow = make_env(task, len(seeds))
+    for i, seed in enumerate(seeds):
+        _reset_one(slow, i, seed)
+    _settle_joints(slow)
+    slow.get_from_scenario(get_observations=True, get_rewards=False, get_infos=False, get_dones=False)
+    assert all(torch.equal(a, b) for a, b in zip(_episode_tensors(fast), _episode_tensors(slow)))
+
+
 def test_evaluation_episodes_do_not_depend_on_what_ran_before(nav):
     first = evaluate(nav, lambda o: torch.zeros(*o.shape[:-1], 2))
     # disturb every random state VMAS and torch hold, then build envs of other sizes

@@ -58,12 +58,11 @@ class ExpertDemonstrator(Demonstrator):
         self.expert, self.name = expert, name
 
     def act(self, obs: torch.Tensor, drives: torch.Tensor) -> torch.Tensor:
-        # it acts for every agent at the same cost; the rollout uses what it needs. One call per training seed
-        # (obs [S, M, N, O]): a matmul's rows depend on how many rows it has, so a seed's labels would otherwise
-        # depend on how many seeds and methods share its batch
+        # it acts for every agent at the same cost; the rollout uses what it needs. Each training seed's rows
+        # (obs [S, M, N, O]) a matmul of their own, so that its labels do not depend on who shares its batch
         if obs.dim() < 4:
             return self.expert(obs)
-        return torch.cat([self.expert(obs[s : s + 1]) for s in range(obs.shape[0])])
+        return self.expert.per_group(obs)
 
 
 class HeuristicDemonstrator(Demonstrator):

@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -32,12 +33,29 @@ HIDDEN = (64, 64)
 
 
 def _relu(x: torch.Tensor) -> torch.Tensor:
-    """ReLU. Under torch's scalar CPU kernels (the batch-invariant ones r2bc chooses, r2bc/__init__.py) its
-    backward (threshold_backward) takes 42% of a fit, twice a multiply by the mask, which gives the same values
-    and gradients (a negative input becomes -0.0, which no sum tells from 0.0)."""
-    if _SCALAR_KERNELS:
-        return x * (x > 0)
+    """ReLU. Under torch's scalar CPU kernels (the batch-invariant ones r2bc chooses, r2bc/__init__.py) the
+    hidden layers' ReLU took more of a fit than its matmuls; numpy's SIMD loops, which torch's choice does not
+    reach, compute it 6x faster (forward and backward 2.8x). A maximum and a multiply by a mask are exact in
+    any kernel, so the values and gradients are torch.relu's, bitwise, in any batch."""
+    if _SCALAR_KERNELS and x.device.type == "cpu" and x.is_contiguous():
+        return _NumpyRelu.apply(x)
     return torch.relu(x)
+
+
+class _NumpyRelu(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        y = torch.empty_like(x)
+        np.maximum(x.numpy(), 0.0, out=y.numpy())
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        out = torch.empty_like(y)
+        np.multiply(grad.contiguous().numpy(), y.numpy() > 0, out=out.numpy())
+        return out
 
 
 _SCALAR_KERNELS = torch.backends.cpu.get_cpu_capability() == "DEFAULT"

@@ -55,19 +55,28 @@ class Expert(nn.Module):
         """The shared actor (of the first group, where the agents differ)."""
         return self.nets[0]
 
-    def _act(self, obs: torch.Tensor, unit) -> torch.Tensor:
-        """Each group's network on its agents' observations; ``unit(out, size)`` picks the action in [-1, 1]."""
+    def _act(self, obs: torch.Tensor, unit, run=nn.Sequential.__call__) -> torch.Tensor:
+        """Each group's network on its agents' observations; ``unit(out, size)`` picks the action in [-1, 1],
+        ``run(net, x)`` applies a network."""
         if self.groups is None:
-            return self.bounds.from_unit(unit(self.net(obs), self.action_dim))
+            return self.bounds.from_unit(unit(run(self.net, obs), self.action_dim))
         action = obs.new_zeros(*obs.shape[:-1], self.action_dim)
         for group, net, bounds in zip(self.groups, self.nets, self.group_bounds):
             agents, size = group["agents"], len(group["low"])
-            action[..., agents, :size] = bounds.from_unit(unit(net(obs[..., agents, :]), size))
+            action[..., agents, :size] = bounds.from_unit(unit(run(net, obs[..., agents, :]), size))
         return action
 
     @torch.no_grad()
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self._act(obs, lambda out, size: torch.tanh(out[..., :size]))
+        return self._act(obs, _deterministic)
+
+    @torch.no_grad()
+    def per_group(self, obs: torch.Tensor) -> torch.Tensor:
+        """``forward`` on obs [S, ...], each leading group's rows a matmul of their own: a matmul's rows depend
+        on how many rows it has (MKL picks its kernel by shape), so a training seed's labels would otherwise
+        depend on how many seeds and methods share its batch. Bitwise ``forward`` of each group alone, in one
+        batched call (a loop over the groups costs 2.5x as much at a lockstep round's sizes)."""
+        return self._act(obs, _deterministic, _groupwise)
 
     @torch.no_grad()
     def sampled(self, generator: torch.Generator):
@@ -96,6 +105,22 @@ class Expert(nn.Module):
         if self.groups is not None:
             payload["groups"] = [{**g, "state_dict": net.state_dict()} for g, net in zip(self.groups, self.nets)]
         save_torch(path, payload)
+
+
+def _deterministic(out: torch.Tensor, size: int) -> torch.Tensor:
+    return torch.tanh(out[..., :size])
+
+
+def _groupwise(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``net`` on x [S, ..., in] as S matmuls of one shape in one call per layer (``Expert.per_group``)."""
+    S = x.shape[0]
+    y = x.reshape(S, -1, x.shape[-1])
+    for layer in net:
+        if isinstance(layer, nn.Linear):
+            y = torch.baddbmm(layer.bias.expand(S, 1, -1), y, layer.weight.t().expand(S, -1, -1))
+        else:
+            y = layer(y)
+    return y.reshape(*x.shape[:-1], y.shape[-1])
 
 
 def _mlp(obs_dim: int, action_dim: int, hidden: list[int]) -> nn.Sequential:

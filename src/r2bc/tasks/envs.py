@@ -115,12 +115,10 @@ def reset_episodes(env: Environment, seeds: list[int] | np.ndarray) -> list[torc
     first: dict[int, int] = {}
     for i, seed in enumerate(seeds):
         first.setdefault(seed, i)
-    for seed, i in first.items():
-        _reset_one(env, i, seed)
+    _reset_each(env, [(i, seed) for seed, i in first.items()])
     copies = [(i, first[seed]) for i, seed in enumerate(seeds) if first[seed] != i]
     if copies and not _copies_are_exact(env):  # some per-episode state lies where the copy does not reach
-        for i, _ in copies:
-            _reset_one(env, i, seeds[i])
+        _reset_each(env, [(i, seeds[i]) for i, _ in copies])
         copies = []
     if copies:
         dst, src = (torch.tensor(x, device=env.device) for x in zip(*copies))
@@ -143,6 +141,29 @@ def _settle_joints(env: Environment) -> None:
             if id(observer) not in seen:
                 seen.add(id(observer))
                 observer.notify(entity)
+
+
+def _reset_each(env: Environment, resets: list[tuple[int, int]]) -> None:
+    """Reset env i from ``seed`` alone for each (i, seed) (reset_episodes), leaving every random state as it
+    was. On the CPU this is what ``_reset_one`` does for each, bitwise, at 0.6 of its cost: VMAS's ``reset_at``
+    swaps the process's three random states for its own and back around every call (``local_seed``), and
+    building each seed's states as objects to swap in costs as much again; here the generators are seeded in
+    place and the process's states put back once."""
+    if torch.device(env.device).type == "cuda":
+        for i, seed in resets:
+            _reset_one(env, i, seed)
+        return
+    torch_state, np_state, py_state = torch.random.get_rng_state(), np.random.get_state(), random.getstate()
+    try:
+        for i, seed in resets:
+            torch.default_generator.manual_seed(seed)
+            np.random.seed(seed % 2**32)
+            random.seed(seed)
+            env._reset_at(i, return_observations=False)  # reset_at without its local_seed
+    finally:
+        torch.random.set_rng_state(torch_state)
+        np.random.set_state(np_state)
+        random.setstate(py_state)
 
 
 def _reset_one(env: Environment, i: int, seed: int) -> None:
