@@ -7,7 +7,9 @@
     R2BC, centralized R2BC, DAgger and DART, 10 training seeds, one round of 3 episodes each, as the local
     engine batches them: the expert and the learned policies acting per request, labels and masks recorded)
     against raw VMAS stepping with uniform random actions at the same batch size, in env-steps per second;
-    the collection includes r2bc's seeded per-episode resets, the raw loop one plain batched reset.
+    the collection includes r2bc's seeded per-episode resets, the raw loop one plain batched reset. Medians of
+    5 alternating runs; the collection's time split (resets, acting, VMAS stepping, recording), and the floor
+    no loop around VMAS can go below: raw stepping, the seeded resets and the expert's matmuls timed alone.
 (b) one R2BC experiment (navigation, 3 agents, 96 demonstrations, the full profile's 10 training seeds (--seeds),
     evaluated on the 50 evaluation episodes at every 24 demonstrations): the batched schedule of r2bc.methods
     against tests/literal_r2bc.py (one seed at a time, one episode at a time) with the same settings.
@@ -17,6 +19,7 @@ Prints ``collection_vs_raw: X`` and ``speedup_vs_literal: Y`` on lines of their 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -31,6 +34,9 @@ from r2bc.methods import Context, get_method
 from r2bc.policies import DECENTRALIZED, Team
 from r2bc.processes import set_threads
 from r2bc.tasks import get_task, make_env
+from r2bc.timing import ROLLOUT_SECONDS
+
+REPEATS = 5
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from literal_r2bc import literal_r2bc  # noqa: E402  (the tests' reference loop)
@@ -69,6 +75,18 @@ def collect_steps_per_second(task, expert, seeds: int) -> float:
     return sum(r[0].numel() for r in requests) * task.horizon / seconds, episodes
 
 
+def demonstrator_seconds(task, demonstrator, episodes) -> float:
+    """The demonstrator's own arithmetic in (a): its four calls per step (one per method's request) on
+    observations of the requests' shapes, for the horizon, with nothing around them."""
+    obs = episodes[0].obs[:, :, 0]  # [S, M, N, O]: one step's observations of a request
+    drives = torch.ones(obs.shape[:-1], dtype=torch.bool)
+    start_time = time.perf_counter()
+    for _ in range(task.horizon):
+        for _ in episodes:
+            demonstrator.act(obs, drives)
+    return time.perf_counter() - start_time
+
+
 def batched_r2bc(task, expert, seeds, budget, eval_every):
     ctx = Context(task, expert, list(range(seeds)), budget=budget)
     method = get_method("r2bc")
@@ -91,15 +109,34 @@ def main() -> None:
     expert = load_expert(task)
     budget, seeds, eval_every = (12, 2, 6) if args.quick else (96, args.seeds, 24)
 
-    # (a) one lockstep round of the full profile: 4 methods x 10 seeds x 3 episodes = 120 episodes
+    # (a) one lockstep round of the full profile: 4 methods x 10 seeds x 3 episodes = 120 episodes. Raw and
+    # collection alternate, REPEATS times each, and the medians are compared: the machine is noisy
     seeds_a = 2 if args.quick else 10
     batch = 4 * seeds_a * task.n_agents
-    raw = raw_steps_per_second(task, batch, task.horizon)
     demonstrator = ExpertDemonstrator(expert)
-    coll, _ = collect_steps_per_second(task, demonstrator, seeds_a)
-    raw2 = raw_steps_per_second(task, batch, task.horizon)
-    raw = (raw + raw2) / 2  # measured before and after, on a noisy machine
-    print(f"(a) batch {batch}: raw VMAS {raw:,.0f} env-steps/s, r2bc.collect {coll:,.0f} env-steps/s")
+    collect_steps_per_second(task, demonstrator, seeds_a)  # warm-up: the reference to copy checks, caches
+    raws, colls, expert_s = [], [], []
+    ROLLOUT_SECONDS.clear()
+    for _ in range(REPEATS):
+        raws.append(raw_steps_per_second(task, batch, task.horizon))
+        rate, episodes = collect_steps_per_second(task, demonstrator, seeds_a)
+        colls.append(rate)
+        expert_s.append(demonstrator_seconds(task, demonstrator, episodes))
+    raw, coll = statistics.median(raws), statistics.median(colls)
+    print(f"(a) batch {batch}: raw VMAS {raw:,.0f} env-steps/s, r2bc.collect {coll:,.0f} env-steps/s "
+          f"(medians of {REPEATS})")
+    split = {k: v / REPEATS for k, v in ROLLOUT_SECONDS.items()}
+    total = sum(v for k, v in split.items() if k != "vmas stepping") or 1.0
+    raw_seconds = batch * task.horizon / raw
+    print(f"    one collection's {total:.2f} s: seeded per-episode resets {split.get('resets', 0):.2f}, acting "
+          f"(expert and policies) {split.get('acting', 0):.2f}, VMAS stepping {split.get('vmas stepping', 0):.2f}, "
+          f"recording {split.get('stepping and recording', 0) - split.get('vmas stepping', 0):.2f}; "
+          f"raw VMAS stepping {raw_seconds:.2f}")
+    # what no loop around VMAS can avoid: stepping, each episode's reset from its own seed, the expert's matmuls
+    floor = raw_seconds + split.get("resets", 0) + statistics.median(expert_s)
+    print(f"    of the acting, the expert's own matmuls alone {statistics.median(expert_s):.2f} s: raw VMAS, the "
+          f"seeded resets and those make {floor:.2f} s, so such a collection can reach at most "
+          f"{raw_seconds / floor:.2f} of raw VMAS")
 
     # (b) the experiment, batched then literal
     t0 = time.perf_counter()
