@@ -214,3 +214,31 @@ def test_run_folder_checks(small_run, tmp_path, capsys):
     (bad_config / "config.json").write_text(json.dumps({"schema": "something-else"}))
     with pytest.raises(ValueError, match="not an r2bc run folder of schema"):
         run_experiment(RunConfig(**SMALL), bad_config, progress=False)
+
+
+def test_each_method_notes_its_progress_in_its_own_folder(small_run):
+    folder, _ = small_run
+    assert run_module.progress_of(folder) == {"r2bc": 6, "jbc": 6}
+
+
+def test_two_processes_writing_one_file_at_once_both_succeed_and_leave_it_whole(tmp_path):
+    """The Ray engine's units of a task (one process per method) wrote the task's progress file at once: the
+    second rename found no temporary file (FileNotFoundError, the unit retried or lost). Two writers from
+    outside, 300 writes each to one file and each to its own method's progress, as fast as they can."""
+    import subprocess
+    import sys
+
+    script = ("import sys; from pathlib import Path; from r2bc.storage.files import write_json; "
+              "import r2bc.experiment.run as run\n"
+              "folder, me = Path(sys.argv[1]), sys.argv[2]\n"
+              "for i in range(300):\n"
+              "    write_json(folder / 'shared.json', {'writer': me, 'i': i, 'pad': 'x' * 4000})\n"
+              "    run._note_progress(folder / me, i)\n")
+    writers = [subprocess.Popen([sys.executable, "-c", script, str(tmp_path), name], stderr=subprocess.PIPE)
+               for name in ("dagger", "dart")]
+    errors = [w.communicate(timeout=120)[1].decode() for w in writers]
+    assert [w.returncode for w in writers] == [0, 0], errors
+    last = json.loads((tmp_path / "shared.json").read_text())
+    assert last["writer"] in ("dagger", "dart") and last["i"] == 299 and len(last["pad"]) == 4000
+    assert run_module.progress_of(tmp_path) == {"dagger": 299, "dart": 299}
+    assert not list(tmp_path.rglob("*.tmp"))

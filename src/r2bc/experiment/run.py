@@ -291,7 +291,7 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
             bar.set_postfix(score=f"{sum(r['normalized_score'] for r in new_rows) / len(new_rows):.2f}")
         save_torch(out / "state.pt", {**state.to_dict(), "rows": rows, "team": team.state_dict(),
                                       "final_returns": final, "r2bc_version": __version__})
-        _note_progress(out.parent, name, state.demos)
+        _note_progress(out, state.demos)
         bar.update(state.demos - before)
     bar.close()
     save_policy(out / "policy.pt", team, ctx.task, method=name)
@@ -308,21 +308,22 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
 PROGRESS = "progress.json"
 
 
-def _note_progress(folder: Path, name: str, demos: int) -> None:
-    """``progress.json`` in the run folder: demonstrations done per method, for a sweep showing its progress
-    from another process (and anyone who looks)."""
-    path = folder / PROGRESS
-    done = json.loads(path.read_text()) if path.exists() else {}
-    write_json(path, {**done, name: demos})
+def _note_progress(out: Path, demos: int) -> None:
+    """``progress.json`` in a method's folder: its demonstrations done, for a sweep showing its progress from
+    another process (and anyone who looks). One file per method: on the Ray engine each method of a task runs
+    in a process of its own, and one file shared by the task lost their updates."""
+    write_json(out / PROGRESS, {"demos": demos})
 
 
 def progress_of(folder: Path) -> dict:
     """The run folder's demonstrations done per method (empty before its first step)."""
-    path = Path(folder) / PROGRESS
-    try:
-        return json.loads(path.read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return {}
+    done = {}
+    for path in sorted(Path(folder).glob(f"*/{PROGRESS}")):
+        try:
+            done[path.parent.name] = int(json.loads(path.read_text())["demos"])
+        except (OSError, ValueError, KeyError, TypeError):  # being replaced right now, or not one of ours
+            continue
+    return done
 
 
 def _heldout_ref(ctx: Context, folder: Path) -> Reference:
