@@ -75,6 +75,15 @@ def test_resets_give_vmas_reset_at_seeded_alone_and_leave_every_random_state_as_
     assert all(torch.equal(a, b) for a, b in zip(_episode_tensors(fast), _episode_tensors(slow)))
 
 
+@pytest.mark.parametrize("name", PAPER_TASKS)
+def test_a_copied_episode_is_the_episode_on_every_paper_task(name):
+    """Every paper task's episode copies are exact, so a lockstep batch's repeated evaluation seeds are reset
+    once (buzz wire's were reset one by one: the copy missed its ball and joint landmarks)."""
+    from r2bc.tasks.envs import _copies_are_exact
+
+    assert _copies_are_exact(make_env(get_task(name), 3))
+
+
 def test_evaluation_episodes_do_not_depend_on_what_ran_before(nav):
     first = evaluate(nav, lambda o: torch.zeros(*o.shape[:-1], 2))
     # disturb every random state VMAS and torch hold, then build envs of other sizes

@@ -191,8 +191,8 @@ _EXACT_COPIES: dict = {}
 def _copies_are_exact(env: Environment) -> bool:
     """Whether copying an episode's tensors (``_episode_tensors``) copies the episode, for this env's scenario:
     checked once per scenario and process on a batch of two episodes from one seed, one reset and one copied,
-    stepped 100 times with the same random actions (buzz wire's joints keep state the copy misses: its copies
-    collided at once). Where it is not exact, every episode is reset on its own."""
+    stepped 100 times with the same random actions (buzz wire's failed until ``_episode_tensors`` found its ball
+    and joint landmarks). Where it is not exact, every episode is reset on its own."""
     task = getattr(env, "r2bc_task", None)
     if task is None:  # an env make_env did not make: nothing to check the copy against
         return False
@@ -218,28 +218,33 @@ def _copies_are_exact(env: Environment) -> bool:
 
 def _episode_tensors(env: Environment) -> list[torch.Tensor]:
     """Every tensor of the env, its scenario, world, entities, joints and sensors that holds one row per episode:
-    the whole state an episode's future depends on (VMAS keeps no other per-episode state)."""
+    the whole state an episode's future depends on (VMAS keeps no other per-episode state).
+
+    Breadth first, every object once: a depth-first walk with a depth limit reached buzz wire's ball and joint
+    landmarks first through a joint deep below an agent, stopped there, and then skipped them where the world
+    lists them, so their rows were never copied (its copies diverged at the first step)."""
+    from collections import deque
+
     from vmas.simulator.scenario import BaseScenario
 
-    B, seen, found = env.num_envs, set(), []
-
-    def walk(obj, depth: int) -> None:
-        if id(obj) in seen or depth > 8:
-            return
-        seen.add(id(obj))
+    B, seen, found, queue = env.num_envs, {id(env)}, [], deque([env])
+    while queue:
+        obj = queue.popleft()
         if isinstance(obj, torch.Tensor):
             if obj.dim() >= 1 and obj.shape[0] == B:
                 found.append(obj)
-        elif isinstance(obj, (list, tuple, set, frozenset)):
-            for item in obj:
-                walk(item, depth + 1)
+            continue
+        if isinstance(obj, (list, tuple, set, frozenset)):
+            items = obj
         elif isinstance(obj, dict):
-            for item in obj.values():
-                walk(item, depth + 1)
+            items = obj.values()
         elif hasattr(obj, "__dict__") and (type(obj).__module__.startswith(("vmas", "r2bc"))
                                            or isinstance(obj, BaseScenario)):
-            for item in vars(obj).values():
-                walk(item, depth + 1)
-
-    walk(env, 0)
+            items = vars(obj).values()
+        else:
+            continue
+        for item in items:
+            if id(item) not in seen:
+                seen.add(id(item))
+                queue.append(item)
     return found
