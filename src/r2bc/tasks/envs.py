@@ -231,7 +231,8 @@ def _episode_tensors(env: Environment) -> list[torch.Tensor]:
     while queue:
         obj = queue.popleft()
         if isinstance(obj, torch.Tensor):
-            if obj.dim() >= 1 and obj.shape[0] == B:
+            # (a tensor expanded along the batch holds one row for every episode: nothing of any episode's own)
+            if obj.dim() >= 1 and obj.shape[0] == B and (B == 1 or obj.stride(0) != 0):
                 found.append(obj)
             continue
         if isinstance(obj, (list, tuple, set, frozenset)):
