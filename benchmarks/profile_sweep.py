@@ -27,10 +27,12 @@ from pathlib import Path
 import torch
 
 from r2bc.engine import batch_invariant
+from r2bc.evaluate import cached_reference
 from r2bc.experiment.run import run_experiment
 from r2bc.experiment.sweep import sweep_configs
+from r2bc.experts import expert_path, load_expert
 from r2bc.processes import set_threads
-from r2bc.tasks import get_task, make_env
+from r2bc.tasks import get_task, make_env, observation_size
 from r2bc.timing import ROLLOUT_BATCHES, ROLLOUT_SECONDS, SECONDS
 
 PHASES = ("resets", "acting", "vmas stepping", "recording", "fitting", "bookkeeping")
@@ -50,7 +52,18 @@ def raw_vmas_seconds(task, batches: Counter) -> float:
     return total
 
 
+def warm_references(config) -> None:
+    """Measure (or read) the expert's kept references before the clock starts: a first run after a change to the
+    code that measures them measures them again (6 rollouts more per task), and the profile is of the sweep."""
+    task = get_task(config.task)
+    expert = load_expert(task, config.expert, obs_dim=observation_size(task))
+    expert_file = Path(config.expert) if config.expert else expert_path(task)
+    for heldout in (False, True):
+        cached_reference(task, expert, expert_file, heldout=heldout, device=config.device)
+
+
 def profile_task(task_name: str, config, scratch: Path) -> dict:
+    warm_references(config)
     SECONDS.clear()
     ROLLOUT_SECONDS.clear()
     ROLLOUT_BATCHES.clear()
@@ -76,7 +89,8 @@ def write_summary(results: dict, args, out: Path) -> None:
              f"`python benchmarks/profile_sweep.py --profile {args.profile}` ({os.cpu_count()}-core CPU, one task at a time "
              f"in one process, every method and seed of a task in lockstep; batch-invariant kernels: "
              f"{'yes' if batch_invariant() else 'no'}). Seconds per phase; lower bound: raw VMAS stepping of the "
-             "same env-steps at the same batch sizes, zero actions, nothing of r2bc around it.", "",
+             "same env-steps at the same batch sizes, zero actions, nothing of r2bc around it. The expert's "
+             "references are measured (or read) before each task's clock starts.", "",
              "| task | wall | " + " | ".join(PHASES) + " | rollouts | mean batch | lower bound | wall / lower bound |",
              "|---|---|" + "---|" * len(PHASES) + "---|---|---|---|"]
     for task, r in results.items():
