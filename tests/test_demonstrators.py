@@ -40,7 +40,7 @@ def test_reaction_delay_answers_an_earlier_state(nav):
 
 def test_stick_noise_is_the_same_in_any_batch_and_live(nav, nav_demonstrator):
     """The noise is a hash of (episode key, step, agent, axis): episode 11's demonstrations are the same in a
-    batch of three and alone, which is what lets the batched rollout stand in for a live session."""
+    batch of three and alone, bitwise, which is what lets the batched rollout stand in for a live session."""
     imp = Imperfections(reaction_delay=0.25, stick_noise=0.2)
     drives = torch.tensor([[[True, False, False], [False, True, False], [False, False, True]]])
     others = lambda o: torch.zeros(*o.shape[:-1], 2)
@@ -49,7 +49,7 @@ def test_stick_noise_is_the_same_in_any_batch_and_live(nav, nav_demonstrator):
     alone = collect(nav, torch.tensor([[11]]),
                     Roles(SimulatedPerson(nav_demonstrator, nav, imp), drives=drives[:, 1:2], others=others))
     kept = alone.keep[0, 0]
-    torch.testing.assert_close(batch.label[0, 1][kept], alone.label[0, 0][kept], atol=1e-6, rtol=0)
+    assert torch.equal(batch.label[0, 1][kept], alone.label[0, 0][kept])
     clean = collect(nav, torch.tensor([[11]]), Roles(nav_demonstrator, drives=drives[:, 1:2], others=others))
     assert (alone.label[0, 0][kept] - clean.label[0, 0][kept]).abs().mean() > 0.05  # the noise is there
     assert (alone.label.abs() <= 1).all()

@@ -19,7 +19,9 @@ def test_shipped_expert_beats_random_by_a_clear_margin(name):
     expert_ret = evaluate(task, expert).returns.mean().item()
     rand_ret, _ = random_return(task)
     card = expert_card(task)
-    assert expert_ret == pytest.approx(card["eval_return"], abs=1e-3)  # the card tells the truth
+    # the card tells the truth, to within what float-level kernel differences between CPUs do to the mean of
+    # contact-rich episodes (block pushing's card: 24.735 measured on one 2-core machine, 24.479 on an AMD EPYC)
+    assert expert_ret == pytest.approx(card["eval_return"], abs=max(1e-3, 0.02 * abs(card["eval_return"])))
     margin = 0.5 * max(abs(rand_ret), 1.0) if name != "transport" else 3.0
     assert expert_ret > rand_ret + margin, (expert_ret, rand_ret)
 
@@ -199,14 +201,34 @@ def test_an_expert_of_agents_that_differ_acts_like_each_benchmarl_group(name, tm
     assert (exported(obs)[:, 0, 2] == 0).all() and exported(obs)[:, 0, 1].abs().max() <= task.bounds.high[0, 1]
 
 
-@pytest.mark.parametrize("name", ["navigation", "buzz_wire", "block_pushing"])
+@pytest.mark.parametrize("name", ["navigation", "transport", "buzz_wire", "block_pushing"])
 def test_the_experts_labels_for_many_seeds_at_once_are_each_seeds_alone_bitwise(name):
     """Expert.per_group (every training seed's rows in one batched call) must give each seed's labels as a call
-    on that seed alone gives them, for any number of seeds and episodes: the lockstep engine relies on it."""
+    on that seed alone gives them, for any number of seeds and episodes (one episode's are its own in a batch of
+    many), wherever the observations start in memory (a request's are a slice of the VMAS batch's): the lockstep engine relies on it."""
     task = get_task(name)
     expert = load_expert(task)
     torch.manual_seed(0)
-    for seeds, episodes in [(1, 1), (4, 3), (10, 50)]:
+    for seeds, episodes in [(1, 1), (2, 1), (3, 1), (4, 3), (10, 50)]:
         obs = torch.randn(seeds, episodes, task.n_agents, obs_dim(task))
         alone = torch.cat([expert(obs[s : s + 1]) for s in range(seeds)])
         assert torch.equal(expert.per_group(obs), alone)
+        assert torch.equal(expert.per_group(obs[:, :1]), alone[:, :1])  # an episode alone: a live session's
+        for offset in range(1, 8):  # the same observations at every float offset from an aligned start
+            shifted = torch.zeros(offset + obs.numel())[offset:].view_as(obs).copy_(obs)
+            assert torch.equal(expert.per_group(shifted), alone), f"{seeds} seeds, {episodes} episodes, {offset}"
+
+
+def test_the_experts_kept_weight_copies_follow_its_weights(nav):
+    """per_group keeps each layer's [in, out] copy; a change to the weights (in place, or a loaded state) must
+    reach the actions."""
+    expert = Expert(obs_dim(nav), 2, [8])
+    obs = torch.randn(2, 1, nav.n_agents, obs_dim(nav))
+    before = expert.per_group(obs)
+    with torch.no_grad():
+        expert.net[0].weight.mul_(-1)
+    assert not torch.equal(expert.per_group(obs), before)
+    assert torch.equal(expert.per_group(obs), expert(obs))
+    other = Expert(obs_dim(nav), 2, [8])
+    other.net.load_state_dict(expert.net.state_dict())
+    assert torch.equal(other.per_group(obs), expert.per_group(obs))

@@ -150,16 +150,18 @@ def heldout_reference(task: Task, expert: Actor, device: str = "cpu") -> Referen
 
 
 def _measuring_code_hash() -> str:
-    """The source of what measures a reference (resets, rollouts, collection, scoring, VMAS's patches): a change
-    to any of it within a version makes the kept references stale (0.5.0's buzz wire reference was measured by a
-    reset that gave copies the wrong seed)."""
+    """The source of what measures a reference (resets, rollouts, collection, the expert, scoring, VMAS's
+    patches): a change to any of it within a version makes the kept references stale (0.5.0's buzz wire
+    reference was measured by a reset that gave copies the wrong seed)."""
     import r2bc.collect
+    import r2bc.experts
     import r2bc.rollout
     import r2bc.tasks.envs
     import r2bc.tasks.task
 
     digest = hashlib.sha256()
-    for module in (sys.modules[__name__], r2bc.collect, r2bc.rollout, r2bc.tasks.envs, r2bc.tasks.task):
+    for module in (sys.modules[__name__], r2bc.collect, r2bc.experts, r2bc.rollout, r2bc.tasks.envs,
+                   r2bc.tasks.task):
         digest.update(Path(module.__file__).read_bytes())
     return digest.hexdigest()
 

@@ -68,7 +68,8 @@ class Expert(nn.Module):
 
     @torch.no_grad()
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self._act(obs, _deterministic)
+        """The deterministic action: ``per_group`` with all of obs one group."""
+        return self._act(obs, _deterministic, lambda net, x: _groupwise(net, x[None])[0])
 
     @torch.no_grad()
     def per_group(self, obs: torch.Tensor) -> torch.Tensor:
@@ -112,15 +113,39 @@ def _deterministic(out: torch.Tensor, size: int) -> torch.Tensor:
 
 
 def _groupwise(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
-    """``net`` on x [S, ..., in] as S matmuls of one shape in one call per layer (``Expert.per_group``)."""
+    """``net`` on x [S, ..., in] as S matmuls of one shape in one call per layer (``Expert.per_group``).
+
+    The weights go in as [in, out] matrices of their own: with torch.nn.Linear's [out, in] read transposed, MKL's
+    kernels for a few rows (a round of one episode per seed gives 3) round by where the observations start in
+    memory (on an AMD EPYC: one of every 4 float offsets gave the aligned result), so a seed's labels depended
+    on the requests beside it in the VMAS batch; read as [in, out], no offset changed a bit. And a group of
+    fewer than ``_MIN_ROWS`` rows is padded to that many: MKL's kernels for 1 to 3 rows round otherwise than its
+    general one, so one episode's labels (a live session's) would differ from the same episode's in a batch."""
     S = x.shape[0]
     y = x.reshape(S, -1, x.shape[-1])
+    rows = y.shape[1]
+    if rows < _MIN_ROWS:
+        y = torch.cat([y, y.new_zeros(S, _MIN_ROWS - rows, y.shape[-1])], 1)
     for layer in net:
         if isinstance(layer, nn.Linear):
-            y = torch.baddbmm(layer.bias.expand(S, 1, -1), y, layer.weight.t().expand(S, -1, -1))
+            y = torch.baddbmm(layer.bias.expand(S, 1, -1), y, _in_out(layer).expand(S, -1, -1))
         else:
             y = layer(y)
-    return y.reshape(*x.shape[:-1], y.shape[-1])
+    return y[:, :rows].reshape(*x.shape[:-1], y.shape[-1])
+
+
+_MIN_ROWS = 4
+
+
+def _in_out(layer: nn.Linear) -> torch.Tensor:
+    """The layer's weight as an [in, out] matrix of its own, kept until the weight changes (its transposed copy
+    at every call cost 4% of a lockstep round's collection)."""
+    key = (layer.weight.data_ptr(), layer.weight._version)
+    kept = layer.__dict__.get("_r2bc_in_out")
+    if kept is None or kept[0] != key:
+        kept = (key, layer.weight.detach().t().contiguous())
+        layer.__dict__["_r2bc_in_out"] = kept
+    return kept[1]
 
 
 def _mlp(obs_dim: int, action_dim: int, hidden: list[int]) -> nn.Sequential:
