@@ -2,6 +2,7 @@
 
     python benchmarks/speed.py            # the measurement in the README (takes several minutes)
     python benchmarks/speed.py --quick    # a smoke run with small settings
+    python benchmarks/speed.py --collection-only   # (a) alone
 
 (a) collection throughput: one lockstep round of the full profile on navigation (r2bc.collect.collect_many:
     R2BC, centralized R2BC, DAgger and DART, 10 training seeds, one round of 3 episodes each, as the local
@@ -103,6 +104,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--seeds", type=int, default=10, help="(b)'s training seeds (the full profile's 10)")
+    parser.add_argument("--collection-only", action="store_true", help="(a) alone (a minute; (b) takes 10 or more)")
     args = parser.parse_args()
     set_threads()
     task = get_task("navigation")
@@ -138,6 +140,9 @@ def main() -> None:
           f"seeded resets and those make {floor:.2f} s, so such a collection can reach at most "
           f"{raw_seconds / floor:.2f} of raw VMAS")
 
+    if args.collection_only:
+        print(f"collection_vs_raw: {coll / raw:.2f}")
+        return
     # (b) the experiment, batched then literal
     t0 = time.perf_counter()
     batched = batched_r2bc(task, demonstrator, seeds, budget, eval_every)
