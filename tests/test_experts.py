@@ -205,7 +205,8 @@ def test_an_expert_of_agents_that_differ_acts_like_each_benchmarl_group(name, tm
 def test_the_experts_labels_for_many_seeds_at_once_are_each_seeds_alone_bitwise(name):
     """Expert.per_group (every training seed's rows in one batched call) must give each seed's labels as a call
     on that seed alone gives them, for any number of seeds and episodes (one episode's are its own in a batch of
-    many), wherever the observations start in memory (a request's are a slice of the VMAS batch's): the lockstep engine relies on it."""
+    many), wherever the observations start in memory (a request's are a slice of the VMAS batch's): the lockstep
+    engine relies on it."""
     task = get_task(name)
     expert = load_expert(task)
     torch.manual_seed(0)

@@ -69,7 +69,7 @@ class Expert(nn.Module):
     @torch.no_grad()
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """The deterministic action: ``per_group`` with all of obs one group."""
-        return self._act(obs, _deterministic, lambda net, x: _groupwise(net, x[None])[0])
+        return self._act(obs, _deterministic, _as_one_group)
 
     @torch.no_grad()
     def per_group(self, obs: torch.Tensor) -> torch.Tensor:
@@ -112,6 +112,9 @@ def _deterministic(out: torch.Tensor, size: int) -> torch.Tensor:
     return torch.tanh(out[..., :size])
 
 
+_MIN_ROWS = 4
+
+
 def _groupwise(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
     """``net`` on x [S, ..., in] as S matmuls of one shape in one call per layer (``Expert.per_group``).
 
@@ -134,7 +137,8 @@ def _groupwise(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
     return y[:, :rows].reshape(*x.shape[:-1], y.shape[-1])
 
 
-_MIN_ROWS = 4
+def _as_one_group(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    return _groupwise(net, x[None])[0]
 
 
 def _in_out(layer: nn.Linear) -> torch.Tensor:
