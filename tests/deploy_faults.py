@@ -8,6 +8,7 @@ and whether a log was written.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -89,14 +90,18 @@ def wait_for(condition, timeout: float = 20.0, what: str = "") -> None:
         time.sleep(0.005)
 
 
-def in_process(controller, fault_name: str, inject, ticks: int = 40, log_dir: Path = None, **faults) -> Measured:
+def in_process(controller, fault_name: str, inject, ticks: int = 40, log_dir: Path = None, link_options=None,
+               **faults) -> Measured:
     """deploy() in this process against an in-thread fake server; ``inject(tick, server, marks)`` makes the fault
-    and may set ``marks['detectable']``; the result's ``did`` is how the run ended."""
+    and may set ``marks['detectable']``; the result's ``did`` is how the run ended. ``link_options``: the
+    RosbridgeLink's (clock_offset ...)."""
     fake, goals = server(**faults)
-    link = RosbridgeLink(fake.url, IDS, HERO, goals=goals, throttle_ms=0)
+    first_poses = fake.sim.read().pos.copy()
+    link = RosbridgeLink(fake.url, IDS, HERO, goals=goals, throttle_ms=0, **(link_options or {}))
     marks: dict = {}
     log = Path(log_dir or tempfile.mkdtemp()) / f"{fault_name.replace(' ', '_')}.parquet"
     readings = []
+    start = time.monotonic()
     try:
         link.wait_for_poses(2.0)
         start = time.monotonic()
@@ -118,7 +123,7 @@ def in_process(controller, fault_name: str, inject, ticks: int = 40, log_dir: Pa
     speeds = [float(np.hypot(*r.vel.T).max()) for r in readings]
     return Measured(fault_name, did, detectable, all_zero_at(twists, detectable) if detectable == detectable else math.nan,
                     v, w, finite, log.exists(), {"health": health, "max_seen_speed": max(speeds, default=0.0),
-                                                 "twists": twists, "marks": marks})
+                                                 "twists": twists, "marks": marks, "first_poses": first_poses})
 
 
 def _sent(fake: FakeRosbridge, kind: str) -> list[float]:
@@ -144,9 +149,30 @@ def stamps_two_seconds_old(controller) -> Measured:
 def frozen_tracker(controller) -> Measured:
     def inject(t, fake, marks):
         if t == 10:
-            fake.freeze = True  # unchanged for 0.5 s while commanded to move: 0.5 s after the last real pose
-            marks["detectable"] = lambda fake: _sent(fake, "pose")[-1] + STALE
+            fake.freeze = True  # from the last real pose on, the same pose with new stamps
+            marks["detectable"] = lambda fake: _sent(fake, "pose")[-1]
     return in_process(controller, "a frozen tracker (same pose, new stamps)", inject)
+
+
+def lag_mid_run_clock_ahead(controller) -> Measured:
+    """A tracker clock 5 s ahead, stated with --clock-offset -5; 2 s of lag from tick 10 to the end."""
+    def inject(t, fake, marks):
+        if t == 10:
+            fake.stamp_lag = 2.0
+            marks["detectable"] = lambda fake: _sent(fake, "lagged")[0]
+    return in_process(controller, "clock 5 s ahead (--clock-offset -5), then a 2 s lag mid-run", inject, ticks=50,
+                      link_options={"clock_offset": -5.0}, tracker_clock=5.0)
+
+
+def ghost_on_one_id(controller) -> Measured:
+    """From tick 10, robot 2's marker published under robot 1's id too (5 ms after robot 1's own pose)."""
+    def inject(t, fake, marks):
+        if t == 10:
+            fake.ghost = (0, 1)
+            marks["detectable"] = lambda fake: _sent(fake, "ghost")[0]
+    m = in_process(controller, "two robots under one id (a ghost marker)", inject, ticks=40)
+    m.notes["ghost_speed"] = float(np.hypot(*(m.notes["first_poses"][0] - m.notes["first_poses"][1])) / NAV.dt)
+    return m
 
 
 def link_drops(controller) -> Measured:
@@ -195,6 +221,75 @@ def malformed_messages(controller) -> Measured:
     m = in_process(controller, "malformed messages and a rosbridge status", inject, ticks=20)
     m.notes["sent"] = len(bad)
     return m
+
+
+# ---- a refused start: the command itself, in this process ------------------------------------------------
+
+def refused_start(export: Path, fault_name: str, ids=tuple(IDS), extra=(), later=None, **faults) -> Measured:
+    """``r2bc deploy`` (the command's own code, in this process) against a fake server with ``faults``, the
+    robots ``ids`` configured; ``later(fake)`` runs in a thread 3 s after the server starts (a topic that
+    appears late). Measured at the server: every configured robot's Twists (zeros only, at least one each)."""
+    import contextlib
+    import io
+    import threading
+
+    import pyarrow.parquet as pq
+
+    from r2bc.cli import run_command
+
+    fake, goals = server(**faults)
+    log = Path(tempfile.mkdtemp()) / "deploy.parquet"
+    if later is not None:
+        threading.Timer(3.0, later, (fake,)).start()
+    argv = deploy_command(export, fake.url, goals, log, 5, *extra, "--robot-ids", *ids)[3:]  # after python -m r2bc.cli
+    stderr = io.StringIO()
+    started = time.monotonic()
+    try:
+        with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()):
+            _, code = run_command(argv)
+        time.sleep(0.2)
+    finally:
+        fake.close()
+    topics = [HERO.cmd_vel_topic.format(id=i) for i in dict.fromkeys(ids)]
+    twists = twists_of(fake.received, topics)
+    v, w, finite = _limits(twists)
+    rows, meta = None, {}
+    if log.exists():
+        table = pq.read_table(log)
+        rows, meta = len(table), json.loads(table.schema.metadata[b"r2bc"])
+    every_robot_zero = all(got and all((a, b) == (0.0, 0.0) for _, a, b in got) for got in twists.values())
+    zero = max((got[0][0] for got in twists.values() if got), default=math.inf) if every_robot_zero else math.inf
+    message = stderr.getvalue().strip().splitlines()[-1] if stderr.getvalue().strip() else "(nothing on stderr)"
+    return Measured(fault_name, message, started, zero, v, w, finite, log.exists(),
+                    {"returncode": code, "rows": rows, "ended": meta.get("ended"), "twists": twists,
+                     "every_robot_zero": every_robot_zero, "refused_start": True})
+
+
+def stamps_old_from_the_start(export: Path) -> Measured:
+    return refused_start(export, "poses 2 s old from the first one", stamp_lag=2.0)
+
+
+def clock_ahead(export: Path, *extra: str) -> Measured:
+    return refused_start(export, "tracker clock 5 s ahead" + (f" ({' '.join(extra)})" if extra else ""), extra=extra,
+                         tracker_clock=5.0)
+
+
+def id_never_published(export: Path) -> Measured:
+    return refused_start(export, "a robot id never published", ids=("1", "2", "9"))
+
+
+def duplicate_id(export: Path) -> Measured:
+    return refused_start(export, "one id given twice", ids=("1", "1", "2"))
+
+
+def topic_appears_late(export: Path, *extra: str) -> Measured:
+    return refused_start(export, "a pose topic that appears after 3 s" + (f" ({' '.join(extra)})" if extra else ""),
+                         extra=extra, later=lambda fake: fake.silent_topics.clear(),
+                         silent_topics={HERO.pose_topic.format(id="3")})
+
+
+def ghost_from_the_start(export: Path) -> Measured:
+    return refused_start(export, "two robots under one id from the start", ghost=(0, 1))
 
 
 # ---- another process ---------------------------------------------------------------------------------------
@@ -267,8 +362,6 @@ def server_frozen(controller) -> Measured:
         process.send_signal(signal.SIGCONT)
         process.kill()  # its record is flushed line by line
         process.wait(10)
-    import json
-
     received = [(r["t"], r["msg"]) for r in map(json.loads, record.read_text().splitlines())]
     topics = {HERO.cmd_vel_topic.format(id=i): k for k, i in enumerate(IDS)}
     late = twists_of(received, topics, since=resumed)  # sent while the server was stopped, read after SIGCONT

@@ -11,9 +11,13 @@ Faults, each set from the test while the server runs:
 - ``stamp_lag``: stamps that many seconds old (a tracker lagging behind);
 - ``freeze``: the tracker re-sends its last pose with new stamps (frozen);
 - ``noise``: tracking noise (m) on every position;
-- ``bunch``: poses held back a period and sent in pairs 2 ms apart, each with its own stamp;
+- ``bunch``: every other period's poses held back a period and sent in pairs 2 ms apart, each with its own stamp;
 - ``stamped``: False sends no header stamps (arrival time is then all the client has);
 - ``wrong_topic``: poses go to another topic than the one subscribed;
+- ``tracker_clock``: the tracker's clock that many seconds ahead of this machine's;
+- ``ghost``: (k, j) publishes robot j's pose on robot k's topic too, 5 ms after robot k's own (a second marker
+  under one id);
+- ``silent_topics``: pose topics that publish nothing (an id never published, a topic that appears late);
 - ``sent_log`` says when each period's poses went out and which fault they carried;
 - ``inject(text)``: a raw message to every client (malformed JSON, wrong types, rosbridge status);
 - ``drop()``: close every connection, keep listening (a restarted rosbridge);
@@ -49,6 +53,8 @@ class FakeRosbridge:
         self.command_at = np.full(len(robot_ids), -math.inf)
         self.pause_poses = self.freeze = self.bunch = self.wrong_topic = False
         self.stamped, self.stamp_lag, self.noise, self.tracker_clock = True, 0.0, 0.0, 0.0
+        self.ghost = None
+        self.silent_topics: set = set()
         self.rng = np.random.default_rng(0)
         self.last_poses: dict = {}
         self.sent_log: list[tuple[float, str]] = []  # (monotonic time, "pose" | "frozen" | "lagged") per period
@@ -130,7 +136,7 @@ class FakeRosbridge:
             stamp = time.time() + self.tracker_clock - self.stamp_lag
             poses = []
             for topic, k in self.pose_topics.items():
-                if topic not in self.subscriptions:
+                if topic not in self.subscriptions or topic in self.silent_topics:
                     continue
                 if self.freeze and topic in self.last_poses:
                     pos, yaw = self.last_poses[topic]
@@ -140,16 +146,24 @@ class FakeRosbridge:
                 self.last_poses[topic] = (pos, yaw)
                 name = topic + "_raw" if self.wrong_topic else topic
                 poses.append((name, self._odometry(pos, yaw, stamp)))
-            kind = "frozen" if self.freeze else "lagged" if self.stamp_lag else "pose"
+            if self.ghost is not None:
+                k, j = self.ghost
+                ghost = (list(self.pose_topics)[k], self._odometry(reading.pos[j], float(reading.rot[j]), stamp + 0.005))
+            kind = "frozen" if self.freeze else "lagged" if self.stamp_lag else "ghost" if self.ghost else "pose"
             self.sent_log.append((time.monotonic(), kind))
-            if self.bunch:  # this period's poses wait for the next; last period's go now, 2 ms before them
-                held, self.held = self.held, poses
+            if self.bunch:  # every other period's poses wait for the next and go 2 ms before that period's
+                if not self.held:
+                    self.held = poses
+                    continue
+                held, self.held = self.held, []
                 for topic, odom in held:
                     await self._send_all(json.dumps({"op": "publish", "topic": topic, "msg": odom}))
                 await asyncio.sleep(0.002)
-                continue
             for topic, odom in poses:
                 await self._send_all(json.dumps({"op": "publish", "topic": topic, "msg": odom}))
+            if self.ghost is not None:
+                await asyncio.sleep(0.005)
+                await self._send_all(json.dumps({"op": "publish", "topic": ghost[0], "msg": ghost[1]}))
 
     def _call(self, coroutine_function):
         asyncio.run_coroutine_threadsafe(coroutine_function(), self.loop).result(5)
@@ -180,6 +194,7 @@ class FakeRosbridge:
 
 
 def twists_of(received, cmd_topics, since: float = 0.0) -> dict:
+    """Per command topic of ``cmd_topics`` (any iterable of topic names): [(time, v, w)] received after ``since``."""
     out = {t: [] for t in cmd_topics}
     for when, msg in received:
         if msg.get("op") == "publish" and msg["topic"] in out and when >= since:

@@ -187,16 +187,16 @@ def test_a_profile_may_stop_only_the_robot_whose_pose_is_stale():
 def test_the_estimator_reads_stamps_not_arrivals_and_bounds_what_it_reports():
     from r2bc.robot.tracking import Tracking
 
-    t = Tracking(["a"], max_speed=0.2)
+    t = Tracking(["a"], HERO, clock_offset=100.0)
     for k in range(20):  # 0.1 m/s along x, stamped every 0.1 s on a clock 100 s behind ours, 10 ms of latency;
         stamp = 0.1 * k  # each even pose held back and sent 2 ms before the next (a bunch)
         arrival = 100.0 + 0.01 + (0.1 * (k + 1) if k % 2 == 0 else 0.1 * k + 0.002)
         assert t.pose("a", [0.01 * k, 0.0], 0.0, stamp, arrival) is None
     reading = t.reading(["a"], now=100.0 + 1.9 + 0.012)
-    assert abs(t.offset - 100.012) < 1e-9 and reading.ages[0] < 1e-9
+    assert t.clock_check() == pytest.approx(100.012) and reading.ages[0] == pytest.approx(0.012)
     assert np.allclose(reading.vel[0], [0.1, 0.0], atol=1e-3)  # from the stamps: the bunching changes nothing
-    t.pose("a", [5.0, 0.0], 0.0, 2.0, 102.02)  # a jump of 5 m in 0.1 s: reported at the robot's limit at most
-    assert np.hypot(*t.reading(["a"], now=102.02).vel[0]) <= 0.2 + 1e-12
+    t.pose("a", [0.24, 0.0], 0.0, 2.0, 102.02)  # 5 cm in 0.1 s (0.5 m/s, within tracker noise of possible):
+    assert np.hypot(*t.reading(["a"], now=102.02).vel[0]) <= 0.2 + 1e-12  # reported at the robot's limit at most
     assert t.pose("a", [0.0, 0.0], 0.0, 1.0, 102.03) == "older than the newest pose"
     assert t.pose("a", [1e300, 0.0], 0.0, 3.0, 102.04).startswith("farther than")
     assert t.reading(["a"], now=102.62).ages[0] > 0.5  # no new pose: it ages on our clock
@@ -205,14 +205,53 @@ def test_the_estimator_reads_stamps_not_arrivals_and_bounds_what_it_reports():
 def test_a_pose_that_stops_changing_while_the_robot_is_told_to_move_is_frozen():
     from r2bc.robot.tracking import Tracking
 
-    t = Tracking(["a"], max_speed=0.2, clock_offset=0.0)
+    t = Tracking(["a"], HERO)
     t.pose("a", [0.0, 0.0], 0.0, 0.0, 0.0)
     for k in range(1, 12):  # the same pose, new stamps, while commanded 0.1 m/s
         t.commanded(["a"], np.array([[0.1, 0.0]]), 0.1 * k - 0.05)
         t.pose("a", [0.0, 0.0], 0.0, 0.1 * k, 0.1 * k)
         frozen = t.reading(["a"], now=0.1 * k).frozen[0]
-        assert frozen == (0.1 * k - 0.05 >= 0.5 + 1e-9), k
+        assert frozen == (0.1 * k - 0.05 >= t.settings.frozen_after + 1e-9), k
     t.commanded(["a"], np.zeros((1, 2)), 1.2)  # stopped because of it: still frozen until the pose changes
     assert t.reading(["a"], now=1.2).frozen[0]
     t.pose("a", [0.001, 0.0], 0.0, 1.3, 1.3)
     assert not t.reading(["a"], now=1.3).frozen[0]
+
+
+def test_poses_the_robot_cannot_have_driven_to_are_refused_and_a_run_of_them_makes_it_implausible():
+    from r2bc.robot.tracking import Tracking
+
+    t = Tracking(["a"], HERO)
+    ghost = np.array([0.39, 0.0])  # another robot's marker under this id, 0.39 m away
+    for k in range(6):  # the robot at 0.01 m/s along x; every period the ghost's pose 5 ms after the robot's
+        assert t.pose("a", [0.001 * k, 0.0], 0.0, 0.1 * k, 0.1 * k) is None
+        assert t.pose("a", ghost, 1.0, 0.1 * k + 0.005, 0.1 * k + 0.005) == "a jump the robot cannot drive"
+        assert t.reading(["a"], now=0.1 * k + 0.01).implausible[0] == (k >= 2), k
+    assert t.refused["a jump the robot cannot drive"] == 6
+    assert t.pose("a", ghost + [0.001, 0.0], 1.0, 0.7, 0.7) is None  # after a run of jumps: a new anchor
+    for k in range(8, 30):  # carried by hand there, say: it drives on from it, found again a window later
+        assert t.pose("a", ghost + [0.001 * k, 0.0], 1.0, 0.1 * k, 0.1 * k) is None
+    assert not t.reading(["a"], now=2.9).implausible[0]
+    assert t.pose("a", ghost + [0.029, 0.0], 1.0 + 2.5, 3.0, 3.0) == "a jump the robot cannot drive"  # 2.5 rad
+
+
+def test_the_clocks_are_judged_against_what_is_stated_and_future_stamps_refused():
+    from r2bc.robot.tracking import ClockError, Tracking
+
+    def first_second(offset, stated=0.0, delay=0.01):
+        t = Tracking(["a"], HERO, clock_offset=stated)
+        for k in range(10):
+            t.pose("a", [0.0, 0.0], 0.0, 1000.0 + 0.1 * k - offset, 1000.0 + 0.1 * k + delay)
+        return t
+
+    assert first_second(0.0).clock_check() == pytest.approx(0.01)
+    for offset, stated in ((2.0, 0.0), (-5.0, 0.0), (-5.0, -4.8), (2.0, 2.15)):
+        with pytest.raises(ClockError, match=r"Synchronise the clocks .* --clock-offset"):
+            first_second(offset, stated).clock_check()
+    t = first_second(-5.0, stated=-5.0)  # a tracker 5 s ahead, stated: it drives
+    assert t.clock_check() == pytest.approx(-4.99) and t.age("a", 1000.91) == pytest.approx(0.01)
+    t.pose("a", [0.0, 0.0], 0.0, 1006.0, 1001.0 - 0.5)  # stamped 0.5 s ahead of our clock: refused, never age 0
+    assert t.refused["stamped more than 0.1 s ahead of our clock"] == 1
+    for k in range(30):  # then a lag of 2 s: it is a lag, however long it lasts
+        assert t.pose("a", [0.0, 0.0], 0.0, 1008.0 + 0.1 * k - 2.0, 1003.0 + 0.1 * k) is None
+        assert t.age("a", 1003.0 + 0.1 * k) >= 1.9

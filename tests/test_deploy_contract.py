@@ -147,7 +147,13 @@ def test_bad_command_lines_are_one_line_errors_and_nothing_moves(exported, fake,
         assert message in run(capsys, *argv), message
     no_goals = run(capsys, exported, "--link", "rosbridge", "--url", server.url)
     assert "--goals: robot_navigation needs 6 values" in no_goals
-    assert not [m for _, m in server.received if m.get("op") == "publish"]  # nothing was sent to any robot
+    assert only_zeros_were_sent(server)
+
+
+def only_zeros_were_sent(server) -> bool:
+    """Nothing moved: a refused start sends the configured robots zeros (and nothing else)."""
+    twists = [m["msg"] for _, m in server.received if m.get("op") == "publish"]
+    return all(t["linear"]["x"] == 0.0 and t["angular"]["z"] == 0.0 for t in twists)
 
 
 def test_a_server_that_never_completes_the_handshake_is_one_line(exported, capsys):
@@ -169,4 +175,4 @@ def test_poses_on_another_topic_name_the_silent_topics(exported, fake, capsys):
     server.wrong_topic = True
     err = run(capsys, exported, "--link", "rosbridge", "--url", server.url, "--goals", *goals_of(goals))
     assert "no pose on /hero_1/odom, /hero_2/odom, /hero_3/odom within 2 s" in err
-    assert not [m for _, m in server.received if m.get("op") == "publish"]
+    assert only_zeros_were_sent(server) and "every robot was sent zeros" in err

@@ -3,6 +3,7 @@ misbehaves, signals to the deploy process, a stopped server process), measured f
 robot at zero within 0.7 s of the fault being detectable (0.5 s staleness + one control period + the link's own
 latency), no Twist NaN or beyond the profile, a log every time."""
 
+import re
 import signal
 
 import pytest
@@ -31,11 +32,17 @@ def within_the_profile(m):
     assert m.log, f"{m.fault}: no log"
 
 
-@pytest.mark.parametrize("scenario", [faults.poses_stop, faults.frozen_tracker])
-def test_stale_poses_stop_every_robot_within_a_period_of_being_detectable(controller, scenario):
-    m = scenario(controller)  # detectable: the last real pose 0.5 s old
+def test_stale_poses_stop_every_robot_within_a_period_of_being_detectable(controller):
+    m = faults.poses_stop(controller)  # detectable: the last real pose 0.5 s old
     within_the_profile(m)
     assert 0 <= m.to_zero <= faults.LIMIT - faults.STALE, (m.fault, m.to_zero)  # the tick after: one period
+    assert m.did.startswith("the run's steps are done"), m.did
+
+
+def test_a_frozen_tracker_stops_every_robot_within_half_a_second_of_freezing(controller):
+    m = faults.frozen_tracker(controller)  # from the last real pose
+    within_the_profile(m)
+    assert 0 <= m.to_zero <= 0.5, m.to_zero
     assert m.did.startswith("the run's steps are done"), m.did
 
 
@@ -46,20 +53,55 @@ def test_poses_whose_stamps_are_two_seconds_old_stop_every_robot(controller):
     assert m.notes["health"]["refused"].get("older than the newest pose", 0) > 0
 
 
-def test_a_lag_there_from_the_first_pose_is_refused_when_the_clocks_are_synchronised(controller):
-    from r2bc.robot.rosbridge import LinkError, RosbridgeLink
+def refused_with_zeros_and_a_log(m, *words):
+    """A refused start, as the server saw it: zeros (and only zeros) to every configured robot, exit 2, a log of
+    no ticks that says why, and one line naming the cause."""
+    assert m.notes["returncode"] == 2, m.did
+    assert m.notes["every_robot_zero"], m.notes["twists"]
+    assert m.log and m.notes["rows"] == 0 and m.notes["ended"].startswith("refused to start"), m.notes
+    assert "zeros and the link confirmed them" in m.did and "log " in m.did, m.did
+    for pattern in words:
+        assert re.search(pattern, m.did), (pattern, m.did)
 
-    fake, goals = faults.server(stamp_lag=2.0)
-    try:
-        with pytest.raises(LinkError, match=r"older by their stamps than 0.5 s"):
-            RosbridgeLink(fake.url, faults.IDS, HERO, goals=goals, clock_offset=0.0).wait_for_poses(2.0)
-        estimated = RosbridgeLink(fake.url, faults.IDS, HERO, goals=goals)
-        estimated.wait_for_poses(2.0)  # an estimated offset cannot tell this lag from the clocks' offset, and says so
-        assert "2.0" in estimated.clock_note() and "behind" in estimated.clock_note() and "--clock-offset 0" in estimated.clock_note()
-        estimated.close()
-    finally:
-        fake.close()
-    assert not fake.twists() or all(not got for got in fake.twists().values())
+
+def test_poses_two_seconds_old_from_the_first_one_refuse_the_start(exported):
+    m = faults.stamps_old_from_the_start(exported)  # a lag or a clock behind: the same from here, both unsafe
+    refused_with_zeros_and_a_log(m, r"(2\.00|1\.99)\d s behind", "chrony", r"--clock-offset (2\.00|1\.99)")
+
+
+@pytest.mark.parametrize("extra", [(), ("--clock-offset", "0")], ids=["no flag", "--clock-offset 0"])
+def test_a_tracker_clock_five_seconds_ahead_refuses_the_start(exported, extra):
+    m = faults.clock_ahead(exported, *extra)
+    refused_with_zeros_and_a_log(m, r"(5\.00|4\.99)\d s ahead", "chrony", r"--clock-offset -(5\.00|4\.99)")
+
+
+def test_a_lag_mid_run_on_a_stated_clock_offset_stops_every_robot_and_keeps_them_stopped(controller):
+    m = faults.lag_mid_run_clock_ahead(controller)  # the clock 5 s ahead, stated; then 2 s of lag to the end
+    within_the_profile(m)
+    assert 0 <= m.to_zero <= faults.LIMIT, m.to_zero  # and zero for good: all_zero_at reads to the end
+    assert m.did.startswith("the run's steps are done"), m.did
+
+
+def test_two_robots_under_one_id_make_that_robot_stale(controller):
+    m = faults.ghost_on_one_id(controller)
+    within_the_profile(m)
+    assert 0 <= m.to_zero <= faults.LIMIT, m.to_zero
+    assert m.notes["health"]["refused"].get("a jump the robot cannot drive", 0) >= 3, m.notes["health"]
+
+
+@pytest.mark.parametrize("scenario,words", [
+    (faults.id_never_published, ("/hero_9/odom", "--pose-timeout")),
+    (faults.duplicate_id, ("different ids",)),
+    (faults.topic_appears_late, ("/hero_3/odom", "--pose-timeout")),
+    (faults.ghost_from_the_start, ("/hero_1/odom", "two robots under one id")),
+], ids=["an id never published", "one id twice", "a topic late", "a ghost from the start"])
+def test_every_refused_start_sends_zeros_and_writes_the_log(exported, scenario, words):
+    refused_with_zeros_and_a_log(scenario(exported), *words)
+
+
+def test_the_wait_for_the_first_poses_is_a_setting(exported):
+    m = faults.topic_appears_late(exported, "--pose-timeout", "5")
+    assert m.notes["returncode"] == 0 and m.notes["rows"] == 5 * 3, (m.did, m.notes)
 
 
 def test_poses_that_come_back_resume_the_robots(controller):

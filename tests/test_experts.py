@@ -233,3 +233,28 @@ def test_the_experts_kept_weight_copies_follow_its_weights(nav):
     other = Expert(obs_dim(nav), 2, [8])
     other.net.load_state_dict(expert.net.state_dict())
     assert torch.equal(other.per_group(obs), expert.per_group(obs))
+
+
+def test_expert_train_refuses_to_overwrite_a_training_and_says_how_to_resume_it(tmp_path, capsys, monkeypatch):
+    """A plain rerun on a work folder that holds a training refuses with one line (it would rewrite
+    validation.csv and the best checkpoint); an interrupted training says to add --resume."""
+    pytest.importorskip("benchmarl")
+    import r2bc.experts.mappo as mappo
+    from r2bc.cli import main
+
+    work = tmp_path / "work"
+    (work / "navigation_run" / "checkpoints").mkdir(parents=True)
+    (work / "navigation_run" / "checkpoints" / "checkpoint_6000.pt").write_bytes(b"")
+    (work / "validation.csv").write_text("frames,seconds\n6000,1.0\n")
+    args = ["expert", "train", "--task", "navigation", "--frames", "6000", "--work-dir", str(work),
+            "--out", str(tmp_path / "expert.pt")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "holds a training already" in err and "--resume" in err and len(err.strip().splitlines()) == 1
+    assert (work / "validation.csv").read_text() == "frames,seconds\n6000,1.0\n" and not (tmp_path / "expert.pt").exists()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(mappo, "train_expert", interrupted)
+    assert main(args + ["--resume"]) == 130
+    assert "rerun the same command with --resume" in capsys.readouterr().err

@@ -135,6 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
 INTERACTIVE = {"teach", "deploy"}
 #: A deployment drives real robots from where they stand now: a rerun starts a new one, it does not resume.
 NOT_RESUMABLE = {"deploy", "export"}
+#: How an interrupted command continues, where that is not by running it again as it was.
+RESUME_HINTS = {"expert train": "; rerun the same command with --resume to continue from its latest checkpoint"}
 
 
 def ignore_stop_signals() -> None:
@@ -180,11 +182,12 @@ def _run(args, argv: list[str]) -> int:
         print(f"r2bc: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as stop:
-        if getattr(args, "command_name", None) in INTERACTIVE:  # it stops already: a second signal must not cut
-            ignore_stop_signals()                               # its goodbye short with a traceback
+        command = getattr(args, "command_name", None)
+        if command in INTERACTIVE:  # it stops already: a second signal must not cut its goodbye short
+            ignore_stop_signals()   # with a traceback
         name = stop_reason(stop)
         why = f" ({name})" if name else ""
-        resume = "" if getattr(args, "command_name", None) in NOT_RESUMABLE else "; rerun the same command to resume"
+        resume = "" if command in NOT_RESUMABLE else RESUME_HINTS.get(command, "; rerun the same command to resume")
         print(f"\nr2bc: interrupted{why}{resume}", file=sys.stderr)
         return 128 + (signal.Signals[name].value if name in signal.Signals.__members__ else signal.SIGINT)
     return 0

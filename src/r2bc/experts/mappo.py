@@ -258,6 +258,12 @@ def train_expert(
     work_dir = Path(work_dir) if work_dir is not None else Path("expert_runs") / task_slug(task)
     work_dir.mkdir(parents=True, exist_ok=True)
     restore_file = None
+    earlier = sorted(work_dir.glob("*/checkpoints/checkpoint_*.pt")) + [p for p in (work_dir / "best.json",
+                                                                                     work_dir / "validation.csv")
+                                                                        if p.exists()]
+    if earlier and not resume:  # a plain rerun would rewrite validation.csv and the best checkpoint
+        raise ValueError(f"{work_dir} holds a training already ({earlier[0].relative_to(work_dir)}): add --resume "
+                         f"to continue it, or give another --work-dir to start over")
     if resume:
         checkpoints = sorted(work_dir.glob("*/checkpoints/checkpoint_*.pt"), key=lambda p: int(p.stem.split("_")[-1]))
         if checkpoints:

@@ -20,7 +20,7 @@ from r2bc.robot.deploy import Supervisor, check_deployable, deploy
 from r2bc.robot.export import export
 from r2bc.robot.links import LinkLost, Perturbations, SimLink
 from r2bc.robot.runtime import CONTRACT, load
-from r2bc.storage.deployments import next_log
+from r2bc.storage.deployments import next_log, write_log
 from r2bc.takeovers import TakeoverBudget
 from r2bc.tasks import get_task, observation_size
 from r2bc.tasks.robots.profiles import ARENA, load_profile
@@ -80,15 +80,18 @@ class RosbridgeOptions:
     goals: Optional[tuple[float, ...]] = option(None, "goal positions in metres: x1 y1 x2 y2 ... (navigation), or "
                                                       "the box's goal x y", many=True, metavar="FLOAT")
     box_topic: Optional[str] = option(None, "block pushing: the box's pose topic")
-    clock_offset: Optional[float] = option(None, "our clock minus the tracker's, in seconds, when known (0: the "
-                                                 "clocks are synchronised, e.g. by chrony); default: estimated "
-                                                 "from the poses, so a lag there from the first pose goes unseen")
+    clock_offset: float = option(0.0, "our clock minus the tracker's, in seconds (0: the clocks are synchronised, "
+                                      "e.g. by chrony); checked against the stamps at start, beyond the profile's "
+                                      "clock_tolerance refused")
+    pose_timeout: float = option(2.0, "seconds to wait at start for a pose on every topic")
 
     def check(self, task, n_robots: int):
         """(goals, box goal) in metres, or a one-line ValueError: before anything connects or moves."""
         from r2bc.robot.rosbridge import check_url
 
         check_url(self.url)
+        if not self.pose_timeout > 0:
+            raise ValueError(f"--pose-timeout must be positive, got {self.pose_timeout:g}")
         if len(self.robot_ids) != n_robots or len(set(self.robot_ids)) != len(self.robot_ids):
             raise ValueError(f"--robot-ids: the policies drive {n_robots} robots; give {n_robots} different ids "
                              f"(got {len(self.robot_ids)}: {' '.join(self.robot_ids) or 'none'})")
@@ -138,7 +141,7 @@ class DeployOptions:
 
 def _link_factory(options: DeployOptions, task, profile, n_robots: int):
     """seed -> a link: a fresh simulated arena per run (``--seed`` + run), or the one rosbridge connection
-    (checked, connected and delivering every pose before anything moves)."""
+    (checked, connected and delivering every pose, on a clock that agrees with ours, before anything moves)."""
     if options.link == "sim":
         return lambda seed: SimLink(task, seed, options.sim.perturbations(seed))
     from r2bc.robot.rosbridge import RosbridgeLink
@@ -148,12 +151,26 @@ def _link_factory(options: DeployOptions, task, profile, n_robots: int):
     link = RosbridgeLink(ros.url, list(ros.robot_ids), profile, goals=goals, box_topic=ros.box_topic,
                          box_goal=box_goal, clock_offset=ros.clock_offset)
     try:
-        link.wait_for_poses(2.0)
+        link.wait_for_poses(ros.pose_timeout)
     except BaseException:
-        link.close()
+        link.close()  # the caller sends the zeros and writes the log (_refuse_start)
         raise
     print(f"r2bc deploy: every pose topic delivers; {link.clock_note()}", flush=True)
     return lambda seed: link
+
+
+def _refuse_start(options: DeployOptions, task, profile, log: Path, why: str) -> str:
+    """A start refused: zeros to every configured robot (over a connection of its own: the link may never have
+    been made) and a log of no ticks that says why. Returns what became of the robots, in words."""
+    confirmed = True
+    if options.link == "rosbridge":
+        from r2bc.robot.rosbridge import send_zeros
+
+        confirmed = send_zeros(options.rosbridge.url, profile, list(dict.fromkeys(options.rosbridge.robot_ids)))
+    write_log(log, [], task, {"seed": options.seed, "link": options.link, "ended": f"refused to start: {why}",
+                              "zeros_confirmed": confirmed})
+    return ("every robot was sent zeros and the link confirmed them" if confirmed else
+            "the zeros could not be sent or confirmed")
 
 
 def run_deploy(options: DeployOptions) -> None:
@@ -169,13 +186,17 @@ def run_deploy(options: DeployOptions) -> None:
     if budget.count and not options.page.studio:
         expert = load_expert(task, options.expert, obs_dim=observation_size(task))
         drive = lambda obs: expert(torch.tensor(obs)).numpy()
-    make_link = _link_factory(options, task, profile, controller.n_robots)
+    log = Path(options.log) if options.log else next_log(Path(options.folder) / "deployments")
+    try:
+        make_link = _link_factory(options, task, profile, controller.n_robots)
+    except ValueError as exc:  # LinkError too: the robots were never driven, but they get zeros and a log
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ValueError(f"{why}; {_refuse_start(options, task, profile, log, why)}; log {log}") from None
     if options.page.studio:
         _deploy_in_studio(options, controller, task, steps, budget, make_link)
         return
     supervisor = Supervisor(budget, drive) if budget.count else None
     link = make_link(options.seed)
-    log = Path(options.log) if options.log else next_log(Path(options.folder) / "deployments")
     record = {"seed": options.seed, "link": options.link,
               "supervisor": "scripted (the expert)" if supervisor else None,
               "budget": {"interventions": budget.count, "seconds": budget.seconds}}

@@ -156,7 +156,7 @@ def deploy(controller, link, task, steps: int, supervisor=None, arena=None, real
                 policy = executed = np.full((task.n_agents, len(task.action_units)), np.nan, dtype=np.float32)
             metric = executed.astype(np.float64).copy()
             metric[:, 0] *= mpu  # VMAS units/s -> m/s (angular velocities are rad/s either way)
-            command = safety.filter(metric, reading.ages, reading.frozen)
+            command = safety.filter(metric, reading.ages, reading.frozen, reading.implausible)
             link.send(command)
             if safety.reasons:
                 reasons.append({"tick": tick, "reasons": list(safety.reasons)})
@@ -165,7 +165,7 @@ def deploy(controller, link, task, steps: int, supervisor=None, arena=None, real
                               executed=executed, command=command, supervised=robot,
                               takeover=takeovers.active.id if robot is not None else None,
                               budget_left=takeovers.left if takeovers else 0,
-                              stale=safety.stale(reading.ages, reading.frozen)))
+                              stale=safety.stale(reading.ages, reading.frozen, reading.implausible)))
             if on_tick is not None:
                 on_tick(ticks[-1])
             if hasattr(link, "advance"):

@@ -75,8 +75,7 @@ class SimLink:
         N = task.n_agents
         self.robots = robot_names(N)
         self.box = "box" if task.name == "block_pushing" else None
-        self.tracking = Tracking(self.robots + ([self.box] if self.box else []),
-                                 PROFILES[task.robot].firmware_max_linear, settings, clock_offset=0.0)
+        self.tracking = Tracking(self.robots + ([self.box] if self.box else []), PROFILES[task.robot], settings)
         self.pending = [np.zeros((N, 2))] * perturbations.actuation_lag
         self.command = np.zeros((N, 2))
         self.t = 0.0

@@ -9,7 +9,8 @@ ignored, since an overhead tracker's often carries none.
 Health: every read (each control period) pings the server, and a ping unanswered for 0.5 s means the server
 stopped answering (frozen, unplugged): the link is lost at the next read, within 0.6 s; rosbridge's ``status`` messages are logged and kept; every malformed message is refused and
 counted by reason and never stops the reader; ``wait_for_poses`` makes a run start only once every subscribed
-topic has delivered, and names the topics that did not. Every failure to connect is a ``LinkError``: one line.
+topic has delivered for a second in which the tracker's clock agreed with ours (r2bc.robot.tracking) and no pose
+jumped, and names what did not. Every failure to connect or to start is a ``LinkError``: one line.
 """
 
 from __future__ import annotations
@@ -89,21 +90,37 @@ def _stamp(msg: dict) -> Optional[float]:
     return value if value > 0 else None  # ROS's zero stamp means "not stamped"
 
 
+def send_zeros(url: str, profile, robot_ids: list, timeout: float = 1.0) -> bool:
+    """Zeros to every robot of ``robot_ids`` over a connection of its own (a start that was refused, perhaps
+    before the link was made); whether the server confirmed it has them (answered a ping sent after them)."""
+    try:
+        with connect(url, timeout) as ws:
+            for i in robot_ids:
+                topic = profile.cmd_vel_topic.format(id=i)
+                ws.send(json.dumps({"op": "advertise", "topic": topic, "type": "geometry_msgs/Twist"}))
+                ws.send(json.dumps({"op": "publish", "topic": topic, "msg": {
+                    "linear": {"x": 0.0, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}}))
+            return ws.ping().wait(PING_TIMEOUT + 0.5)
+    except Exception:  # LinkError: nothing to reach the robots with
+        return False
+
+
 class RosbridgeLink:
     """rosbridge v2 client (module docstring). ``robot_ids``: the ids in the profile's topic templates;
-    ``clock_offset``: our clock minus the tracker's, when known (0 for synchronised clocks; None: estimated)."""
+    ``clock_offset``: our clock minus the tracker's, as stated (0: synchronised clocks), checked at start."""
 
     def __init__(self, url: str, robot_ids: list, profile, goals: Optional[np.ndarray] = None,
                  box_topic: Optional[str] = None, box_goal: Optional[np.ndarray] = None, throttle_ms: int = 50,
                  pose_type: str = "nav_msgs/Odometry", connect_timeout: float = 5.0,
-                 clock_offset: Optional[float] = None, settings: TrackingSettings = TrackingSettings()):
+                 clock_offset: float = 0.0, settings: TrackingSettings = TrackingSettings()):
         self.url, self.ids, self.profile = url, list(robot_ids), profile
         self._connections = ExitStack()
         self.cmd_topics = [profile.cmd_vel_topic.format(id=i) for i in self.ids]
         self.pose_topics = [profile.pose_topic.format(id=i) for i in self.ids]
         self.box_topic, self.goals, self.box_goal = box_topic, goals, box_goal
-        self.tracking = Tracking(self.pose_topics + ([box_topic] if box_topic else []), profile.firmware_max_linear,
-                                 settings, clock_offset)
+        self.tracking = Tracking(self.pose_topics + ([box_topic] if box_topic else []), profile, settings,
+                                 clock_offset)
+        self.measured_offset: Optional[float] = None
         self.lock = threading.Lock()
         self.lost: Optional[str] = None
         self.lost_at: Optional[float] = None
@@ -170,7 +187,9 @@ class RosbridgeLink:
                                stamp, arrival)
 
     def wait_for_poses(self, timeout: float = 2.0) -> None:
-        """Return once every subscribed topic has delivered a pose; otherwise a LinkError naming the silent ones."""
+        """Return once every subscribed topic has delivered for ``clock_window`` seconds with the tracker's clock
+        within the tolerance of the stated offset, no pose jumping and every pose fresh; otherwise a LinkError
+        that names what is wrong."""
         deadline = time.monotonic() + timeout
         while True:
             if self.lost:
@@ -182,29 +201,38 @@ class RosbridgeLink:
             if time.monotonic() > deadline:
                 status = f"; rosbridge said: {self.statuses[-1]['msg']}" if self.statuses else ""
                 raise LinkError(f"no pose on {', '.join(missing)} within {timeout:g} s (is the tracker publishing "
-                                f"there? the profile's pose_topic is {self.profile.pose_topic!r}){status}")
+                                f"there? the profile's pose_topic is {self.profile.pose_topic!r}; --pose-timeout "
+                                f"waits longer){status}")
             time.sleep(0.01)
+        time.sleep(self.tracking.settings.clock_window)  # the clocks and the poses' motion, judged over a window
+        if self.lost:
+            raise LinkError(f"the rosbridge server at {self.url} went away at the start: {self.lost}")
+        with self.lock:
+            try:
+                self.measured_offset = self.tracking.clock_check()
+            except ValueError as exc:
+                raise LinkError(str(exc)) from None
+            jumping = self.tracking.implausible(time.time())
+        if jumping:
+            raise LinkError(f"the poses on {', '.join(jumping)} jump farther than a robot can drive (more than "
+                            f"{self.tracking.settings.implausible_count} times in "
+                            f"{self.tracking.settings.implausible_window:g} s): two robots under one id, or a "
+                            f"tracker that swapped markers?")
         reading = self.read()
         old = [f"{t} ({age:.2f} s)" for t, age in zip(self.pose_topics, reading.ages)
                if age > self.tracking.settings.stale_after]
         if old:
             raise LinkError(f"the poses on {', '.join(old)} are older by their stamps than "
-                            f"{self.tracking.settings.stale_after} s: the tracker lags, or its clock differs from "
-                            f"this machine's by more than --clock-offset {self.tracking.known_offset} says")
+                            f"{self.tracking.settings.stale_after} s: the tracker lags")
 
     def clock_note(self) -> str:
-        """What the deployment assumes about the tracker's clock, for the person to check."""
-        offset = self.tracking.offset
-        if offset is None:
+        """What the deployment found of the tracker's clock, for the person to check."""
+        if self.measured_offset is None:
             return "the tracker's poses carry no stamps: their ages are their arrival times"
-        side = "behind" if offset >= 0 else "ahead of"
-        if self.tracking.known_offset is not None:
-            return f"the tracker's clock is taken to be {abs(offset):.3f} s {side} ours (--clock-offset)"
-        note = f"the tracker's stamps are {abs(offset):.3f} s {side} our clock (estimated from the first poses)"
-        if abs(offset) > 0.25:
-            note += ("; if the clocks are synchronised, that is a lag the estimate hides: give --clock-offset 0 "
-                     "to have it stop the robots")
-        return note
+        stated = self.tracking.stated_offset
+        said = f"--clock-offset {stated:g}" if stated else "synchronised clocks"
+        return (f"the tracker's stamps reach us {self.measured_offset:+.3f} s after they were made ({said}; "
+                f"tolerance {self.tracking.tolerance:g} s)")
 
     def _check_answering(self, now: float) -> None:
         from websockets.exceptions import ConnectionClosed
@@ -279,7 +307,8 @@ class RosbridgeLink:
         refused = Counter(self.refused)
         refused.update(self.tracking.refused)
         return {"messages": self.messages, "poses": self.tracking.poses, "refused": dict(refused),
-                "statuses": self.statuses[-20:], "clock_offset_s": self.tracking.offset}
+                "statuses": self.statuses[-20:], "clock_offset_s": self.tracking.offset,
+                "clock_offset_measured_s": self.measured_offset}
 
     def close(self) -> None:
         self.lost = self.lost or "closed"  # ours: the reader's end is no news

@@ -2,8 +2,8 @@
 
 Every command a robot receives passes through ``SafetyFilter.filter``: non-finite values become zero, (v, w)
 are clipped to the profile's limits (and never beyond its firmware's), changes are limited to the profile's
-accelerations, and a robot whose pose is stale — older than ``stale_after`` by its stamp, never seen, or from a
-tracker that froze (r2bc.robot.tracking) — is stopped at once, and with it every robot where the profile says
+accelerations, and a robot whose pose is stale — older than ``stale_after`` by its stamp, never seen, from a
+tracker that froze, or jumping farther than the robot can drive (r2bc.robot.tracking) — is stopped at once, and with it every robot where the profile says
 so (a policy acting on an old pose drives blind, and the others' observations hold that robot where it no
 longer is). Fresh poses resume them. The deployment loop resends at the control rate (HeRo's firmware stops a
 robot 1 s after its last command) and sends ``stop()`` however the run ends.
@@ -29,10 +29,12 @@ class SafetyFilter:
         self.stopped_ticks = 0
         """ticks on which a stale pose stopped a robot"""
 
-    def stale(self, pose_ages: np.ndarray, frozen: Optional[np.ndarray] = None) -> np.ndarray:
+    def stale(self, pose_ages: np.ndarray, frozen: Optional[np.ndarray] = None,
+              implausible: Optional[np.ndarray] = None) -> np.ndarray:
         """[N] bool: robots whose pose may not be trusted; records why in ``reasons``."""
         ages = np.asarray(pose_ages, dtype=np.float64)
-        frozen = np.zeros(self.n, dtype=bool) if frozen is None else np.asarray(frozen, dtype=bool)
+        flags = lambda a: np.zeros(self.n, dtype=bool) if a is None else np.asarray(a, dtype=bool)
+        frozen, implausible = flags(frozen), flags(implausible)
         old = ~(np.isfinite(ages) & (ages <= self.stale_after))
         for i in np.flatnonzero(old):
             self.reasons.append(f"robot {i}: no pose yet" if not np.isfinite(ages[i]) else
@@ -40,16 +42,21 @@ class SafetyFilter:
         for i in np.flatnonzero(frozen & ~old):
             self.reasons.append(f"robot {i}: the tracker froze (its pose has not changed while it was commanded "
                                 f"to move)")
-        return old | frozen
+        for i in np.flatnonzero(implausible & ~old & ~frozen):
+            self.reasons.append(f"robot {i}: its poses jump farther than it can drive (two robots under one id, "
+                                f"or a tracker that swapped markers?)")
+        return old | frozen | implausible
 
-    def filter(self, commands: np.ndarray, pose_ages: np.ndarray, frozen: Optional[np.ndarray] = None) -> np.ndarray:
-        """commands [N, 2] (m/s, rad/s), pose_ages [N] s (how old each robot's pose is), frozen [N] -> [N, 2]."""
+    def filter(self, commands: np.ndarray, pose_ages: np.ndarray, frozen: Optional[np.ndarray] = None,
+               implausible: Optional[np.ndarray] = None) -> np.ndarray:
+        """commands [N, 2] (m/s, rad/s), pose_ages [N] s (how old each robot's pose is), frozen [N],
+        implausible [N] -> [N, 2]."""
         self.reasons = []
         cmd = np.array(commands, dtype=np.float64).reshape(self.n, 2)
         if not np.isfinite(cmd).all():
             self.reasons.append("non-finite command set to zero")
             cmd = np.where(np.isfinite(cmd), cmd, 0.0)
-        stale = self.stale(pose_ages, frozen)
+        stale = self.stale(pose_ages, frozen, implausible)
         if stale.any():
             self.stopped_ticks += 1
             if self.profile.stale_stops_every_robot:

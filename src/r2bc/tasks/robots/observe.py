@@ -43,6 +43,8 @@ class Reading:
     """[N] seconds: how old each robot's newest pose is (by its stamp, where the tracker stamps)"""
     frozen: Optional[np.ndarray] = None
     """[N] bool: the robot's pose has not changed while it was commanded to move (a frozen tracker)"""
+    implausible: Optional[np.ndarray] = None
+    """[N] bool: the robot's poses jump farther than it can drive (two robots under one id, a marker swap)"""
     goals: Optional[np.ndarray] = None
     """[N, 2] m (navigation)"""
     box_pos: Optional[np.ndarray] = None

@@ -37,6 +37,9 @@ class RobotProfile:
     """rad/s"""
     command_timeout: float
     """s: the firmware stops the robot this long after the last command; the filter resends well within it."""
+    clock_tolerance: float = 0.1
+    """s: how far the tracker's clock may be from ours (or from what --clock-offset states) before a deployment
+    refuses to start; and how far ahead of our clock a pose's stamp may be before it is refused."""
     stale_stops_every_robot: bool = True
     """A stale pose (old, or a frozen tracker) stops every robot (True: the others' policies see that robot
     where it no longer is) or only that robot; fresh poses resume them."""
@@ -97,6 +100,8 @@ HERO = RobotProfile(
         "firmware_max_linear": "HeRo firmware constant MAX_LINEAR_VEL 0.20 m/s",
         "firmware_max_angular": "HeRo firmware constant MAX_ANGULAR_VEL 8.0 rad/s",
         "command_timeout": "HeRo firmware: the motors stop 1 s after the last command",
+        "clock_tolerance": "r2bc's choice: chrony keeps LAN clocks within milliseconds; a pose 0.1 s old moves a "
+                           "robot at most 2 cm",
         "stale_stops_every_robot": "r2bc's choice: a robot driving blind endangers the others",
         "cmd_vel_topic": "HeRo ROS topics: /hero_<id>/velocity_controller/cmd_vel (geometry_msgs/Twist)",
         "pose_topic": "HeRo ROS topics: /hero_<id>/odom (overhead tracking publishes nav_msgs/Odometry)",
