@@ -45,11 +45,13 @@ def _serve(*args: str):
     """Start ``r2bc <args>`` and read the page's URL from what it prints: (process, url)."""
     proc = subprocess.Popen([sys.executable, "-m", "r2bc.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    said = []
     while True:
         line = proc.stdout.readline()
+        said.append(line)
         if not line:
             proc.kill()
-            raise AssertionError(f"r2bc {args[0]} exited before printing its URL")
+            raise AssertionError(f"r2bc {args[0]} exited before printing its URL:\n{''.join(said)[-3000:]}")
         found = re.search(r"open (http://\S+)", line)
         if found:
             return proc, found.group(1)
@@ -119,6 +121,112 @@ def test_a_person_teaches_in_the_browser(tmp_path):
     assert episodes == [(0, [0], True), (1, [1], True), (2, [2], True), (3, [0], False), (3, [0], True)]
     assert [r["version"] for r in manifest if r["event"] == "refit"] == [1]
     assert shot.stat().st_size > 10_000
+
+
+DELAYED_SOCKET = """
+// a slow link, inside the page (Chromium's network throttling does not delay WebSocket frames): every frame the
+// page sends leaves 200 ms late, every frame it receives is handed to it 200 ms late, in order
+(() => {
+  const Real = window.WebSocket, DELAY = 200;
+  window.WebSocket = class extends Real {
+    send(data) { setTimeout(() => { if (this.readyState === 1) super.send(data); }, DELAY); }
+    set onmessage(fn) { super.onmessage = (event) => setTimeout(() => fn(event), DELAY); }
+    get onmessage() { return super.onmessage; }
+  };
+})();
+// flip the stick at the first frame the page shows tick 30 (window.__flipAt: the tick it saw then)
+(function watch() {
+  const S = window.r2bc && window.r2bc.state;
+  if (S && S.attempt != null && S.tick >= 30 && window.__flipAt == null && !S.card?.phase?.startsWith("count")) {
+    window.__pad.axes = [-0.9, 0, 0, 0]; window.__flipAt = S.tick;
+  }
+  requestAnimationFrame(watch);
+})();
+"""
+
+
+def test_over_a_slow_link_the_labels_are_what_the_person_did_while_seeing_each_step(tmp_path):
+    """200 ms each way: the stick held from before the countdown and flipped when the page shows tick 30. The saved
+    labels flip at step 30 (the state the person saw), not when the flip reached the studio; no zero rows at the
+    start; no deadman pause; the page says the network is slow."""
+    import numpy as np
+
+    from r2bc.storage.episodes import read_episode
+    from r2bc.tasks import get_task
+
+    folder = tmp_path / "slow"
+    proc, url = _serve("teach", "--session", str(folder), "--port", "0", "--speed", "1", "--countdown", "1",
+                       "--hidden", "16", "16")
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
+            context = browser.new_context(viewport={"width": 1200, "height": 860})
+            context.add_init_script(GAMEPAD + DELAYED_SOCKET)
+            page = context.new_page()
+            page.goto(url)
+            _wait_card(page, "You control robot 1 (blue)")
+            page.evaluate("window.__pad.axes = [0.9, 0, 0, 0]")  # held before the countdown, and through it
+            page.wait_for_function("document.querySelector('#network').innerText.includes('slow network')",
+                                   timeout=10_000)
+            page.evaluate("window.__press(0)")
+            page.wait_for_function("window.__flipAt != null", timeout=30_000)
+            page.wait_for_timeout(1000)
+            shot = Path(os.environ.get("R2BC_SCREENSHOT_SLOW", tmp_path / "studio-slow.png"))
+            page.screenshot(path=str(shot))
+            flip_at = page.evaluate("window.__flipAt")
+            _wait_card(page, "You control robot 2 (orange)", timeout=60)
+            network = page.inner_text("#network")
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    assert flip_at == 30, flip_at
+    assert "slow network" in network and "ms round trip" in network, network
+    manifest = [r for r in read_manifest(folder / "manifest.jsonl") if r["event"] == "episode"]
+    assert [(r["index"], r["kept"]) for r in manifest] == [(0, True)], manifest  # no pause, no discard
+    timing = manifest[0]["timing"]
+    assert timing["delay_ticks_max"] >= 3 and timing["rtt_ms_median"] >= 390, timing  # 400 ms round trip
+    episode = read_episode(folder / "episodes" / "episode_00000.parquet", get_task("navigation"))
+    label, action = episode.label[:, 0, 0].numpy(), episode.action[:, 0, 0].numpy()
+    assert (label[:29] > 0).all() and (label[32:] < 0).all(), np.round(label[:40], 2)  # the flip at 30 (+-1)
+    assert (action[:3] != 0).all() and (label[:3] != 0).all()  # the held stick drove the first ticks
+    assert (action[30:33] > 0).all() and (action[38:] < 0).all()  # applied late, as it was
+    assert (episode.delay[5:, 0] >= 3).all(), episode.delay[:, 0]
+
+
+def test_a_watching_tab_says_another_page_drives_and_the_time_bar_starts_afresh(tmp_path):
+    """Two tabs: the second's card says another page drives (not "You control robot 1 · Press A") and shows no
+    keys; after an episode the time bar does not keep its last "0.1 s left"; Replay's panel says replaying."""
+    folder = tmp_path / "two"
+    proc, url = _serve("teach", "--session", str(folder), "--port", "0", "--speed", "8", "--countdown", "0.5",
+                       "--hidden", "16", "16")
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
+            context = browser.new_context(viewport={"width": 1200, "height": 860})
+            context.add_init_script(GAMEPAD)
+            first = context.new_page()
+            first.goto(url)
+            _wait_card(first, "You control robot 1 (blue)")
+            second = context.new_page()
+            second.goto(url)
+            _wait_card(second, "Another page drives robot 1")
+            assert "Take control" in second.inner_text("#card-sub") and second.inner_text("#card-keys") == ""
+            assert second.inner_text("#controlled") == "nobody: this page watches"
+            shot = Path(os.environ.get("R2BC_SCREENSHOT_VIEWER", tmp_path / "viewer.png"))
+            second.screenshot(path=str(shot))
+            first.bring_to_front()
+            first.evaluate("window.__pad.axes = [0.5, 0.5, 0, 0]")
+            first.evaluate("window.__press(0)")
+            _wait_card(first, "You control robot 2 (orange)")
+            _wait_card(second, "Another page drives robot 2")
+            assert first.inner_text("#timetext") == "", first.inner_text("#timetext")
+            first.click("#views button[data-view=replay]")
+            first.wait_for_function("document.querySelector('#round').innerText === 'replaying'", timeout=10_000)
+            browser.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
 
 
 def test_a_supervisor_watches_a_deployment_and_takes_over_a_robot_in_the_browser(tmp_path):

@@ -81,11 +81,13 @@ def test_episode_files_are_open_parquet_with_a_versioned_description(six_demos):
 
     folder = six_demos[0]
     table = pd.read_parquet(folder / "episodes" / "episode_00001.parquet")
-    assert list(table.columns) == list(storage.COLUMNS)
+    assert list(table.columns) == list(storage.COLUMNS) + ["delay"]  # a live episode says how late each input was
+    assert (table.delay == 0).all()  # this demonstrator answers every tick's own state
     assert set(table.source) == {"demonstrator", "policy"}
     assert (table[table.kept].agent == 1).all() and (table[table.kept].source == "demonstrator").all()
     info = json.loads((folder / "meta" / "info.json").read_text())
     assert info["format"] == storage.FORMAT and info["obs_dim"] == 18 and info["r2bc_version"]
+    assert info["columns"]["delay"] == storage.DELAY
     record = storage.episode_record(folder / "episodes" / "episode_00001.parquet")
     assert record["agents"] == [1] and record["round"] == 0 and record["mode"] == "round-robin"
 

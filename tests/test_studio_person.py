@@ -24,6 +24,7 @@ from r2bc.session import Session, SessionConfig  # noqa: E402
 from r2bc.storage import episodes as storage  # noqa: E402
 from r2bc.storage.files import read_manifest  # noqa: E402
 from r2bc.studio.timing import StudioOptions  # noqa: E402
+from r2bc.tasks import get_task  # noqa: E402
 from r2bc.web.server import COOKIE, TOKEN_FILE, folder_token  # noqa: E402
 
 
@@ -120,6 +121,46 @@ def test_a_second_page_watches_and_its_idle_sticks_never_reach_a_demonstration(t
     driven = studio.task.from_unit(torch.tensor([0.8, -0.4]))
     same = (episode.label[:, 0] - driven).abs().max(-1).values < 1e-6
     assert same.float().mean() >= 0.95, same.int().tolist()  # the first page's input on (nearly) every step
+
+
+def test_taking_control_mid_episode_pauses_and_the_new_driver_gets_a_countdown(tmp_path):
+    """Finding 4: "Take control" from a second tab mid-episode carried on, and 64 of 100 saved steps were that
+    tab's idle zeros. Now the episode pauses; the new driver resumes it with A, after a countdown, and only its
+    input (from then on) is in the demonstration."""
+    async def body(server, studio):
+        first = await Page.open(server)
+        await first.until(_is("role"))
+        second = await Page.open(server)
+        await second.until(_is("role"))
+        stop = asyncio.Event()
+        sticks = [asyncio.ensure_future(_sticks(first, [[0.8, -0.4]], stop)),
+                  asyncio.ensure_future(_sticks(second, [[-0.5, 0.5]], stop))]
+        await first.send({"type": "start"})
+        await second.until(lambda m: m["type"] == "state" and m["tick"] >= 20)
+        await second.send({"type": "take_control"})
+        paused = await second.until(lambda m: m["type"] == "card" and m["phase"] == "paused")
+        assert "another page took control" in paused["pause_reason"]
+        tick = studio.episode.t
+        await asyncio.sleep(0.5)
+        assert studio.phase == "paused" and studio.episode.t == tick  # nothing moves until the new driver says so
+        await second.send({"type": "start"})
+        assert (await second.until(lambda m: m["type"] == "card" and m["phase"] == "countdown"))
+        end = await second.until(_is("episode_end"), timeout=30)
+        stop.set()
+        await asyncio.gather(*sticks)
+        assert end["kept"] is True
+        await first.close()
+        await second.close()
+        return tick
+
+    tick = with_server(tmp_path / "s", body, StudioOptions(countdown=0.3, speed=4.0))
+    manifest = read_manifest(tmp_path / "s" / "manifest.jsonl")
+    record = next(r for r in manifest if r["event"] == "episode")
+    episode = storage.read_episode(tmp_path / "s" / record["file"], get_task("navigation"))
+    first_input, second_input = (get_task("navigation").from_unit(torch.tensor(v)) for v in ([0.8, -0.4], [-0.5, 0.5]))
+    is_ = lambda v: (episode.label[:, 0] - v).abs().max(-1).values < 1e-6
+    assert is_(first_input)[: tick - 1].all() and is_(second_input)[tick + 1 :].all()
+    assert not (episode.label[:, 0] == 0).all(-1).any()  # no step of idle zeros
 
 
 def test_input_acts_only_in_a_view_that_shows_it(tmp_path):

@@ -62,6 +62,9 @@ def test_tlx_and_sus_are_scored_as_their_authors_define_them():
     for bad in ({"mental": 72}, {"mental": 105}, {"mental": "high"}):
         with pytest.raises(ValueError, match="TLX"):
             check_tlx({**tlx, **bad})
+    for bad in (None, [70, 10], "70"):  # once an AttributeError: the study server's answer route gave HTTP 500
+        with pytest.raises(ValueError, match="TLX answers are an object"):
+            check_tlx(bad)
     assert sus_score(check_sus([5, 1] * 5)) == 100.0 and sus_score([1, 5] * 5) == 0.0
     assert sus_score([4, 2, 4, 2, 4, 2, 4, 2, 4, 2]) == 75.0  # Brooke: odd - 1, 5 - even, x 2.5
     with pytest.raises(ValueError, match="SUS item 3"):
@@ -110,6 +113,28 @@ def test_the_walk_is_the_folder_and_answers_out_of_turn_are_refused(tmp_path):
         study.begin(plan_from({**PLAN, "minutes_per_condition": 5}))
 
 
+def partial_copy(folder, to):
+    """A copy of a one-participant study folder as a study halfway: P01 has taught its first condition (its
+    TLX answered), not the second; P02 is enrolled and has not begun (the state that once made report fail)."""
+    import shutil
+
+    from r2bc.studio.study.folder import StudyFolder
+    from r2bc.studio.study.walk import Walk, enroll
+
+    shutil.copytree(folder, to)
+    study = StudyFolder(to)
+    plan = study.plan()
+    first, second = study.participant("P01")["order"]
+    shutil.rmtree(study.session_folder("P01", second))
+    lines = [line for line in (to / "responses.jsonl").read_text().splitlines()
+             if json.loads(line)["condition"] != second and json.loads(line)["instrument"] not in ("sus", "comment")]
+    (to / "responses.jsonl").write_text("\n".join(lines) + "\n")
+    study.save_participant({**study.participant("P01"), "status": "enrolled"})
+    enroll(study, plan)
+    assert Walk(study, plan, "P01").current().condition == second
+    return to
+
+
 @pytest.mark.slow
 def test_simulated_participants_walk_the_plan_and_the_report_reads_the_folder(tmp_path):
     """r2bc study simulate and report from the command line, on a plan small enough for the suite: one
@@ -132,6 +157,11 @@ def test_simulated_participants_walk_the_plan_and_the_report_reads_the_folder(tm
     responses = (folder / "responses.jsonl").read_text().splitlines()
     assert len(responses) == 1 + 12 + 1 + 10 + 1  # consent, 2 x TLX, a break, SUS, a comment
     assert all(json.loads(line)["simulated"] for line in responses)
+    halfway = partial_copy(folder, tmp_path / "halfway")  # P01 through its first condition, P02 not begun
+    r2bc("report", str(halfway))
+    partial = (halfway / "report" / "report.md").read_text()
+    assert "A partial report" in partial and "P01, P02" in partial and "| round-robin | 0 |" in partial
+    assert "## Withdrawals" not in partial
     out = r2bc("simulate", str(folder), "--plan", str(plan), "--participants", "2")
     assert "P01" not in out and "P02" in out  # resumed: the first is done
     assert len((folder / "responses.jsonl").read_text().splitlines()) == 2 * 25

@@ -166,11 +166,8 @@ def _measuring_code_hash() -> str:
     return digest.hexdigest()
 
 
-def cached_reference(task: Task, expert: Actor, expert_file: Path, heldout: bool = False,
-                     device: str = "cpu") -> Reference:
-    """``reference`` (or ``heldout_reference``) measured once per expert checkpoint: kept beside it, in
-    ``<expert>.references.json``, for its weights (by content), this task, device and r2bc version, and read
-    back by every run and sweep after. Measured and not kept where that folder cannot be written."""
+def _reference_cache(task: Task, expert_file: Path, heldout: bool, device: str) -> tuple[Path, str, dict, dict]:
+    """(the cache file beside the expert, this reference's key in it, what it keeps now, the stamp it must have)."""
     from r2bc import __version__
 
     expert_file = Path(expert_file)
@@ -184,6 +181,22 @@ def cached_reference(task: Task, expert: Actor, expert_file: Path, heldout: bool
         kept = {}
     if {k: kept.get(k) for k in stamp} != stamp:
         kept = dict(stamp)
+    return cache, key, kept, stamp
+
+
+def kept_reference(task: Task, expert_file: Path, heldout: bool = False, device: str = "cpu") -> Optional[Reference]:
+    """The reference ``cached_reference`` kept for this expert, task and code, or None (not measured yet): read
+    in milliseconds, so a studio or a study step need not wait for a worker to measure it again."""
+    _, key, kept, _ = _reference_cache(task, expert_file, heldout, device)
+    return Reference(**kept[key]) if key in kept else None
+
+
+def cached_reference(task: Task, expert: Actor, expert_file: Path, heldout: bool = False,
+                     device: str = "cpu") -> Reference:
+    """``reference`` (or ``heldout_reference``) measured once per expert checkpoint: kept beside it, in
+    ``<expert>.references.json``, for its weights (by content), this task, device and r2bc version, and read
+    back by every run, sweep and studio after. Measured and not kept where that folder cannot be written."""
+    cache, key, kept, _ = _reference_cache(task, expert_file, heldout, device)
     if key in kept:
         return Reference(**kept[key])
     ref = heldout_reference(task, expert, device) if heldout else reference(task, expert, device=device)

@@ -70,6 +70,9 @@ def _exit_with_parent(lifeline) -> None:
 
 
 def _init_worker(lifeline, niceness: int, init: Optional[Callable]) -> None:
+    # Ctrl-C in a terminal reaches the whole process group: the parent stops its workers (close, or the
+    # lifeline), so a worker's own KeyboardInterrupt would only print a traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_exit_with_parent, args=(lifeline,), daemon=True, name="r2bc-lifeline").start()
     set_threads()
     if niceness:  # absolute: below the live loop however high it runs (raising a niceness is always allowed)

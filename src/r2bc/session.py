@@ -274,9 +274,11 @@ class Session:
 
     # ---- recording --------------------------------------------------------------------------------------
     def record(self, plan: Plan, recorded, source: torch.Tensor, policy_action: torch.Tensor, started: float,
-               interventions: list | None = None, demonstrator: str = "", timing: dict | None = None) -> dict:
+               interventions: list | None = None, demonstrator: str = "", timing: dict | None = None,
+               delay: torch.Tensor | None = None) -> dict:
         """Save a finished episode (r2bc.rollout.Episodes of one; atomically, then its manifest line) and add it
-        to the buffers."""
+        to the buffers. ``delay`` [T, N]: ticks between the state a person saw and the step their input acted
+        at; the stored labels are aligned by it (r2bc.storage.episodes.aligned_labels)."""
         record = {"kind": plan.kind, "index": plan.index, "round": plan.round, "agents": list(plan.drives),
                   "mode": self.config.mode if plan.kind == "demonstration" else "watch",
                   "policy_version": self.version, "seed": plan.seed, "task": self.task.name,
@@ -287,7 +289,7 @@ class Session:
         if plan.kind == "watch":
             record["budget"] = {"interventions": self.config.interventions,
                                 "seconds": self.config.intervention_seconds}
-        table = episodes.episode_table(recorded, plan.index, record, source, policy_action)
+        table = episodes.episode_table(recorded, plan.index, record, source, policy_action, delay)
         path = self.episode_path(plan.index) if plan.kind == "demonstration" else self.watch_path(plan.index)
         episodes.write_table(path, table)
         append_line(self.manifest_path, {"event": "episode", **record, "kept": True,

@@ -6,8 +6,16 @@
 Columns (``COLUMNS``): episode, agent, step, observation [O], action [A] (executed), label [A] (the
 demonstrator's answer, what BC trains on), policy_action [A] (what the learned policy would have done; NaN
 where none ran), kept (the label is in the agent's buffer), source (who drove: demonstrator, policy or
-intervention), reward (the team reward of that step). Only steps up to the episode's first ``done`` are
-stored. Each file also carries its episode's record (round, agents, seed, mode, policy version, timestamps,
+intervention), reward (the team reward of that step), and where a person drove, delay (``DELAY``). Only steps
+up to the episode's first ``done`` are stored.
+
+**Labels are what the person did while seeing that step.** Over a link with delay, the input applied at step t
+was made while the page showed an earlier step (each input names the tick it saw): ``delay`` = t minus that
+tick. A row's ``action`` is what was applied at its step; its ``label`` is the person's input made while seeing
+its step (``aligned_labels``, the one rule): the label of step s is the applied input of the last driven step t
+with t - delay[t] <= s — the newest decision the person had made by the time they saw s, so the label of step 30
+is the input made while step 30 was shown. After the last input of a drive, its last input stays the label.
+Every reader (the buffers, r2bc eval, an export) gets the pairs aligned without knowing the rule. Each file also carries its episode's record (round, agents, seed, mode, policy version, timestamps,
 interventions) as JSON in the Parquet key-value metadata under ``r2bc``. Any Parquet reader opens them
 (pandas.read_parquet, polars, DuckDB); ``read_episode`` reads one back as a ``StoredEpisode`` and ``to_demos``
 turns a list of them into r2bc's buffers. Deployment logs (r2bc.storage.deployments) use the same columns.
@@ -46,17 +54,42 @@ COLUMNS = {
 }
 
 
+DELAY = ("ticks between the state the person saw when making the applied input and the step it was applied at "
+         "(0 where the demonstrator answered the step's own state or no person drove)")
+
+
+def aligned_labels(label: torch.Tensor, delay: torch.Tensor, driven: torch.Tensor) -> torch.Tensor:
+    """label [T, N, A] as applied, delay [T, N] (ticks), driven [T, N] -> the labels paired with the states
+    their maker saw (module docstring). Rows not driven, and every row where ``delay`` is 0, are unchanged."""
+    T = label.shape[0]
+    out = label.clone()
+    steps = torch.arange(T)
+    for n in range(label.shape[1]):
+        rows = steps[driven[:, n]]
+        if len(rows) == 0 or not delay[rows, n].any():
+            continue
+        seen = rows - delay[rows, n].long()  # the step each applied input's maker saw
+        seen = torch.cummax(seen, 0).values  # the page shows newer states only
+        # for each driven step s: the last driven row whose input was made seeing a step <= s
+        last = torch.searchsorted(seen, rows, right=True) - 1
+        out[rows, n] = label[rows[last.clamp(min=0)], n]
+    return out
+
+
 def _vectors(values: np.ndarray, width: int) -> pa.Array:
     return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1).astype(np.float32)), width)
 
 
 def episode_table(episodes: Episodes, episode: int, record: dict, source: torch.Tensor,
-                  policy_action: torch.Tensor | None = None) -> pa.Table:
+                  policy_action: torch.Tensor | None = None, delay: torch.Tensor | None = None) -> pa.Table:
     """One recorded episode (Episodes of one group, one episode) as a table. ``source`` [T, N] holds indices
-    into ``SOURCES``; ``policy_action`` [T, N, A] (optional)."""
+    into ``SOURCES``; ``policy_action`` [T, N, A] (optional); ``delay`` [T, N] ticks (a person over a link: the
+    labels are aligned to what they saw, ``aligned_labels``)."""
     alive = episodes.alive[0, 0]
     T = int(alive.sum())
     obs, action, label = episodes.obs[0, 0, :T], episodes.action[0, 0, :T], episodes.label[0, 0, :T]
+    if delay is not None:
+        label = aligned_labels(label, delay[:T], source[:T] != SOURCES.index("policy"))
     N, O, A = obs.shape[1], obs.shape[2], action.shape[2]
     if policy_action is None:
         policy_action = torch.full_like(action, float("nan"))
@@ -74,6 +107,8 @@ def episode_table(episodes: Episodes, episode: int, record: dict, source: torch.
                                                  pa.array(SOURCES)),
         "reward": pa.array(np.repeat(episodes.reward[0, 0, :T].numpy().astype(np.float32), N)),
     }
+    if delay is not None:
+        columns["delay"] = pa.array(delay[:T].reshape(-1).numpy().astype(np.int16))
     table = pa.table(columns)
     return table.replace_schema_metadata({"r2bc": json.dumps({"format": FORMAT, "r2bc_version": __version__,
                                                               **record})})
@@ -112,6 +147,8 @@ class StoredEpisode:
     """[T]"""
     record: dict
     """The episode's record: round, agents, seed, mode, policy version, timestamps, interventions, ..."""
+    delay: torch.Tensor | None = None
+    """[T, N] ticks between the state seen and the step applied (``DELAY``); None in files without it"""
 
     def __post_init__(self):
         T, N = self.kept.shape
@@ -124,7 +161,8 @@ class StoredEpisode:
         """Steps [start, stop) of the episode, with the same record."""
         cut = lambda t: t[start:stop]
         return StoredEpisode(cut(self.obs), cut(self.action), cut(self.label), cut(self.policy_action),
-                             cut(self.kept), cut(self.source), cut(self.reward), self.record)
+                             cut(self.kept), cut(self.source), cut(self.reward), self.record,
+                             None if self.delay is None else cut(self.delay))
 
 
 def read_episode(path: Path, task: Task) -> StoredEpisode:
@@ -148,7 +186,9 @@ def read_episode(path: Path, task: Task) -> StoredEpisode:
         policy_action=vectors("policy_action"),
         kept=torch.from_numpy(table.column("kept").to_numpy(zero_copy_only=False).reshape(T, N).copy()),
         source=torch.from_numpy(source_col.indices.to_numpy().reshape(T, N).astype(np.int64)),
-        reward=torch.from_numpy(table.column("reward").to_numpy().reshape(T, N)[:, 0].copy()), record=record)
+        reward=torch.from_numpy(table.column("reward").to_numpy().reshape(T, N)[:, 0].copy()), record=record,
+        delay=(torch.from_numpy(table.column("delay").to_numpy().reshape(T, N).astype(np.int64))
+               if "delay" in table.column_names else None))
 
 
 def to_demos(episodes: list[StoredEpisode], task: Task, obs_dim: int) -> Buffers:
@@ -169,5 +209,6 @@ def write_info(folder: Path, task: Task, obs_dim: int, extra: dict | None = None
             "action_high": task.action_high, "action_units": task.action_units, "dt": task.dt,
             # agents that differ: each one's (low, high, names); its actions are the first of action_dim, the rest 0
             **({"agent_actions": task.agent_actions} if task.mixed_actions else {}),
-            "horizon": task.horizon, "sources": list(SOURCES), "columns": COLUMNS, **(extra or {})}
+            "horizon": task.horizon, "sources": list(SOURCES), "columns": {**COLUMNS, "delay": DELAY},
+            **(extra or {})}
     write_json(Path(folder) / "meta" / "info.json", info)

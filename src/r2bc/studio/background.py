@@ -35,9 +35,10 @@ class BackgroundJobs:
         ref_file = self.session.folder / "reference.json"
         if ref_file.exists():
             self.reference = json.loads(ref_file.read_text())
-        else:
+        else:  # kept beside the expert once measured: a study's later steps, a new session, read it at once
             job = jobs.ReferenceJob(self.session.task.name, self.session.config.expert)
-            self.reference = await asyncio.wrap_future(self.evaluations.submit(jobs.measure_reference, job))
+            self.reference = jobs.kept_reference_of(job) or \
+                await asyncio.wrap_future(self.evaluations.submit(jobs.measure_reference, job))
             write_json(ref_file, self.reference)
         self.maybe_refit()
         for v in self.session.unscored_versions():

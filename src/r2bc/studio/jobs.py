@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Optional
 
 import torch
 
 from r2bc.buffer import Buffers
-from r2bc.evaluate import Reference, evaluate, reference
-from r2bc.experts import load_expert
+from r2bc.evaluate import Reference, cached_reference, evaluate, kept_reference
+from r2bc.experts import expert_path, load_expert
 from r2bc.fit import fit
 from r2bc.policies import DECENTRALIZED, Team, TeamShape
 from r2bc.processes import Worker
@@ -81,10 +82,22 @@ def refit(job: RefitJob) -> RefitResult:
 
 
 def measure_reference(job: ReferenceJob) -> dict:
-    """The random and expert returns on the 50 evaluation episodes (the normalized score's 0 and 1)."""
+    """The random and expert returns on the 50 evaluation episodes (the normalized score's 0 and 1), measured
+    once per expert checkpoint and kept beside it (r2bc.evaluate.cached_reference): every later session, and
+    every step of a study, reads it back."""
     task = get_task(job.task)
     expert = load_expert(task, job.expert, obs_dim=observation_size(task))
-    return asdict(reference(task, expert))
+    return asdict(cached_reference(task, expert, expert_file(job)))
+
+
+def expert_file(job: ReferenceJob) -> Path:
+    return Path(job.expert) if job.expert else expert_path(get_task(job.task))
+
+
+def kept_reference_of(job: ReferenceJob) -> Optional[dict]:
+    """The kept reference, read here without a worker, or None where it must be measured."""
+    kept = kept_reference(get_task(job.task), expert_file(job))
+    return None if kept is None else asdict(kept)
 
 
 def score(job: ScoreJob) -> ScoreResult:

@@ -33,6 +33,7 @@ class LiveEpisode:
         N, A = task.n_agents, task.action_dim
         self._source: list[torch.Tensor] = []
         self._policy: list[torch.Tensor] = []
+        self._delay: list[torch.Tensor] = []
         self.last_policy_action = torch.zeros(N, A)
 
     @property
@@ -48,9 +49,12 @@ class LiveEpisode:
         """What the agents see now: [N, O]."""
         return self.rollout.obs[0]
 
-    def tick(self, drives: torch.Tensor, keep: Optional[torch.Tensor] = None, source: int = DEMONSTRATOR) -> float:
+    def tick(self, drives: torch.Tensor, keep: Optional[torch.Tensor] = None, source: int = DEMONSTRATOR,
+             delay: int = 0) -> float:
         """One control period: ``drives`` [N] the agents the demonstrator drives now, ``keep`` [N] whose labels
-        are stored (default: the driven ones). Returns the team reward of the step."""
+        are stored (default: the driven ones), ``delay`` how many ticks ago the state was that the demonstrator
+        saw when making the input applied now (r2bc.storage.episodes.aligned_labels). Returns the team reward
+        of the step."""
         obs = self.rollout.obs.view(1, 1, self.task.n_agents, -1)
         with torch.no_grad():
             policy = self.team.act(obs)  # what the learned policies do, also where the person drives
@@ -58,16 +62,19 @@ class LiveEpisode:
                       keep=None if keep is None else keep.view(1, 1, -1))
         action, label, kept, driven = roles.act(obs, self.rollout.t)
         self._source.append(torch.where(driven[0, 0], source, POLICY))
+        self._delay.append(torch.where(driven[0, 0], int(delay), 0))
         self._policy.append(policy[0, 0])
         self.last_policy_action = policy[0, 0]
         reward = self.rollout.step(action[0], label[0], kept[0], driven[0])
         return float(reward[0])
 
     def recorded(self):
-        """(Episodes [1, 1, ...], source [T, N], policy_action [T, N, A]) of the steps taken so far."""
+        """(Episodes [1, 1, ...], source [T, N], policy_action [T, N, A], delay [T, N]) of the steps taken so
+        far."""
         T = self.task.horizon
         pad = T - len(self._source)
         N, A = self.task.n_agents, self.task.action_dim
         source = torch.stack(self._source + [torch.full((N,), POLICY)] * pad)
         policy = torch.stack(self._policy + [torch.full((N, A), math.nan)] * pad)
-        return self.rollout.episodes(1), source, policy
+        delay = torch.stack(self._delay + [torch.zeros(N, dtype=torch.long)] * pad)
+        return self.rollout.episodes(1), source, policy, delay

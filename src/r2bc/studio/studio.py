@@ -8,7 +8,13 @@ worker processes (r2bc.studio.background); their results are swapped in between 
 Phases: ready (a card: who you control; press A) -> countdown -> waiting for the refit (only if it has not
 finished) -> running -> ready for the next episode. Pause (Start / Esc, a hidden tab, a closed page, or input
 older than the deadman time) stops the clock; A resumes after a countdown. B discards the episode in flight and
-replays the same agent from the same initial state. Watch and intervene, replay: r2bc.studio.views."""
+replays the same agent from the same initial state. Watch and intervene, replay: r2bc.studio.views.
+
+What the person did, as they did it: an episode's attempt number is given out when its countdown starts, so a
+stick held through the 3-2-1 is the first tick's input (never zeros the person did not make); each input names
+the tick the page showed (the next episode's start, during a countdown), and each step records how many ticks
+old that was, by which the stored labels are aligned to what the person saw (r2bc.storage.episodes). The
+deadman pauses on silence, not on delay: any input of the driving page counts, late or not."""
 
 from __future__ import annotations
 
@@ -32,10 +38,21 @@ from r2bc.studio.timing import Clock, StudioOptions, freeze_collector, hold_coll
 from r2bc.studio.views import Watch, replay
 from r2bc.tasks import make_env
 from r2bc.web import protocol
-from r2bc.web.pages import Pages, action_layout, agents_on_page, cancel
+from r2bc.web.pages import SLOW_LINK_MS, Pages, action_layout, agents_on_page, cancel
 from r2bc.web.world import VIEW, Preview, agent_colour, geometry, lidar_rays, poses
 
 log = logging.getLogger("r2bc.studio")
+
+
+def link_latency(delays: list[int], rtts: list[float]) -> dict:
+    """An episode's latency for its manifest line: ticks between what the person saw and when it acted, and the
+    link's round trip as the page measured it."""
+    out = {"delay_ticks_mean": round(sum(delays) / len(delays), 2) if delays else 0.0,
+           "delay_ticks_max": max(delays, default=0)}
+    if rtts:
+        ordered = sorted(rtts)
+        out.update(rtt_ms_median=round(ordered[len(ordered) // 2], 1), rtt_ms_max=round(ordered[-1], 1))
+    return out
 HIDDEN = "the page was hidden (another tab or window in front of it)"
 
 
@@ -62,6 +79,9 @@ class Studio(Pages):
         """Counts episode starts; inputs name the attempt they answer, so a late one is not applied."""
         self.last_input_at = -math.inf
         self.last_input_tick = -1
+        """The newest tick the applied input's maker had seen (-1: no input this episode yet)."""
+        self.rtts: list[float] = []
+        """ms: the link's round trips the page reported during this episode"""
         self.applied_seq = self.last_seq = -1
         self.last_sent = 0.0
         self.pause_reason: Optional[str] = None
@@ -101,6 +121,8 @@ class Studio(Pages):
 
     def on_driver(self, client: int, why: str) -> None:
         self.session.note("driver", page=client, why=why)
+        if why == "took control":  # another person at another page: they get a countdown, not a moving robot
+            self._pause("another page took control: press A there to go on")
 
     def unwatched(self, why: str) -> None:
         if why == "closed" and self.phase == "paused" and self.pause_reason == HIDDEN:
@@ -115,7 +137,8 @@ class Studio(Pages):
                 **action_layout(self.task), "dt": self.task.dt, "horizon": self.task.horizon, "speed": self.options.speed,
                 "agents": agents_on_page(self.task.n_agents), "controls": self.controls.mapping,
                 "interventions": s.config.interventions, "intervention_seconds": s.config.intervention_seconds,
-                "deadman": self.options.deadman, "session": str(s.folder), "views": list(self.options.views),
+                "deadman": self.options.deadman, "slow_link_ms": SLOW_LINK_MS, "session": str(s.folder),
+                "views": list(self.options.views),
                 **self._progress()}
 
     def _progress(self) -> dict:
@@ -146,7 +169,7 @@ class Studio(Pages):
             title = "You control every robot: " + ", ".join(
                 f"robot {i + 1} ({agent_colour(i)[0]})" for i in plan.drives)
         card = {"type": "card", "phase": self.phase, "title": title, "plan": asdict(plan), "view": self.view,
-                "pause_reason": self.pause_reason, **self._progress()}
+                "pause_reason": self.pause_reason, "attempt": self.attempt, **self._progress()}
         if self.episode is None and self.view != "replay" and self.phase != "done":
             card["preview"] = self.preview(plan.seed)  # the next episode's start: your robot and its goal
         return card
@@ -182,11 +205,17 @@ class Studio(Pages):
             await self.broadcast({"type": "controls", "controls": self.controls.remap(msg.mapping)})
 
     def _on_input(self, msg: protocol.Input) -> None:
+        self.last_input_at = self.clock.now()  # the controller is there, however late this input is
         if msg.attempt is not None and msg.attempt != self.attempt:
             return  # an answer to an earlier episode's state, arriving late
-        self.last_input_at = self.clock.now()
         self.last_seq, self.last_sent = msg.seq, msg.sent
-        self.last_input_tick = max(self.last_input_tick, msg.tick)
+        if self.episode is None:
+            seen = 0  # before the episode the page shows its start
+        else:  # a client that does not say which state it saw is taken to have seen the newest
+            seen = self.episode.t if msg.tick is None else msg.tick
+        self.last_input_tick = max(self.last_input_tick, seen)
+        if msg.rtt is not None and self.episode is not None:
+            self.rtts.append(msg.rtt)
         if self.plan.kind == "watch":
             robot = self.watch.on_input(msg.hold, msg.robot)
             if msg.actions:
@@ -231,6 +260,7 @@ class Studio(Pages):
                     await self.broadcast(self.card())
                     self.done.set()
                     return
+                self._new_attempt()
                 if not await self._countdown():
                     continue
                 if self.options.wait_for_refit and self.session.version < self.plan.policy_version:
@@ -271,6 +301,13 @@ class Studio(Pages):
             if self._stop_reached():
                 return
 
+    def _new_attempt(self) -> None:
+        """The next episode's number, given out as its countdown starts: the page tags its input with it, so a
+        stick held through the countdown drives the first tick."""
+        self.attempt += 1
+        self.last_input_tick = -1
+        self.person.release()
+
     async def _countdown(self) -> bool:
         """3-2-1; False if a discard or pause came in meanwhile."""
         self.phase = "countdown"
@@ -297,9 +334,8 @@ class Studio(Pages):
         s, opts = self.session, self.options
         ep = LiveEpisode(self.task, plan.seed, self.person, s.team, env=self.env)
         self.episode, self._discard = ep, False
-        self.attempt += 1
-        self.last_input_tick = -1
-        self.person.release()
+        self.rtts = []
+        delays: list[int] = []
         self.watch.start_episode()
         started, self.phase = time.time(), "running"
         hold_collections(True)
@@ -341,7 +377,7 @@ class Studio(Pages):
                     self._pause(f"no input for {opts.deadman:.1f} s (controller unplugged or page frozen?)")
                     continue
                 tick_start = time.perf_counter()
-                self._tick(ep, plan, taken)
+                delays.append(self._tick(ep, plan, taken))
                 step_seconds.append(time.perf_counter() - tick_start)
                 await self.broadcast(self._state_message(ep, plan))
                 await self._poll_jobs()
@@ -355,26 +391,30 @@ class Studio(Pages):
                                   "again", **self._progress()})
             return
         takeovers = self.watch.end(ep.t, "the episode ended") if plan.kind == "watch" else []
-        episodes, source, policy = ep.recorded()
+        episodes, source, policy, delay = ep.recorded()
+        timing = {**tick_timing(late, step_seconds), **link_latency(delays, self.rtts)}
         record = s.record(plan, episodes, source, policy, started, takeovers, demonstrator=self.demonstrator_name,
-                          timing=tick_timing(late, step_seconds))
+                          timing=timing, delay=delay)
         await self.broadcast({"type": "episode_end", "kept": True, "return": record["return"],
                               "success": record["success"], "steps": record["steps"], **self._progress()})
         self.jobs.maybe_refit()
         await self._poll_jobs()
 
-    def _tick(self, ep: LiveEpisode, plan: Plan, taken: Optional[int]) -> None:
-        """One control period: the person drives the plan's agents, or the robot taken over (watch)."""
+    def _tick(self, ep: LiveEpisode, plan: Plan, taken: Optional[int]) -> int:
+        """One control period: the person drives the plan's agents, or the robot taken over (watch). Returns
+        how many ticks old the state was that the applied input's maker saw."""
         drives = torch.zeros(self.task.n_agents, dtype=torch.bool)
+        delay = max(0, ep.t - max(self.last_input_tick, 0))
         if plan.kind == "watch":
             if taken is not None:
                 drives[taken] = True
             keep = drives if self.session.config.keep_interventions else torch.zeros_like(drives)
-            ep.tick(drives, keep, source=INTERVENTION)
+            ep.tick(drives, keep, source=INTERVENTION, delay=delay)
         else:
             drives[list(plan.drives)] = True
-            ep.tick(drives, source=DEMONSTRATOR)
+            ep.tick(drives, source=DEMONSTRATOR, delay=delay)
         self.applied_seq = self.last_seq
+        return delay if drives.any() else 0
 
     async def _await_input(self, tick: int) -> bool:
         """Lockstep: wait for the answer to the state of ``tick``."""

@@ -23,7 +23,10 @@ COUNTDOWN = 3.0
 
 DEADMAN = 0.3
 """Seconds: a person's input older than this is no input (a stick at rest): it pauses an episode, ends a
-takeover."""
+takeover. Silence, not delay: any input of the page counts, late or not (the page sends 30 a second)."""
+
+SLOW_LINK_MS = 150.0
+"""A round trip above this (ms) is a slow network, which the page says (and r2bc aligns the labels for)."""
 
 DEFAULT_CONTROLS = {
     "deadzone": 0.1,
@@ -107,7 +110,7 @@ class Pages:
         send = self.clients.get(client)
         if msg.type == "ping":
             if send:
-                await send({"type": "pong"})
+                await send({"type": "pong", "sent": msg.sent})
         elif msg.type == "take_control":
             if client != self.driver:
                 self._drive(client, "took control")

@@ -69,7 +69,10 @@ class Pause(Message):
 
 
 class Ping(Message):
+    """The page measures the link's round trip: the pong echoes ``sent``."""
+
     type: Literal["ping"]
+    sent: Annotated[float, BeforeValidator(lambda v: _number(v, "sent"))] = 0.0
 
 
 class TakeControl(Message):
@@ -141,7 +144,8 @@ class Input(Message):
     """The page's counter; the state messages echo the last applied one (input -> applied latency)."""
     attempt: Optional[Annotated[int, _whole_field("attempt")]] = None
     """The episode start this input answers: a late answer to an earlier episode is not applied."""
-    tick: Annotated[int, _whole_field("tick")] = 0
+    tick: Optional[Annotated[int, _whole_field("tick")]] = None
+    """The tick of the state the page showed when the input was made (None: not said; taken as the newest)."""
     sent: Annotated[float, BeforeValidator(lambda v: _number(v, "sent"))] = 0.0
     actions: list[list[float]] = Field(None, validate_default=True)
     """One [x, y] per driven agent (watch mode: the selected robot's), clamped to [-1, 1]."""
@@ -149,6 +153,8 @@ class Input(Message):
     """RB / Shift held: take over the selected robot (watch mode, deployments)."""
     robot: Optional[int] = None
     """The selected robot."""
+    rtt: Optional[Annotated[float, BeforeValidator(lambda v: _number(v, "rtt"))]] = None
+    """ms: the link's round trip as the page last measured it (ping -> pong)."""
 
     @field_validator("actions", mode="before")
     @classmethod

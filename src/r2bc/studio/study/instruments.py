@@ -38,6 +38,8 @@ COMMENT_LIMIT = 2000
 
 def check_tlx(answers: dict) -> dict:
     """The six subscales as integers 0-100 in steps of 5; ValueError naming the first wrong one."""
+    if not isinstance(answers, dict):
+        raise ValueError(f"TLX answers are an object of the {len(TLX)} subscales, got {type(answers).__name__}")
     out = {}
     for key, name, *_ in TLX:
         value = answers.get(key)

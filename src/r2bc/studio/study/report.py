@@ -61,7 +61,30 @@ def tables(study: StudyFolder) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame
                                                   is not None else math.nan),
                              "rtlx": raw_tlx(answers) if len(answers) == len(TLX) else math.nan,
                              **{f"tlx_{k}": answers.get(k, math.nan) for k, *_ in TLX}})
-    return responses, pd.DataFrame(outcomes), pd.DataFrame(curves)
+    curve_columns = ["participant", "condition", "version", "demos", "person_minutes", "normalized_score"]
+    return responses, pd.DataFrame(outcomes), pd.DataFrame(curves, columns=curve_columns)
+
+
+def wide(outcomes: pd.DataFrame, measure: str, conditions: list[str]) -> pd.DataFrame:
+    """participant x condition of one measure, with a column for every condition (NaN where nobody taught it
+    yet: a study stopped halfway still reports)."""
+    if outcomes.empty:
+        return pd.DataFrame(columns=conditions, dtype=float)
+    return outcomes.pivot(index="participant", columns="condition", values=measure).reindex(columns=conditions)
+
+
+def num(value: float, spec: str = ".3f") -> str:
+    """A number for the report's tables, or – where there is none (a study halfway)."""
+    return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else format(value, spec)
+
+
+def json_value(value) -> str | float | int:
+    """A response's value for responses.csv: numbers and text as they are, anything else as JSON."""
+    import json
+
+    if isinstance(value, (dict, list)) or value is None or isinstance(value, bool):
+        return json.dumps(value)
+    return value
 
 
 def rank_biserial(d: np.ndarray) -> float:
@@ -77,24 +100,24 @@ def paired_tests(outcomes: pd.DataFrame, conditions: list[str]) -> pd.DataFrame:
     measures = ["normalized_score", "rtlx"] + [f"tlx_{k}" for k, *_ in TLX]
     rows = []
     for a, b in combinations(conditions, 2):
-        wide = {m: outcomes.pivot(index="participant", columns="condition", values=m)[[a, b]].dropna()
-                for m in measures}
+        pairs = {m: wide(outcomes, m, conditions)[[a, b]].dropna() for m in measures}
         for m in measures:
-            d = (wide[m][a] - wide[m][b]).to_numpy(dtype=float)
+            d = (pairs[m][a] - pairs[m][b]).to_numpy(dtype=float)
             p = st.wilcoxon(d).pvalue if len(d) >= 2 and np.any(d != 0) else math.nan
-            rows.append({"measure": m, "a": a, "b": b, "n": len(d), "median_a": wide[m][a].median(),
-                         "median_b": wide[m][b].median(), "median_difference": float(np.median(d)) if len(d) else
+            rows.append({"measure": m, "a": a, "b": b, "n": len(d), "median_a": pairs[m][a].median(),
+                         "median_b": pairs[m][b].median(), "median_difference": float(np.median(d)) if len(d) else
                          math.nan, "p": p, "rank_biserial": rank_biserial(d)})
-    tests = pd.DataFrame(rows)
+    tests = pd.DataFrame(rows, columns=["measure", "a", "b", "n", "median_a", "median_b", "median_difference", "p",
+                                        "rank_biserial"])
     tests["p_holm"] = holm(tests.p.to_numpy())
     return tests
 
 
 def order_effect(outcomes: pd.DataFrame, a: str, b: str) -> dict:
     """The paired difference a - b of the score, between the participants who taught a first and b first."""
-    wide = outcomes.pivot(index="participant", columns="condition", values="normalized_score")
+    scores = wide(outcomes, "normalized_score", [a, b])
     first = outcomes[outcomes.position == 1].set_index("participant").condition
-    d = (wide[a] - wide[b]).dropna()
+    d = (scores[a] - scores[b]).dropna()
     ab, ba = d[first[d.index] == a], d[first[d.index] == b]
     p = st.mannwhitneyu(ab, ba).pvalue if len(ab) and len(ba) else math.nan
     return {"a_first": len(ab), "b_first": len(ba), "median_a_first": ab.median(), "median_b_first": ba.median(),
@@ -144,8 +167,7 @@ def figures(outcomes: pd.DataFrame, curves: pd.DataFrame, conditions: list[str],
         for i, (c, values) in enumerate(zip(conditions, data), 1):
             ax.scatter(np.full(len(values), i) + np.linspace(-0.08, 0.08, len(values)), values, s=12,
                        color=colors[c], zorder=3)
-        wide = outcomes.pivot(index="participant", columns="condition", values=m)
-        for _, row in wide.iterrows():  # each participant's pair
+        for _, row in wide(outcomes, m, conditions).iterrows():  # each participant's pair
             ax.plot(range(1, len(conditions) + 1), [row.get(c) for c in conditions], color="#999", lw=0.6, zorder=1)
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3, axis="y")
@@ -162,7 +184,7 @@ def write_report(folder: Path, command: str = "") -> Path:
     responses, outcomes, curves = tables(study)
     if outcomes.empty:
         raise ValueError(f"{folder}: no participant has taught a condition yet")
-    responses.to_csv(out / "responses.csv", index=False)
+    responses.assign(value=responses.value.map(json_value)).to_csv(out / "responses.csv", index=False)
     outcomes.to_csv(out / "outcomes.csv", index=False)
     curves.to_csv(out / "curves.csv", index=False)
     conditions = [c.name for c in plan.conditions]
@@ -170,34 +192,57 @@ def write_report(folder: Path, command: str = "") -> Path:
     paired = outcomes[outcomes.participant.isin(complete[complete].index)]
     tests = paired_tests(paired, conditions)
     simulated = bool(outcomes.simulated.all())
+    everyone = study.participants()
     lines = [f"# {plan.title}" + (" (simulated participants)" if simulated else ""), "",
              f"Task {plan.task}; conditions {', '.join(f'{c.name} ({c.mode})' for c in plan.conditions)}; "
              f"{plan.minutes_per_condition:g} person-minutes each; order: {plan.order}. "
-             f"{len(study.participants())} participants, {int(complete.sum())} with every condition"
+             f"{len(everyone)} participants, {int(complete.sum())} with every condition"
              + (f"; made by `{command}`" if command else "") + ".", ""]
+    unfinished = [r["id"] for r in everyone if r["status"] not in ("completed", "withdrawn")]
+    if unfinished:
+        lines += [f"**A partial report**: {len(unfinished)} participant(s) have not finished "
+                  f"({', '.join(unfinished)}). Every section below says how many participants it rests on; the "
+                  "paired ones use only those with every condition.", ""]
+    withdrawals = responses[responses.instrument == "withdrawal"]
+    if len(withdrawals):
+        lines += ["## Withdrawals", "", "| participant | by | at | condition | reason |", "|---|---|---|---|---|"]
+        for r in withdrawals.itertuples():
+            v = r.value if isinstance(r.value, dict) else {}
+            lines.append(f"| {r.participant} | {v.get('by', '')} | {v.get('at', '')} | "
+                         f"{r.condition if isinstance(r.condition, str) else '–'} | {v.get('reason', '') or '–'} |")
+        lines += ["", "A withdrawn participant's answers and demonstrations so far are kept; they enter the paired "
+                  "comparisons only where they completed every condition.", ""]
     if simulated:
         lines += ["**Every answer and demonstration here is simulated** (`r2bc study simulate`): the expert behind "
                   "a simulated person whose traits are drawn per participant, the questionnaires answered by the "
                   "workload model stated in `r2bc/studio/study/simulate.py`. It shows what the study's analysis "
                   "gives and how many people it needs under those assumptions; it says nothing about people.", ""]
-    lines += ["## Outcomes per condition (median [IQR] over participants)", "",
-              "| condition | person-minutes | normalized score | raw TLX |", "|---|---|---|---|"]
-    q = lambda s: f"{s.median():.3f} [{s.quantile(0.25):.3f}, {s.quantile(0.75):.3f}]"
+    lines += ["## Outcomes per condition (median [IQR] over the participants with every condition)", "",
+              "| condition | participants | person-minutes | normalized score | raw TLX |", "|---|---|---|---|---|"]
+    q = lambda s: f"{s.median():.3f} [{s.quantile(0.25):.3f}, {s.quantile(0.75):.3f}]" if s.notna().any() else "–"
     for c in conditions:
         g = paired[paired.condition == c]
-        lines.append(f"| {c} | {g.person_minutes.median():.1f} | {q(g.normalized_score)} | {q(g.rtlx)} |")
+        minutes = f"{g.person_minutes.median():.1f}" if len(g) else "–"
+        lines.append(f"| {c} | {len(g)} | {minutes} | {q(g.normalized_score)} | {q(g.rtlx)} |")
+    if len(paired) < len(outcomes):
+        lines += ["", "So far, every participant who taught the condition (unpaired):", "",
+                  "| condition | participants | normalized score | raw TLX |", "|---|---|---|---|"]
+        for c in conditions:
+            g = outcomes[outcomes.condition == c]
+            lines.append(f"| {c} | {len(g)} | {q(g.normalized_score)} | {q(g.rtlx)} |")
     lines += ["", f"## Paired comparisons (Wilcoxon signed-rank, two-sided; p Holm-adjusted over these {len(tests)}; "
               f"r: matched-pairs rank-biserial)", "",
               "| measure | A | B | n | median A | median B | median A - B | p (Holm) | r |", "|---|---|---|---|---|---|---|---|---|"]
     for t in tests.itertuples():
-        lines.append(f"| {t.measure} | {t.a} | {t.b} | {t.n} | {t.median_a:.3f} | {t.median_b:.3f} | "
-                     f"{t.median_difference:+.3f} | {t.p_holm:.4f} | {t.rank_biserial:+.2f} |")
+        lines.append(f"| {t.measure} | {t.a} | {t.b} | {t.n} | {num(t.median_a)} | {num(t.median_b)} | "
+                     f"{num(t.median_difference, '+.3f')} | {num(t.p_holm, '.4f')} | "
+                     f"{num(t.rank_biserial if t.n else math.nan, '+.2f')} |")
     if len(conditions) == 2:
         o = order_effect(paired, *conditions)
         lines += ["", "## Order", "", f"Score difference {conditions[0]} - {conditions[1]}: median "
-                  f"{o['median_a_first']:+.3f} for the {o['a_first']} who taught {conditions[0]} first, "
-                  f"{o['median_b_first']:+.3f} for the {o['b_first']} who taught {conditions[1]} first "
-                  f"(Mann-Whitney p = {o['p']:.3f})."]
+                  f"{num(o['median_a_first'], '+.3f')} for the {o['a_first']} who taught {conditions[0]} first, "
+                  f"{num(o['median_b_first'], '+.3f')} for the {o['b_first']} who taught {conditions[1]} first "
+                  f"(Mann-Whitney p = {num(o['p'])})."]
     sus = responses[responses.instrument == "sus"]
     if len(sus):
         scores = pd.Series({pid: sus_score([int(v) for v in g.sort_values("item").value])
@@ -205,11 +250,12 @@ def write_report(folder: Path, command: str = "") -> Path:
         lines += ["", "## SUS (the whole studio, after every condition)", "",
                   f"{len(scores)} participants: median {scores.median():.1f} [IQR {scores.quantile(0.25):.1f}, "
                   f"{scores.quantile(0.75):.1f}], mean {scores.mean():.1f} (about 68 is the usual average)."]
-    lines += ["", "## NASA-TLX subscales (mean ± sd)", "", "| subscale | " + " | ".join(conditions) + " |",
+    lines += ["", f"## NASA-TLX subscales (mean ± sd over the {paired.participant.nunique()} participants with every "
+              "condition)", "", "| subscale | " + " | ".join(conditions) + " |",
               "|---|" + "---|" * len(conditions)]
     for key, name, *_ in TLX:
-        lines.append(f"| {name} | " + " | ".join(f"{paired[paired.condition == c][f'tlx_{key}'].mean():.1f} ± "
-                                                f"{paired[paired.condition == c][f'tlx_{key}'].std():.1f}"
+        lines.append(f"| {name} | " + " | ".join(f"{num(paired[paired.condition == c][f'tlx_{key}'].mean(), '.1f')} ± "
+                                                f"{num(paired[paired.condition == c][f'tlx_{key}'].std(), '.1f')}"
                                                 for c in conditions) + " |")
     if len(conditions) == 2:
         lines += ["", "## Power", "", f"Participants drawn with replacement from this study's paired differences "
@@ -218,8 +264,8 @@ def write_report(folder: Path, command: str = "") -> Path:
                   "study's assumptions (`power.csv`).", ""]
         rows, columns = [], {}
         for measure, label in (("normalized_score", "the team's score"), ("rtlx", "raw TLX")):
-            wide = paired.pivot(index="participant", columns="condition", values=measure)
-            d = (wide[conditions[0]] - wide[conditions[1]]).dropna().to_numpy()
+            pairs = wide(paired, measure, conditions)
+            d = (pairs[conditions[0]] - pairs[conditions[1]]).dropna().to_numpy()
             if len(d) < 2:
                 rows.append(f"- {label}: not estimated ({len(d)} participant(s) have it in both conditions; at "
                             "least 2 are needed to resample from)")

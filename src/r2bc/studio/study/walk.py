@@ -137,7 +137,7 @@ class Walk:
             for item, v in check_tlx(value).items():
                 record(self.pid, "tlx", v, step.condition, step.position, item, simulated=simulated)
         elif kind == "break":
-            if not isinstance(value, (int, float)) or value < 0:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < float("inf"):
                 raise ValueError("a break's answer is the seconds it took")
             record(self.pid, "break", round(float(value), 1), step.condition, step.position, simulated=simulated)
         elif kind == "sus":

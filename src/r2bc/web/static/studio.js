@@ -47,6 +47,7 @@ function setConnection(ok) {
   el.textContent = ok ? "connected" : "offline: reconnecting…";
   el.className = ok ? "good" : "bad";
   if (!ok) showCard("The studio is not reachable", deploying() ? "r2bc deploy has stopped (every robot was sent zeros)." :
+    window.top !== window ? "This part of the study has stopped; the study's page says what comes next." :
     "It may have been stopped: rerun r2bc teach with the same session to resume.");
 }
 
@@ -58,7 +59,12 @@ function onMessage(msg) {
       if (msg.mode === "deploy") deployLayout();
       if (msg.views) document.querySelectorAll("#views button").forEach((b) => { if (!msg.views.includes(b.dataset.view)) b.hidden = true; });
       progress(msg); buildHelp(); break;
-    case "card": onCard(msg); progress(msg); break;
+    case "card":
+      if (msg.phase === "countdown" && msg.attempt != null && msg.attempt !== S.attempt && !deploying()) {
+        S.attempt = msg.attempt; S.tick = 0;  // the next episode: what the stick holds now drives its first tick
+      }
+      onCard(msg); progress(msg); break;
+    case "pong": onPong(msg); break;
     case "role": setRole(msg.driving); break;
     case "episode_start":
       sentAt.clear(); measuredUpTo = seq;  // inputs sent before the episode were never meant to be applied
@@ -73,12 +79,14 @@ function onMessage(msg) {
       measure(msg.applied_seq);
       if (S.intervention) {
         showBudget(S.intervention);
-        setHTML("controlled", S.intervention.active ? agentLabel(S.intervention.robot) + " (taken over)" :
-          "nobody (take over with RB / Shift)");
+        const iv = S.intervention;  // Shift still held after a takeover ended: it takes over only when pressed again
+        setHTML("controlled", iv.active ? agentLabel(iv.robot) + " (taken over)" :
+          S.hold && iv.left > 0 ? "nobody: release RB / Shift and press it again to take over" :
+          S.hold ? "nobody: no takeovers left in this episode" : "nobody (take over with RB / Shift)");
       }
       break;
     case "episode_end":
-      progress(msg);
+      progress(msg); S.timeLeft = null;  // the time bar is the next episode's, not the last one's end
       if (deploying()) {
         S.lastEnd = `Last deployment: ${msg.reason}; cumulative reward ${msg.return.toFixed(2)}; logged.`;
         toast(S.lastEnd); break;
@@ -97,11 +105,28 @@ function onMessage(msg) {
 
 // one page drives a session; any other page watches (the server refuses what it would send that acts)
 function setRole(driving) {
+  const changed = S.driving !== driving;
   S.driving = driving;
+  if (changed && S.card && !S.replay) onCard(S.card);  // the card says who drives
   $("viewer").hidden = driving;
   document.body.classList.toggle("viewer", !driving);
 }
 $("take-control").onclick = () => send({ type: "take_control" });
+
+// the link's round trip, measured every second: a slow network is said as such (not as a missing controller)
+function ping() { send({ type: "ping", sent: performance.now() }); }
+setInterval(ping, 1000);
+function onPong(msg) {
+  S.rtt = performance.now() - msg.sent;
+  const slow = S.rtt > ((S.hello && S.hello.slow_link_ms) || 150);
+  const el = $("network");
+  setHTML("network", slow ? `<b>slow network</b>: ${Math.round(S.rtt)} ms round trip — your inputs reach the robots ` +
+    "late (r2bc pairs each with the state you saw)" : `${Math.round(S.rtt)} ms round trip`);
+  el.className = slow ? "bad" : "";
+  const conn = $("connection");  // a pong came back: connected
+  conn.textContent = slow ? `connected · slow network (${Math.round(S.rtt)} ms)` : "connected";
+  conn.className = slow ? "bad" : "good";
+}
 
 function measure(appliedSeq) {
   // input -> applied: from sending an input to the first state showing it (or a newer one) applied
@@ -147,9 +172,10 @@ function onCard(card) {
   document.querySelectorAll("#views button").forEach((b) => b.classList.toggle("active", b.dataset.view === card.view));
   $("intervention-panel").hidden = card.view !== "watch";
   $("replay-panel").hidden = card.view !== "replay";
-  $("round").textContent = deploying() ? `run ${card.plan.index + 1}` :
+  $("round").textContent = deploying() ? `run ${card.plan.index + 1}` : card.view === "replay" ? "replaying" :
     card.plan.kind === "watch" ? `watching (episode ${card.plan.index + 1})` : card.plan.round + 1;
-  $("controlled").innerHTML = card.plan.drives.length ? card.plan.drives.map(agentLabel).join(", ") :
+  $("controlled").innerHTML = S.driving === false ? "nobody: this page watches" :
+    card.plan.drives.length ? card.plan.drives.map(agentLabel).join(", ") :
     (card.plan.kind === "watch" ? "nobody (take over with RB / Shift)" : "–");
   if (card.view === "replay" && !S.replay) {
     showCard("Replay", "Choose a recorded episode on the right.");
@@ -162,6 +188,11 @@ function onCard(card) {
   const last = S.lastEnd ? `<br><small>${S.lastEnd}</small>` : "";
   const press = touchUI() ? "Tap <b>A start</b> (under the arena)" : "Press A (or Space)";
   const start = press + (deploying() ? " to start the robots" : " to start") + last;
+  if (S.driving === false && ["ready", "countdown"].includes(card.phase)) {  // a watching tab neither controls nor starts
+    const who = card.plan.drives.length ? card.plan.drives.map((i) => `robot ${i + 1}`).join(", ") : "the team";
+    showCard(`Another page drives ${who}`, "This page watches. Press <b>Take control</b> above to drive from here.");
+    return;
+  }
   if (card.phase === "ready") showCard(card.title, start, controlsFor(card.plan));
   else if (card.phase === "countdown") showCard(card.title, "Get ready…", controlsFor(card.plan), card.countdown);
   else if (card.phase === "waiting for refit") showCard(card.title, "The team is being refit on your demonstrations…");
@@ -307,6 +338,15 @@ function interpolated() {
   });
 }
 
+// the card's text keeps clear of your robot and its goal: at the top when they are in the lower half, at the
+// bottom when they are in the upper half, split to both edges otherwise
+function placeCard(ys) {
+  const card = $("card");
+  if (card.classList.contains("hidden") || !ys.length) return;
+  const where = ys.every((y) => y > 0.5) ? "flex-start" : ys.every((y) => y < 0.5) ? "flex-end" : "space-between";
+  if (card.style.justifyContent !== where) card.style.justifyContent = where;
+}
+
 function draw() {
   const w = canvas.width;
   ctx.clearRect(0, 0, w, w);
@@ -324,10 +364,12 @@ function draw() {
   }
   if (!geometry || !posesNow) return;
   const plan = S.replay ? { drives: S.replay.record.agents } : S.plan || { drives: [] };
-  const controlled = new Set(plan.drives || []);
+  const controlled = new Set(S.driving === false ? [] : plan.drives || []);  // a watching tab drives nothing
   if (S.intervention && S.intervention.active) controlled.add(S.intervention.robot);
   const selected = S.plan && S.plan.kind === "watch" && !S.replay && !(S.intervention && S.intervention.active) ?
     (S.intervention ? S.intervention.selected : S.selected) : null;
+  placeCard(geometry.map((g, i) => (controlled.has(g.agent) || controlled.has(g.goal_of)) ? Y(posesNow[i][1]) / w : null)
+    .filter((v) => v !== null));
   // landmarks first (goals under agents), then agents
   const order = geometry.map((g, i) => i).sort((a, b) => (geometry[a].agent !== undefined) - (geometry[b].agent !== undefined));
   for (const i of order) {
@@ -394,6 +436,9 @@ function draw() {
     const width = `${(100 * Math.max(0, left) / total).toFixed(1)}%`;
     if ($("timefill").style.width !== width) $("timefill").style.width = width;
     setText("timetext", `${Math.max(0, left).toFixed(1)} s left`);
+  } else {  // between episodes: the next one's full time, not the last one's end
+    if ($("timefill").style.width !== "100%") $("timefill").style.width = "100%";
+    setText("timetext", "");
   }
 }
 
@@ -533,6 +578,7 @@ function inputFrame(now) {
     sentAt.set(seq, now); stats.sent++;
     if (sentAt.size > 5000) sentAt.delete(sentAt.keys().next().value);
     const msg = { type: "input", seq, tick: S.tick, sent: now, actions, hold: !!S.hold, robot: S.selected };
+    if (S.rtt != null) msg.rtt = S.rtt;
     if (S.attempt != null) msg.attempt = S.attempt;
     send(msg);
   }
