@@ -41,6 +41,7 @@ def test_a_plan_is_read_from_json_or_toml_and_bad_settings_are_one_line(tmp_path
                                         'name = "rr"\nmode = "round-robin"\n[[conditions]]\nname = "jbc"\n'
                                         'mode = "joint"\n')
     assert read_plan(tmp_path / "plan.toml").conditions[1].mode == "joint"
+    assert plan.joint_gamepads and "two gamepads" in plan.consent  # the keyboard cannot drive every robot at once
     for change, message in [({"conditions": PLAN["conditions"][:1]}, "at least two"),
                             ({"minutes_per_condition": 0}, "minutes_per_condition"),
                             ({"order": "random"}, "order must be one of"),
@@ -50,6 +51,8 @@ def test_a_plan_is_read_from_json_or_toml_and_bad_settings_are_one_line(tmp_path
                             ({"conditions": [{"name": "practice", "mode": "round-robin"}, {"name": "b", "mode": "joint"}]},
                              "practice names"),
                             ({"questionnaires": {"tlx": "yes"}}, "questionnaires"),
+                            ({"consent": "Teach with the keyboard."}, "taught with gamepads"),
+                            ({"joint_gamepads": "yes"}, "joint_gamepads must be"),
                             ({"participants": ["Alice"]}, "unknown setting")]:
         (tmp_path / "bad.json").write_text(json.dumps({**PLAN, **change}))
         with pytest.raises(ValueError, match=message):

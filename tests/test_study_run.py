@@ -28,7 +28,10 @@ TLX_KEYS = ("mental", "physical", "temporal", "performance", "effort", "frustrat
 PLAN = {"title": "Round-robin against joint (browser test)", "task": "navigation",
         "conditions": [{"name": "round-robin", "mode": "round-robin"}, {"name": "joint", "mode": "joint"}],
         "minutes_per_condition": 0.17, "practice_episodes": 1, "break_seconds": 1,
-        "consent": "You will teach three simulated robots, twice, for a few seconds each. Nothing names you."}
+        "consent": "You will teach three simulated robots, twice, for a few seconds each, with gamepads (two where "
+                   "you drive every robot at once). Nothing names you."}
+SECOND_PAD = ("const second = {...window.__pad, index: 1, id: 'Xbox 360 Controller (stub 2)'};"
+              "navigator.getGamepads = () => [window.__pad, second];")
 
 
 def _free_port() -> int:
@@ -73,8 +76,14 @@ def _where(page, text, timeout=90):
                            timeout=timeout * 1000)
 
 
+READY: list[float] = []
+"""Seconds from each teaching step shown to its studio's first card, in order (the first measures the references
+once; every later one reads them back)."""
+
+
 def _studio(page):
     """The studio's frame, once it shows a card for the next episode."""
+    shown = time.monotonic()
     page.wait_for_function("document.querySelector('#studio').getAttribute('src') && "
                            "!document.querySelector('#teach').classList.contains('hidden')", timeout=60_000)
     end = time.monotonic() + 60
@@ -86,6 +95,7 @@ def _studio(page):
                     "document.querySelector('#card-title') && document.querySelector('#card-title').innerText"
                     ".includes('You control') && !document.querySelector('#card').classList.contains('hidden')",
                     timeout=5_000)
+                READY.append(time.monotonic() - shown)
                 return frames[0]
             except Exception:  # the frame navigated (its studio restarted): look again
                 pass
@@ -97,6 +107,12 @@ def _teach(page, shot=None, tmp_path=None):
     """Drive the studio's episode: hold the stick, press A; a screenshot of the page mid-episode."""
     frame = _studio(page)
     frame.evaluate("window.__pad.axes = [0.6, 0.2, 0.3, -0.4]")
+    if "every robot" in frame.inner_text("#card-title"):  # joint: refused with one gamepad, not the keyboard
+        frame.wait_for_function("document.querySelector('#card-sub').innerText.includes('taught with 2 gamepads')")
+        frame.keyboard.press("Space")
+        frame.wait_for_timeout(300)
+        assert not frame.evaluate("document.querySelector('#card').classList.contains('hidden')")
+        frame.evaluate(SECOND_PAD)
     frame.evaluate("window.__press(0)")
     if shot:
         frame.wait_for_function("document.querySelector('#card').classList.contains('hidden')", timeout=30_000)
@@ -125,6 +141,7 @@ def _answers(folder, pid):
 
 
 def test_a_participant_walks_the_study_and_another_resumes_after_a_kill_then_withdraws(tmp_path):
+    READY.clear()
     folder, plan = tmp_path / "study", tmp_path / "plan.json"
     plan.write_text(json.dumps(PLAN))
     port = str(_free_port())
@@ -178,6 +195,7 @@ def test_a_participant_walks_the_study_and_another_resumes_after_a_kill_then_wit
             page.click("#finish")
             _where(page, "Thank you")
             _shot(page, tmp_path, "study-thanks.png")
+            assert len(READY) == 3 and max(READY[1:]) <= 5.0, READY  # each step after the first ready in 5 s
 
             answers = _answers(folder, "P01")
             kinds = [r["instrument"] for r in answers]

@@ -195,8 +195,10 @@ class Session:
         demos = len({r["index"] for r in records if r.get("event") == "episode" and r.get("kind") == "demonstration"
                      and r.get("kept")})
         due = Schedule(get_task(config.task).n_agents, config.k, round_robin=config.mode == ROUND_ROBIN).refits_due(demos)
+        late = [(r.get("timing") or {}).get("tick_late_max_ms") for r in records if r.get("event") == "episode"]
         return {"demos": demos, "refits_due": due,
-                "scores": {r["version"]: r for r in records if r.get("event") == "score"}}
+                "scores": {r["version"]: r for r in records if r.get("event") == "score"},
+                "tick_late_max_ms": max((v for v in late if v is not None), default=None)}
 
     @classmethod
     def open(cls, folder: Path, config: Optional[SessionConfig] = None) -> "Session":

@@ -138,6 +138,7 @@ class Studio(Pages):
                 "agents": agents_on_page(self.task.n_agents), "controls": self.controls.mapping,
                 "interventions": s.config.interventions, "intervention_seconds": s.config.intervention_seconds,
                 "deadman": self.options.deadman, "slow_link_ms": SLOW_LINK_MS, "session": str(s.folder),
+                "joint_gamepads": self.options.joint_gamepads,
                 "views": list(self.options.views),
                 **self._progress()}
 

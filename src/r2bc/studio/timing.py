@@ -31,6 +31,9 @@ class StudioOptions:
     are in."""
     views: tuple = ("teach", "watch", "replay")
     """The views the page offers (a study's condition: teach only, so its person-minutes are all teaching)."""
+    joint_gamepads: bool = False
+    """Joint demonstrations start only with the gamepads the stick mapping needs connected (a study's plan:
+    one person at the keyboard cannot drive every robot at once)."""
 
 
 class Clock:
@@ -41,6 +44,11 @@ class Clock:
 
     async def sleep_until(self, t: float) -> None:
         await asyncio.sleep(max(0.0, t - self.now()))
+
+
+LATE_TICK_MS = 250.0
+"""A tick this late (ms) against its deadline is a stutter a person sees: a study shows it to the experimenter
+and marks the condition in its report."""
 
 
 def tick_timing(late: list[float], step_seconds: list[float]) -> dict:

@@ -59,8 +59,7 @@ class StudyFolder:
         """Create the folder for ``plan``, or check that an existing one holds the same plan."""
         path = self.folder / "study.json"
         if path.exists():
-            saved = json.loads(path.read_text())
-            if saved.get("plan") != plan.to_json():
+            if self.plan() != plan:
                 raise ValueError(f"{self.folder} holds a study with another plan; use another folder")
             return plan
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -73,7 +72,9 @@ class StudyFolder:
         path = self.folder / "study.json"
         if not path.exists():
             raise FileNotFoundError(f"{self.folder} is not a study folder (no study.json)")
-        return plan_from(json.loads(path.read_text())["plan"], str(path))
+        saved = json.loads(path.read_text())["plan"]
+        # a plan saved before joint conditions needed gamepads ran with the keyboard allowed: read it so
+        return plan_from({"joint_gamepads": False, **saved}, str(path))
 
     def participant_path(self, pid: str) -> Path:
         return self.folder / "participants" / pid / "participant.json"

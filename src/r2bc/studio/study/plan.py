@@ -50,9 +50,14 @@ class StudyPlan:
     practice_episodes: int = 2
     order: str = "balanced-latin-square"
     questionnaires: dict = field(default_factory=lambda: {"tlx": True, "sus": True, "comment": True})
-    consent: str = ("You will teach a team of simulated robots with a gamepad or the keyboard. Nothing that names "
-                    "you is recorded: you are a participant id. You may stop at any time.")
+    consent: str = ("You will teach a team of simulated robots with a gamepad (or the keyboard), and where you drive "
+                    "every robot at once, with two gamepads. Nothing that names you is recorded: you are a "
+                    "participant id. You may stop at any time.")
     break_seconds: float = 60.0
+    joint_gamepads: bool = True
+    """Joint conditions start only with the gamepads their stick mapping needs (one stick per robot): a person
+    at the keyboard would leave robots idle and skew the condition. False lets the keyboard's key clusters
+    drive them too."""
 
     def to_json(self) -> dict:
         return {**asdict(self), "conditions": [asdict(c) for c in self.conditions]}
@@ -121,7 +126,12 @@ def plan_from(raw: dict, where: str = "the plan") -> StudyPlan:
     need(isinstance(consent, str) and consent.strip(), "consent must be the text a participant accepts")
     title = raw.get("title", StudyPlan.title)
     need(isinstance(title, str), "title must be text")
+    joint_gamepads = raw.get("joint_gamepads", True)
+    need(isinstance(joint_gamepads, bool), "joint_gamepads must be true (joint conditions need gamepads) or false")
+    if joint_gamepads and any(c.mode == "joint" for c in parsed) and "consent" in raw:
+        need("gamepads" in consent.lower(), "consent must tell participants that a joint condition is taught with "
+             "gamepads (joint_gamepads is true); or set joint_gamepads to false")
     return StudyPlan(task=raw["task"], conditions=tuple(parsed), minutes_per_condition=float(minutes), title=title,
                      agents=agents, practice_episodes=practice, order=order,
                      questionnaires={k: questionnaires.get(k, False) for k in QUESTIONNAIRES}, consent=consent,
-                     break_seconds=float(break_seconds))
+                     break_seconds=float(break_seconds), joint_gamepads=joint_gamepads)

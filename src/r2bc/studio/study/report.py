@@ -24,6 +24,7 @@ from r2bc.session import Session
 from r2bc.stats import holm
 from r2bc.storage.files import write_text
 from r2bc.studio.study.folder import StudyFolder
+from r2bc.studio.timing import LATE_TICK_MS
 from r2bc.studio.study.instruments import TLX, raw_tlx, sus_score
 from r2bc.tasks import get_task
 
@@ -54,6 +55,7 @@ def tables(study: StudyFolder) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame
                                "person_minutes": s["demos"] * task.episode_seconds / 60, "normalized_score": score})
             last = scores[max(scores)] if scores else None
             outcomes.append({"participant": record["id"], "condition": name, "position": position,
+                             "tick_late_max_ms": progress.get("tick_late_max_ms"),
                              "order": "-".join(record["order"]), "simulated": record.get("simulated", False),
                              "status": record["status"], "demos": demos,
                              "person_minutes": demos * task.episode_seconds / 60,
@@ -212,6 +214,13 @@ def write_report(folder: Path, command: str = "") -> Path:
                          f"{r.condition if isinstance(r.condition, str) else '–'} | {v.get('reason', '') or '–'} |")
         lines += ["", "A withdrawn participant's answers and demonstrations so far are kept; they enter the paired "
                   "comparisons only where they completed every condition.", ""]
+    late = outcomes[outcomes.tick_late_max_ms.fillna(0) > LATE_TICK_MS]
+    if len(late):
+        lines += [f"**Timing**: in {len(late)} condition(s) a tick ran more than {LATE_TICK_MS / 1000:g} s late against "
+                  "its deadline (the machine was too loaded; the participant saw the robots stutter): "
+                  + ", ".join(f"{r.participant} {r.condition} ({r.tick_late_max_ms / 1000:.1f} s)"
+                              for r in late.itertuples()) + ". `outcomes.csv` has each condition's worst "
+                  "(`tick_late_max_ms`).", ""]
     if simulated:
         lines += ["**Every answer and demonstration here is simulated** (`r2bc study simulate`): the expert behind "
                   "a simulated person whose traits are drawn per participant, the questionnaires answered by the "

@@ -37,7 +37,7 @@ from r2bc.studio.study.folder import StudyFolder
 from r2bc.studio.study.instruments import SUS, TLX
 from r2bc.studio.study.plan import StudyPlan
 from r2bc.studio.study.walk import PRACTICE, Step, Walk, enroll
-from r2bc.studio.timing import StudioOptions
+from r2bc.studio.timing import LATE_TICK_MS, StudioOptions
 from r2bc.web.server import FORBIDDEN, folder_token
 
 log = logging.getLogger("r2bc.study")
@@ -45,6 +45,7 @@ COOKIE, PARTICIPANT_COOKIE = "r2bc_study", "r2bc_participant"
 PAGES = {"experimenter": "experimenter.html", "participant": "participant.html"}
 STATIC = {"study.js": "text/javascript", "study.css": "text/css"}
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
 
 
 def _static(name: str) -> str:
@@ -134,7 +135,7 @@ class StudyServer:
         session = Session(self.study.session_folder(pid, step.condition),
                           SessionConfig(task=task.name, mode=step.mode, seed=seed, demonstrator=DemonstratorSpec("person")))
         await serve(session, StudioOptions(countdown=self.countdown, speed=self.speed, stop_after=step.episodes,
-                                           views=("teach",)),
+                                           views=("teach",), joint_gamepads=self.plan.joint_gamepads),
                     ServerOptions(host=self.options.host, port=0),
                     on_ready=lambda server: setattr(teaching, "server", server))
 
@@ -173,15 +174,28 @@ class StudyServer:
                 "finishing": demos >= step.episodes}
         return state
 
+    def late_ticks(self, pid: str, order: list[str]) -> list[dict]:
+        """The participant's conditions whose ticks ran later than LATE_TICK_MS (a loaded machine: the person
+        saw the robots stutter, and the condition is marked in the report)."""
+        late = []
+        for condition in [PRACTICE, *order]:
+            made = Session.progress_of(self.study.session_folder(pid, condition))
+            worst = made and made.get("tick_late_max_ms")
+            if worst is not None and worst > LATE_TICK_MS:
+                late.append({"condition": condition, "tick_late_max_ms": worst})
+        return late
+
     def experimenter_state(self) -> dict:
         rows = []
         for record in self.study.participants():
             walk = Walk(self.study, self.plan, record["id"])
             rows.append({"id": record["id"], "status": record["status"], "simulated": record.get("simulated", False),
+                         "late_ticks": self.late_ticks(record["id"], record["order"]),
                          "order": record["order"], **walk.progress(),
                          "link": f"/p/{record['id']}?key={record['key']}" if record.get("key") else None,
                          "teaching": record["id"] in self.teaching and not self.teaching[record["id"]].task.done()})
         return {"title": self.plan.title, "task": self.plan.task, "folder": str(self.study.folder),
+                "late_tick_ms": LATE_TICK_MS,
                 "conditions": [c.name for c in self.plan.conditions], "minutes": self.plan.minutes_per_condition,
                 "participants": rows}
 

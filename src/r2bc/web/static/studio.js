@@ -193,7 +193,8 @@ function onCard(card) {
     showCard(`Another page drives ${who}`, "This page watches. Press <b>Take control</b> above to drive from here.");
     return;
   }
-  if (card.phase === "ready") showCard(card.title, start, controlsFor(card.plan));
+  if (card.phase === "ready" && missingGamepads()) showCard(card.title, missingGamepads(), controlsFor(card.plan));
+  else if (card.phase === "ready") showCard(card.title, start, controlsFor(card.plan));
   else if (card.phase === "countdown") showCard(card.title, "Get ready…", controlsFor(card.plan), card.countdown);
   else if (card.phase === "waiting for refit") showCard(card.title, "The team is being refit on your demonstrations…");
   else if (card.phase === "paused") showCard(`Paused: ${card.pause_reason || ""}`, touchUI() ?
@@ -305,9 +306,11 @@ let shown = null;  // the view box actually drawn: the task's, widened smoothly 
 function viewBox(geometry, posesNow) {
   let [x0, x1, y0, y1] = S.view;
   if (geometry && posesNow) {
-    geometry.forEach((g, i) => {
-      if (g.shape !== "sphere") return;
-      const [x, y] = posesNow[i], m = g.radius + 0.08;
+    geometry.forEach((g, i) => {  // every body whole on the screen, whatever its heading (a box's half diagonal)
+      const reach = g.shape === "sphere" ? g.radius : g.shape === "box" ? Math.hypot(g.length, g.width) / 2 :
+        (g.length || 0) / 2;
+      if (g.shape !== "sphere" && reach > 1) return;  // long walls and lines: the arena itself, not a body in it
+      const [x, y] = posesNow[i], m = reach + 0.08;
       x0 = Math.min(x0, x - m); x1 = Math.max(x1, x + m); y0 = Math.min(y0, y - m); y1 = Math.max(y1, y + m);
     });
   }
@@ -463,7 +466,7 @@ window.addEventListener("keydown", (e) => {
   if (e.target.tagName === "INPUT") return;
   if (GAME_KEYS.has(e.code)) e.preventDefault();
   if (!e.repeat) {
-    if (e.code === "Space" || e.code === "Enter") { if (helpOpen()) toggleHelp(false); else send({ type: "start" }); }
+    if (e.code === "Space" || e.code === "Enter") { if (helpOpen()) toggleHelp(false); else requestStart(); }
     else if (e.code === "Backspace") send({ type: "discard" });
     else if (e.code === "Escape") { if (!$("help").hidden) toggleHelp(false); else send({ type: "pause" }); }
     else if (e.code === "KeyH" || e.key === "?") toggleHelp();
@@ -506,10 +509,28 @@ let lastButtons = {};
 function pads() { return Array.from(navigator.getGamepads ? navigator.getGamepads() : []).filter(Boolean); }
 function pressed(pad, b) { return pad && pad.buttons[b] && (pad.buttons[b].pressed || pad.buttons[b].value > 0.5); }
 
+// a study's joint condition is taught with gamepads only (its plan says so, and its consent text): a person at
+// the keyboard would leave robots idle. The gamepads the mapping's sticks need, or 0.
+function gamepadsNeeded() {
+  const plan = S.plan;
+  if (!S.hello || !S.hello.joint_gamepads || !plan || plan.kind === "watch" || plan.drives.length < 2) return 0;
+  return 1 + Math.max(...plan.drives.map((i) => (S.controls.sticks[i] || [0])[0]));
+}
+function missingGamepads() {
+  const need = gamepadsNeeded(), have = pads().length;
+  return need > have ? `This part is taught with ${need} gamepads (one stick per robot), not the keyboard: ` +
+    `${have ? `${have} is connected` : "none is connected"}. Connect them and press a button on each.` : "";
+}
+function requestStart() {
+  const missing = missingGamepads();
+  if (missing) { toast(missing, 4000); if (S.card) onCard(S.card); return; }
+  send({ type: "start" });
+}
+
 function readButtons(list) {
   list.forEach((pad, p) => {
     const edge = (b) => { const now = pressed(pad, b), key = `${p}:${b}`, was = lastButtons[key]; lastButtons[key] = now; return now && !was; };
-    if (edge(0) && !helpOpen()) send({ type: "start" });  // A (with the help open: nothing behind it)
+    if (edge(0) && !helpOpen()) requestStart();  // A (with the help open: nothing behind it)
     if (edge(1)) send({ type: "discard" });     // B
     if (edge(9)) send({ type: "pause" });       // Start / Menu
     if (edge(15)) selectRobot(1);               // d-pad right
@@ -609,7 +630,7 @@ function setupTouch() {
   base.addEventListener("pointerdown", (e) => { base.setPointerCapture(e.pointerId); move(e); });
   base.addEventListener("pointermove", (e) => { if (e.buttons) move(e); });
   base.addEventListener("pointerup", end); base.addEventListener("pointercancel", end);
-  $("touch-a").onclick = () => send({ type: "start" });
+  $("touch-a").onclick = () => requestStart();
   $("touch-b").onclick = () => send({ type: "discard" });
   $("touch-pause").onclick = () => send({ type: "pause" });
 }

@@ -75,7 +75,7 @@ function participantPage() {
     const studio = teaching && state.teaching.port !== null;  // null: the studio is starting
     $("#teach").classList.toggle("hidden", !studio);
     main.classList.toggle("hidden", studio);
-    $("#timer").classList.toggle("hidden", !teaching);
+    $("#timer").classList.toggle("hidden", !studio);  // the condition's clock shows once its studio is ready
     if (!studio && studioSrc !== null) { $("#studio").removeAttribute("src"); studioSrc = null; }
     const error = el("p", {class: "error", role: "alert"});
     if (s.kind === "consent") {
@@ -229,6 +229,8 @@ function experimenterPage() {
     return el("tr", {id: `row-${p.id}`},
       el("td", {text: p.id + (p.simulated ? " (simulated)" : "")}),
       el("td", {class: `status-${p.status}`, text: p.status}),
+      el("td", {class: p.late_ticks.length ? "late" : "", text: p.late_ticks.length ? p.late_ticks.map((l) =>
+        `${l.condition}: a tick ${(l.tick_late_max_ms / 1000).toFixed(1)} s late`).join("; ") : "on time"}),
       el("td", {text: p.order.join(" → ")}),
       el("td", {text: p.teaching ? `${now}: teaching` : now}),
       el("td", {text: `${p.done} of ${p.of} steps`}),
