@@ -109,7 +109,7 @@ def _teach(page, shot=None, tmp_path=None):
     frame.evaluate("window.__pad.axes = [0.6, 0.2, 0.3, -0.4]")
     if "every robot" in frame.inner_text("#card-title"):  # joint: refused with one gamepad, not the keyboard
         frame.wait_for_function("document.querySelector('#card-sub').innerText.includes('taught with 2 gamepads')")
-        frame.keyboard.press("Space")
+        frame.press("body", "Space")
         frame.wait_for_timeout(300)
         assert not frame.evaluate("document.querySelector('#card').classList.contains('hidden')")
         frame.evaluate(SECOND_PAD)
@@ -195,6 +195,7 @@ def test_a_participant_walks_the_study_and_another_resumes_after_a_kill_then_wit
             page.click("#finish")
             _where(page, "Thank you")
             _shot(page, tmp_path, "study-thanks.png")
+            print(f"teaching steps ready after {', '.join(f'{s:.1f}' for s in READY)} s")
             assert len(READY) == 3 and max(READY[1:]) <= 5.0, READY  # each step after the first ready in 5 s
 
             answers = _answers(folder, "P01")
