@@ -18,6 +18,18 @@ With ``--load`` a sweep (``r2bc sweep --profile quick``, restarted whenever it f
 when a lab runs its experiments on the machine a person teaches on.
 Prints each figure on a line of its own at the end; ``--out`` also writes what it printed to FILE (the README's
 timing blocks are results/studio-timing/quiet.txt and load.txt).
+
+``--long``: how a refit keeps up with a teaching hour. A simulated person's session (the task's expert with a
+0.25 s reaction delay and stick noise 0.1) on navigation and transport, grown to about 1,000 demonstrations.
+At 50, 200, 500 and 1,000 (the round that ends there or just after) the last demonstration of a round is saved
+with ``Session.record`` and the studio's own background jobs (r2bc.studio.background: the worker processes of
+``r2bc teach``) refit; measured: the refit's latency, from that demonstration saved to the new policies swapped
+in (acting from the next episode), and how long the person waits for it before the next round (its countdown, 3
+s, runs meanwhile: max(0, latency - 3 s)) as a share of a round (N episodes of 10 s, each with its 3 s
+countdown). The demonstrations are collected in one batch (the other robots standing still), so that a session of
+1,000 takes minutes instead of an afternoon of refits; before each measured refit the policies are fit, untimed,
+on the demonstrations before it, so that it warm-starts as in a real session. Ends with
+``refit_latency_s_at_1000: X`` (the larger of the two tasks).
 """
 
 from __future__ import annotations
@@ -201,6 +213,113 @@ def measure(tmp: Path, args) -> tuple[dict, dict]:
     return page, sim
 
 
+LONG_POINTS = (50, 200, 500, 1000)
+
+
+def long_session(task_name: str, folder: Path, points=LONG_POINTS) -> list[dict]:
+    """The refit latency at each of ``points`` demonstrations of one growing session (module docstring)."""
+    import asyncio
+
+    import torch
+
+    from r2bc.collect import collect
+    from r2bc.demonstrators import ExpertDemonstrator, Imperfections, SimulatedPerson
+    from r2bc.evaluate import still_actor
+    from r2bc.experts import load_expert
+    from r2bc.fit import fit
+    from r2bc.rollout import Episodes, Roles
+    from r2bc.session import RefitResult, Session, SessionConfig
+    from r2bc.studio.background import BackgroundJobs
+    from r2bc.studio.live import DEMONSTRATOR, POLICY
+    from r2bc.tasks import get_task, observation_size
+
+    task = get_task(task_name)
+    session = Session(folder, SessionConfig(task=task.name, seed=0))
+    N = task.n_agents
+    ends = [math.ceil(p / N) * N for p in points]  # the round that ends at or just after each point
+    plans = [_plan(session, e) for e in range(ends[-1])]
+    expert = load_expert(task, obs_dim=observation_size(task))
+    person = SimulatedPerson(ExpertDemonstrator(expert), task, Imperfections(reaction_delay=0.25, stick_noise=0.1))
+    seeds = torch.tensor([[p.seed for p in plans]])
+    drives = torch.zeros(1, len(plans), N, dtype=torch.bool)
+    for e, p in enumerate(plans):
+        drives[0, e, list(p.drives)] = True
+    started = time.monotonic()
+    batch = collect(task, seeds, Roles(person, drives=drives, others=still_actor(task)))
+    say(f"{task.name}: {len(plans)} demonstrations collected in {time.monotonic() - started:.0f} s")
+    one = lambda e: Episodes(*(getattr(batch, f)[:, e : e + 1] if getattr(batch, f) is not None else None
+                               for f in ("obs", "action", "label", "keep", "driven", "alive", "reward", "success",
+                                         "probe", "final_distance")))
+
+    def record(e: int) -> None:
+        source = torch.where(batch.driven[0, e], DEMONSTRATOR, POLICY)
+        session.record(plans[e], one(e), source, torch.full_like(batch.action[0, e], math.nan), time.time())
+
+    async def measure_at(end: int) -> dict:
+        jobs = BackgroundJobs(session)
+        await jobs.start()
+        await asyncio.sleep(5)  # the worker processes up and warm, as in a studio that has run a while
+        record(end - 1)  # the round's last demonstration, saved
+        saved = time.monotonic()
+        jobs.maybe_refit()
+        target = session.refits_due
+        while session.version < target:
+            await jobs.poll(True, _nothing, dict, block=True)
+        latency = time.monotonic() - saved
+        jobs.close()
+        return {"task": task.name, "demos": end, "latency_s": latency}
+
+    rows = []
+    for end in ends:
+        while session.demos < end - 1:
+            record(session.demos)
+        before = session.refits_due  # the policies as they would be after the refits before this one: untimed
+        if session.version < before:
+            team = session._new_team()
+            team.load_state_dict(session.team.state_dict())
+            fit(team, session.buffer(), session.config.fit, fit_index=session.version)
+            for v in range(session.version + 1, before + 1):
+                session.apply_refit(RefitResult(version=v, demos=session.demos, team=team.state_dict(), steps=0,
+                                                train_loss=0.0, holdout_loss=0.0, seconds=0.0))
+        row = asyncio.run(measure_at(end))
+        round_seconds = N * (task.episode_seconds + 3.0)
+        row["wait_share"] = max(0.0, row["latency_s"] - 3.0) / round_seconds
+        say(f"{task.name} at {end} demonstrations: refit latency {row['latency_s']:.2f} s; the person waits "
+            f"{100 * row['wait_share']:.1f}% of a round")
+        rows.append(row)
+    return rows
+
+
+def _plan(session, e: int):
+    """Demonstration e's plan, as the session gives it when e demonstrations are in (its seed and who drives are
+    fixed by its index): r2bc.session.Session.demonstration_plan."""
+    if hasattr(session, "demonstration_plan"):
+        return session.demonstration_plan(e)
+    from r2bc.session import Plan  # an r2bc from before it (the benchmark's "before" runs)
+    from r2bc.tasks import TRAIN_NAMESPACE, episode_seed
+
+    s = session.schedule
+    return Plan("demonstration", e, s.round_of(e), s.drives(e), episode_seed(TRAIN_NAMESPACE, session.config.seed, e),
+                s.refits_due(e))
+
+
+async def _nothing(message):
+    pass
+
+
+def long_main(args) -> None:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for task in args.tasks:
+            rows += long_session(task, Path(tmp) / task, args.points)
+    at_end = [r for r in rows if r["demos"] >= max(args.points)]
+    say(f"refit_latency_s_at_{max(args.points)}: {max(r['latency_s'] for r in at_end):.2f}")
+    say(f"wait_share_at_{max(args.points)}: {max(r['wait_share'] for r in at_end):.3f}")
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text("\n".join(SAID) + "\n")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--episodes", type=int, default=3, help="episodes a person drives in (1)")
@@ -208,7 +327,14 @@ def main() -> None:
     parser.add_argument("--load", action="store_true", help="a sweep runs beside the studio all along")
     parser.add_argument("--person-only", action="store_true", help="(1) only")
     parser.add_argument("--out", help="also write what this prints to this file")
+    parser.add_argument("--long", action="store_true", help="the refit's latency in a session grown to 1,000 "
+                                                             "demonstrations (module docstring)")
+    parser.add_argument("--points", type=int, nargs="+", default=list(LONG_POINTS), help="--long: where to measure")
+    parser.add_argument("--tasks", nargs="+", default=["navigation", "transport"], help="--long: which tasks")
     args = parser.parse_args()
+    if args.long:
+        long_main(args)
+        return
 
     with tempfile.TemporaryDirectory() as tmp:
         if args.load:

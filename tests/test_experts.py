@@ -220,6 +220,26 @@ def test_the_experts_labels_for_many_seeds_at_once_are_each_seeds_alone_bitwise(
             assert torch.equal(expert.per_group(shifted), alone), f"{seeds} seeds, {episodes} episodes, {offset}"
 
 
+@pytest.mark.parametrize("name", ["navigation", "balance", "transport", "buzz_wire", "block_pushing"])
+def test_the_expert_labels_only_the_agents_it_drives_bitwise_what_all_rows_give(name):
+    """ExpertDemonstrator computes the rows it drives only (R2BC: one agent of N per episode; any mask, a seed
+    driving fewer than another), each bitwise its label when every row is computed: the saving moves no number."""
+    from r2bc.demonstrators import ExpertDemonstrator
+
+    task = get_task(name)
+    demonstrator = ExpertDemonstrator(load_expert(task))
+    N, g = task.n_agents, torch.Generator().manual_seed(1)
+    for seeds, episodes in [(1, 1), (2, 3), (10, 3), (10, 12), (3, 50)]:
+        obs = torch.randn(seeds, episodes, N, obs_dim(task), generator=g)
+        full = demonstrator.act(obs, torch.ones(seeds, episodes, N, dtype=torch.bool))
+        one = torch.arange(N)[None, None, :] == torch.randint(0, N, (seeds, episodes, 1), generator=g)
+        ragged = torch.rand(seeds, episodes, N, generator=g) < 0.4
+        for drives in (one, ragged, torch.zeros_like(one)):
+            got = demonstrator.act(obs, drives)
+            assert torch.equal(got[drives], full[drives]), (seeds, episodes)
+            assert (got[~drives] == 0).all()
+
+
 def test_the_experts_kept_weight_copies_follow_its_weights(nav):
     """per_group keeps each layer's [in, out] copy; a change to the weights (in place, or a loaded state) must
     reach the actions."""

@@ -2,6 +2,7 @@
 process that answers like the simulated person's websocket client."""
 
 import asyncio
+import dataclasses
 import json
 
 import pytest
@@ -74,6 +75,42 @@ def test_a_session_is_algorithm_1_one_episode_at_a_time(six_demos, nav, nav_demo
     assert "You control robot 1 (blue)" in titles and "You control robot 2 (orange)" in titles
     assert {m.get("countdown") for m in client.of_type("card") if m["phase"] == "countdown"} >= {3.0, 2.0, 1.0, 0.0}
     assert len(client.of_type("state")) >= 6 * 20
+
+
+def test_the_refit_worker_reads_only_what_is_new_and_a_fresh_worker_rebuilds_the_same_buffer(six_demos):
+    """The worker keeps each session's demonstrations and reads only those added since its last refit; its buffer
+    is bitwise Session.buffer, grown refit by refit, and so is one rebuilt by a worker that started afresh."""
+    from r2bc.studio import jobs
+
+    folder, session, _ = six_demos
+    job_at = lambda demos: dataclasses.replace(session.refit_job() or _any_job(session), demos=demos,
+                                               demo_files=tuple(str(session.episode_path(i)) for i in range(demos)))
+    jobs._KEPT.clear()
+    read = []
+    real_read = jobs.read_episode
+    jobs.read_episode = lambda path, task: read.append(path.name) or real_read(path, task)
+    try:
+        for demos in (3, 6):
+            grown = jobs.refit_buffer(job_at(demos))
+            expected = session.buffer(demos)
+            for name in ("obs", "label", "keep"):
+                assert torch.equal(getattr(grown, name), getattr(expected, name)), (demos, name)
+        assert read == [f"episode_{i:05d}.parquet" for i in range(6)]  # each file once
+        jobs._KEPT.clear()  # a worker started afresh (a restarted studio)
+        rebuilt = jobs.refit_buffer(job_at(6))
+    finally:
+        jobs.read_episode = real_read
+    assert all(torch.equal(getattr(rebuilt, n), getattr(session.buffer(6), n)) for n in ("obs", "label", "keep"))
+
+
+def _any_job(session):
+    """A refit job of the session as if its last refit were due again (its policies are current)."""
+    from r2bc.session import RefitJob
+
+    return RefitJob(version=session.version, fit_index=session.version - 1, demos=session.demos,
+                    shape=session.team.shape, seed=session.config.seed, hidden=session.config.hidden,
+                    team=session.team.state_dict(), demo_files=(), extra=None, fit=session.config.fit,
+                    session=str(session.folder), task=session.task.name)
 
 
 def test_episode_files_are_open_parquet_with_a_versioned_description(six_demos):

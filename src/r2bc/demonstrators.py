@@ -58,11 +58,28 @@ class ExpertDemonstrator(Demonstrator):
         self.expert, self.name = expert, name
 
     def act(self, obs: torch.Tensor, drives: torch.Tensor) -> torch.Tensor:
-        # it acts for every agent at the same cost; the rollout uses what it needs. Each training seed's rows
-        # (obs [S, M, N, O]) a matmul of their own, so that its labels do not depend on who shares its batch
+        """Its actions where ``drives`` (zeros elsewhere: nobody reads them). Each training seed's rows (obs
+        [S, M, N, O]) a matmul of their own, so that its labels do not depend on who shares its batch; and only
+        the rows it drives — R2BC labels one agent of N per episode — gathered per seed, bitwise the labels of
+        all rows (the expert's kernels give a row the same result whatever the rows beside it,
+        tests/test_experts.py)."""
         if obs.dim() < 4:
             return self.expert(obs)
-        return self.expert.per_group(obs)
+        if bool(drives.all()) or self.expert.groups is not None:  # agents that differ: a network per group
+            return self.expert.per_group(obs)
+        S, width = obs.shape[0], obs.shape[-1]
+        rows, wanted = obs.reshape(S, -1, width), drives.reshape(S, -1)
+        out = torch.zeros(*obs.shape[:-1], self.expert.action_dim)
+        count = int(wanted.sum(1).max())
+        if count == 0:
+            return out
+        # each seed's driven rows first, in order; a seed that drives fewer pads with rows it does not use
+        order = torch.argsort((~wanted).to(torch.int8), dim=1, stable=True)[:, :count]
+        answer = self.expert.per_group(torch.gather(rows, 1, order[..., None].expand(-1, -1, width)))
+        used = torch.gather(wanted, 1, order)
+        flat = out.view(S, -1, out.shape[-1])
+        flat.scatter_(1, order[..., None].expand(-1, -1, out.shape[-1]), torch.where(used[..., None], answer, 0.0))
+        return out
 
 
 class HeuristicDemonstrator(Demonstrator):

@@ -140,7 +140,9 @@ class Plan:
 
 @dataclass(frozen=True)
 class RefitJob:
-    """What a refit worker needs: the team to warm-start from and the buffer it is fit on."""
+    """What a refit worker needs: the team to warm-start from and what it is fit on — the files of the
+    demonstrations (in order; the worker keeps the ones it has read, r2bc.studio.jobs.refit) and the takeovers'
+    buffer (small, read here each time; None without any)."""
 
     version: int
     fit_index: int
@@ -149,8 +151,12 @@ class RefitJob:
     seed: int
     hidden: tuple
     team: dict
-    buffer: dict
+    demo_files: tuple
+    extra: Optional[dict]
     fit: FitSettings
+    session: str
+    """the session's folder: the worker's buffers are kept per session"""
+    task: str
 
 
 @dataclass(frozen=True)
@@ -270,9 +276,12 @@ class Session:
         if watch:
             w = self.watched
             return Plan("watch", w, self.version, (), episode_seed(WATCH_NAMESPACE, s, w), self.version)
-        e = self.demos
+        return self.demonstration_plan(self.demos)
+
+    def demonstration_plan(self, e: int) -> Plan:
+        """Demonstration ``e``'s plan: its initial state, its round and who drives are fixed by its index."""
         return Plan("demonstration", e, self.schedule.round_of(e), self.schedule.drives(e),
-                    episode_seed(TRAIN_NAMESPACE, s, e), self.schedule.refits_due(e))
+                    episode_seed(TRAIN_NAMESPACE, self.config.seed, e), self.schedule.refits_due(e))
 
     # ---- recording --------------------------------------------------------------------------------------
     def record(self, plan: Plan, recorded, source: torch.Tensor, policy_action: torch.Tensor, started: float,
@@ -313,9 +322,7 @@ class Session:
         """The first ``demos`` demonstrations (default: all) as every agent's buffer (Buffers of one seed), with
         the takeovers of imported deployments (and of watch episodes with ``keep_interventions``)."""
         chosen = self.episodes[: self.demos if demos is None else demos]
-        if self.config.keep_interventions:
-            chosen = chosen + self._kept_interventions()
-        return episodes.to_demos(chosen + self._deployment_takeovers(), self.task, self.obs_dim)
+        return episodes.to_demos(chosen + self._extra_episodes(), self.task, self.obs_dim)
 
     def deployments(self) -> list[Path]:
         return deployments.logs(self.folder / "deployments")
@@ -343,19 +350,15 @@ class Session:
         append_line(self.manifest_path, entry)
         return entry
 
-    def _deployment_takeovers(self) -> list[episodes.StoredEpisode]:
-        """Imported deployments as episodes of at most the task's horizon (a deployment may run longer), those
-        with a takeover only."""
-        out, T = [], self.task.horizon
-        for path in self.deployments():
-            ep = episodes.read_episode(path, self.task)
-            out += [ep.steps(start, start + T) for start in range(0, ep.kept.shape[0], T)
-                    if ep.kept[start : start + T].any()]
+    def _extra_episodes(self) -> list[episodes.StoredEpisode]:
+        """What the buffers hold besides the demonstrations, after them: kept takeovers of watch episodes (with
+        ``keep_interventions``), then imported deployments cut to the task's horizon (those with a takeover)."""
+        T, read = self.task.horizon, lambda p: episodes.read_episode(p, self.task)
+        watched = sorted((self.folder / "watch").glob("watch_*.parquet")) if self.config.keep_interventions else []
+        out = [ep for ep in map(read, watched) if ep.kept.any()]
+        for ep in map(read, self.deployments()):
+            out += [ep.steps(t, t + T) for t in range(0, ep.kept.shape[0], T) if ep.kept[t : t + T].any()]
         return out
-
-    def _kept_interventions(self) -> list[episodes.StoredEpisode]:
-        found = (episodes.read_episode(p, self.task) for p in sorted((self.folder / "watch").glob("watch_*.parquet")))
-        return [ep for ep in found if ep.kept.any()]
 
     # ---- refits and scores ------------------------------------------------------------------------------
     def refit_job(self) -> Optional[RefitJob]:
@@ -364,9 +367,12 @@ class Session:
             return None
         v = self.version + 1
         demos = self.schedule.demos_for_refit(v)
+        extra = self._extra_episodes()
         return RefitJob(version=v, fit_index=self.version, demos=demos, shape=self.team.shape, seed=self.config.seed,
                         hidden=self.config.hidden, team=self.team.state_dict(),
-                        buffer=self.buffer(demos).state_dict(), fit=self.config.fit)
+                        demo_files=tuple(str(self.episode_path(ep.record["index"])) for ep in self.episodes[:demos]),
+                        extra=episodes.to_demos(extra, self.task, self.obs_dim).state_dict() if extra else None,
+                        fit=self.config.fit, session=str(self.folder), task=self.task.name)
 
     def apply_refit(self, result: RefitResult) -> None:
         """Swap in the refitted policies (between episodes) and save them."""

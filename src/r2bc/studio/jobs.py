@@ -23,6 +23,7 @@ from r2bc.fit import fit
 from r2bc.policies import DECENTRALIZED, Team, TeamShape
 from r2bc.processes import Worker
 from r2bc.session import RefitJob, RefitResult
+from r2bc.storage.episodes import read_episode, to_demos
 from r2bc.tasks import get_task, observation_size
 
 
@@ -71,11 +72,40 @@ def _team(shape: TeamShape, seed: int, hidden: tuple, state: dict) -> Team:
     return team
 
 
+_KEPT: dict[str, tuple[tuple, Buffers]] = {}
+"""This worker's demonstrations per session: (their files, their buffer), grown by each refit with what is new."""
+
+
+def refit_buffer(job: RefitJob) -> Buffers:
+    """The buffer the refit trains on, bitwise ``Session.buffer(job.demos)``: the demonstrations this worker has
+    read before, those added since (read from the session's files, the truth), then the takeovers. A worker that
+    started afresh (or another session) reads them all, once."""
+    task = get_task(job.task)
+    files, kept = _KEPT.get(job.session, ((), None))
+    if kept is None or job.demo_files[: len(files)] != files:
+        files, kept = (), None
+    new = [read_episode(Path(f), task) for f in job.demo_files[len(files):]]
+    if new:
+        part = to_demos(new, task, new[0].obs.shape[-1])
+        kept = part if kept is None else Buffers(torch.cat([kept.obs, part.obs], 1),
+                                                 torch.cat([kept.label, part.label], 1),
+                                                 torch.cat([kept.keep, part.keep], 1))
+    _KEPT.clear()  # one session per studio: only the newest is worth its memory
+    _KEPT[job.session] = (tuple(job.demo_files), kept)
+    if job.extra is None:
+        return kept
+    extra = Buffers.from_state_dict(job.extra)
+    return extra if kept is None else Buffers(torch.cat([kept.obs, extra.obs], 1),
+                                              torch.cat([kept.label, extra.label], 1),
+                                              torch.cat([kept.keep, extra.keep], 1))
+
+
 def refit(job: RefitJob) -> RefitResult:
-    """Fit a copy of the session's team on its buffer (r2bc.fit.fit, warm start, the session's fit index)."""
+    """Fit a copy of the session's team on its buffer (r2bc.fit.fit, warm start from the session's policies and
+    its fit index, as ``r2bc train`` refits: the studio stays bitwise equal to it)."""
     start = time.perf_counter()
     team = _team(job.shape, job.seed, job.hidden, job.team)
-    report = fit(team, Buffers.from_state_dict(job.buffer), job.fit, fit_index=job.fit_index)
+    report = fit(team, refit_buffer(job), job.fit, fit_index=job.fit_index)
     return RefitResult(version=job.version, demos=job.demos, team=team.state_dict(), steps=report.steps,
                        train_loss=report.train_loss.mean().item(), holdout_loss=report.holdout_loss.mean().item(),
                        seconds=round(time.perf_counter() - start, 3))

@@ -22,41 +22,29 @@ import asyncio
 import logging
 import math
 import time
-from dataclasses import asdict
 from typing import Optional
 
 import torch
 
 from r2bc.demonstrators import Person
-from r2bc.session import Plan, Session, demonstrations
-from r2bc.storage.episodes import episode_record
+from r2bc.session import Plan, Session
 from r2bc.studio.background import BackgroundJobs
 from r2bc.studio.controls import Controls
 from r2bc.studio.live import DEMONSTRATOR, INTERVENTION, LiveEpisode
 from r2bc.studio.stalls import StallTrace
-from r2bc.studio.timing import Clock, StudioOptions, freeze_collector, hold_collections, tick_timing
+from r2bc.studio.messages import StudioMessages
+from r2bc.studio.timing import Clock, StudioOptions, freeze_collector, hold_collections, link_latency, tick_timing
 from r2bc.studio.views import Watch, replay
 from r2bc.tasks import make_env
 from r2bc.web import protocol
-from r2bc.web.pages import SLOW_LINK_MS, Pages, action_layout, agents_on_page, cancel
-from r2bc.web.world import VIEW, Preview, agent_colour, geometry, lidar_rays, poses
+from r2bc.web.pages import Pages, cancel
+from r2bc.web.world import Preview
 
 log = logging.getLogger("r2bc.studio")
-
-
-def link_latency(delays: list[int], rtts: list[float]) -> dict:
-    """An episode's latency for its manifest line: ticks between what the person saw and when it acted, and the
-    link's round trip as the page measured it."""
-    out = {"delay_ticks_mean": round(sum(delays) / len(delays), 2) if delays else 0.0,
-           "delay_ticks_max": max(delays, default=0)}
-    if rtts:
-        ordered = sorted(rtts)
-        out.update(rtt_ms_median=round(ordered[len(ordered) // 2], 1), rtt_ms_max=round(ordered[-1], 1))
-    return out
 HIDDEN = "the page was hidden (another tab or window in front of it)"
 
 
-class Studio(Pages):
+class Studio(StudioMessages, Pages):
     def __init__(self, session: Session, options: StudioOptions = StudioOptions(), refits=None, evaluations=None,
                  clock: Clock | None = None):
         super().__init__()
@@ -130,50 +118,6 @@ class Studio(Pages):
             asyncio.ensure_future(self.broadcast(self.card()))
             return
         self._pause(HIDDEN if why == "hidden" else "the page was closed")
-
-    def hello(self) -> dict:
-        s = self.session
-        return {"type": "hello", "task": self.task.name, "mode": s.config.mode, "n_agents": self.task.n_agents,
-                **action_layout(self.task), "dt": self.task.dt, "horizon": self.task.horizon, "speed": self.options.speed,
-                "agents": agents_on_page(self.task.n_agents), "controls": self.controls.mapping,
-                "interventions": s.config.interventions, "intervention_seconds": s.config.intervention_seconds,
-                "deadman": self.options.deadman, "slow_link_ms": SLOW_LINK_MS, "session": str(s.folder),
-                "joint_gamepads": self.options.joint_gamepads,
-                "views": list(self.options.views),
-                **self._progress()}
-
-    def _progress(self) -> dict:
-        s = self.session
-        demonstrations = [{"kind": "demonstration", "index": ep.record["index"], "agents": ep.record["agents"],
-                           "return": ep.record["return"]} for ep in s.episodes]
-        deployments = []
-        for i, path in enumerate(s.deployments()):
-            meta = episode_record(path)
-            deployments.append({"kind": "deployment", "index": i, "return": meta.get("returns") or 0.0,
-                                "agents": sorted({it["robot"] for it in meta.get("interventions", [])})})
-        return {"demos": s.demos, "demos_per_agent": s.demos_per_agent(), "policy_version": s.version,
-                "refit": self.jobs.state(), "watched": s.watched,
-                "scores": [{"version": v, "demos": r["demos"], "normalized_score": r["normalized_score"]}
-                           for v, r in sorted(s.scores.items())],
-                "episodes": demonstrations[-200:] + deployments}
-
-    def card(self) -> dict:
-        plan = self.plan
-        if self.phase == "done":
-            title = f"Done: {demonstrations(self.session.demos)} in {self.session.folder}"
-        elif plan.kind == "watch":
-            title = "Watch the team; hold RB (or Shift) to take over the selected robot"
-        elif len(plan.drives) == 1:
-            i = plan.drives[0]
-            title = f"You control robot {i + 1} ({agent_colour(i)[0]})"
-        else:
-            title = "You control every robot: " + ", ".join(
-                f"robot {i + 1} ({agent_colour(i)[0]})" for i in plan.drives)
-        card = {"type": "card", "phase": self.phase, "title": title, "plan": asdict(plan), "view": self.view,
-                "pause_reason": self.pause_reason, "attempt": self.attempt, **self._progress()}
-        if self.episode is None and self.view != "replay" and self.phase != "done":
-            card["preview"] = self.preview(plan.seed)  # the next episode's start: your robot and its goal
-        return card
 
     # ---- messages ---------------------------------------------------------------------------------------
     async def handle(self, client: int, msg: protocol.AnyMessage) -> None:
@@ -325,12 +269,6 @@ class Studio(Pages):
         return True
 
     # ---- one episode ------------------------------------------------------------------------------------
-    def _episode_start_message(self) -> dict:
-        ep = self.episode
-        return {"type": "episode_start", "attempt": self.attempt, "plan": asdict(self.plan),
-                "geometry": geometry(ep.env, self.task), "poses": poses(ep.env), "obs": ep.obs.tolist(),
-                "tick": ep.t, "view": VIEW}
-
     async def _run_episode(self, plan: Plan) -> None:
         s, opts = self.session, self.options
         ep = LiveEpisode(self.task, plan.seed, self.person, s.team, env=self.env)
@@ -428,14 +366,3 @@ class Studio(Pages):
                 self._pause(f"no answer for {self.options.lockstep_timeout:.0f} s")
                 return False
         return self.phase == "running" and not self._discard
-
-    def _state_message(self, ep: LiveEpisode, plan: Plan) -> dict:
-        msg = {"type": "state", "attempt": self.attempt, "tick": ep.t,
-               "time_left": round((self.task.horizon - ep.t) * self.task.dt, 2), "poses": poses(ep.env),
-               "obs": ep.obs.tolist(), "applied_seq": self.applied_seq, "applied_sent": self.last_sent,
-               "finished": ep.finished}
-        if plan.drives and len(plan.drives) == 1:
-            msg["lidar"] = lidar_rays(self.task, ep.obs, plan.drives[0])
-        if plan.kind == "watch":
-            msg["intervention"] = self.watch.status(ep.t)
-        return msg

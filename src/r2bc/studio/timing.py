@@ -84,3 +84,14 @@ def hold_collections(hold: bool) -> None:
     else:
         gc.enable()
         gc.collect()
+
+
+def link_latency(delays: list[int], rtts: list[float]) -> dict:
+    """An episode's latency for its manifest line: ticks between what the person saw and when it acted, and the
+    link's round trip as the page measured it."""
+    out = {"delay_ticks_mean": round(sum(delays) / len(delays), 2) if delays else 0.0,
+           "delay_ticks_max": max(delays, default=0)}
+    if rtts:
+        ordered = sorted(rtts)
+        out.update(rtt_ms_median=round(ordered[len(ordered) // 2], 1), rtt_ms_max=round(ordered[-1], 1))
+    return out
