@@ -23,13 +23,12 @@ timing blocks are results/studio-timing/quiet.txt and load.txt).
 0.25 s reaction delay and stick noise 0.1) on navigation and transport, grown to about 1,000 demonstrations.
 At 50, 200, 500 and 1,000 (the round that ends there or just after) the last demonstration of a round is saved
 with ``Session.record`` and the studio's own background jobs (r2bc.studio.background: the worker processes of
-``r2bc teach``) refit; measured: the refit's latency, from that demonstration saved to the new policies swapped
-in (acting from the next episode), and how long the person waits for it before the next round (its countdown, 3
-s, runs meanwhile: max(0, latency - 3 s)) as a share of a round (N episodes of 10 s, each with its 3 s
-countdown). The demonstrations are collected in one batch (the other robots standing still), so that a session of
-1,000 takes minutes instead of an afternoon of refits; before each measured refit the policies are fit, untimed,
-on the demonstrations before it, so that it warm-starts as in a real session. Ends with
-``refit_latency_s_at_1000: X`` (the larger of the two tasks).
+``r2bc teach``) refit after every round, as in a session; measured: the refit's latency, from the round's last
+demonstration saved to the new policies swapped in (acting from the next episode), and how long the person waits
+for it before the next round (its countdown, 3 s, runs meanwhile: max(0, latency - 3 s)) as a share of a round
+(N episodes of 10 s, each with its 3 s countdown). The demonstrations are collected in one batch beforehand (the
+other robots standing still), so that 1,000 of them take seconds instead of the hours a person needs; every
+refit runs as the studio runs it. Ends with ``refit_latency_s_at_1000: X`` (the larger of the two tasks).
 """
 
 from __future__ import annotations
@@ -226,9 +225,8 @@ def long_session(task_name: str, folder: Path, points=LONG_POINTS) -> list[dict]
     from r2bc.demonstrators import ExpertDemonstrator, Imperfections, SimulatedPerson
     from r2bc.evaluate import still_actor
     from r2bc.experts import load_expert
-    from r2bc.fit import fit
     from r2bc.rollout import Episodes, Roles
-    from r2bc.session import RefitResult, Session, SessionConfig
+    from r2bc.session import Session, SessionConfig
     from r2bc.studio.background import BackgroundJobs
     from r2bc.studio.live import DEMONSTRATOR, POLICY
     from r2bc.tasks import get_task, observation_size
@@ -255,38 +253,35 @@ def long_session(task_name: str, folder: Path, points=LONG_POINTS) -> list[dict]
         source = torch.where(batch.driven[0, e], DEMONSTRATOR, POLICY)
         session.record(plans[e], one(e), source, torch.full_like(batch.action[0, e], math.nan), time.time())
 
-    async def measure_at(end: int) -> dict:
+    async def teach() -> list[dict]:
+        """Every round's demonstrations saved, then its refit by the studio's worker, as a session runs."""
         jobs = BackgroundJobs(session)
         await jobs.start()
         await asyncio.sleep(5)  # the worker processes up and warm, as in a studio that has run a while
-        record(end - 1)  # the round's last demonstration, saved
-        saved = time.monotonic()
-        jobs.maybe_refit()
-        target = session.refits_due
-        while session.version < target:
-            await jobs.poll(True, _nothing, dict, block=True)
-        latency = time.monotonic() - saved
-        jobs.close()
-        return {"task": task.name, "demos": end, "latency_s": latency}
+        rows = []
+        try:
+            while session.demos < ends[-1]:
+                for _ in range(N):
+                    record(session.demos)  # the round's demonstrations; its last one just saved:
+                saved = time.monotonic()
+                jobs.maybe_refit()
+                while session.version < session.refits_due:
+                    await jobs.poll(True, _nothing, dict, block=True)
+                latency = time.monotonic() - saved
+                if session.demos in ends:
+                    round_seconds = N * (task.episode_seconds + 3.0)
+                    rows.append({"task": task.name, "demos": session.demos, "latency_s": latency,
+                                 "wait_share": max(0.0, latency - 3.0) / round_seconds})
+                    say(f"{task.name} at {session.demos} demonstrations: refit latency {latency:.2f} s; the "
+                        f"person waits {100 * rows[-1]['wait_share']:.1f}% of a round")
+        finally:
+            jobs.close()
+        return rows
 
-    rows = []
-    for end in ends:
-        while session.demos < end - 1:
-            record(session.demos)
-        before = session.refits_due  # the policies as they would be after the refits before this one: untimed
-        if session.version < before:
-            team = session._new_team()
-            team.load_state_dict(session.team.state_dict())
-            fit(team, session.buffer(), session.config.fit, fit_index=session.version)
-            for v in range(session.version + 1, before + 1):
-                session.apply_refit(RefitResult(version=v, demos=session.demos, team=team.state_dict(), steps=0,
-                                                train_loss=0.0, holdout_loss=0.0, seconds=0.0))
-        row = asyncio.run(measure_at(end))
-        round_seconds = N * (task.episode_seconds + 3.0)
-        row["wait_share"] = max(0.0, row["latency_s"] - 3.0) / round_seconds
-        say(f"{task.name} at {end} demonstrations: refit latency {row['latency_s']:.2f} s; the person waits "
-            f"{100 * row['wait_share']:.1f}% of a round")
-        rows.append(row)
+    started = time.monotonic()
+    rows = asyncio.run(teach())
+    say(f"{task.name}: {session.version} refits to {session.demos} demonstrations in "
+        f"{time.monotonic() - started:.0f} s")
     return rows
 
 
