@@ -57,6 +57,19 @@ def _serve(*args: str):
             return proc, found.group(1)
 
 
+def _teach(folder, *args: str):
+    """``r2bc teach`` on a session folder, small policies, a free port: (process, url)."""
+    return _serve("teach", "--session", str(folder), "--port", "0", "--hidden", "16", "16", *args)
+
+
+def _context(p, init: str = GAMEPAD):
+    """Chromium and a desktop-sized context with ``init`` (the stubbed gamepad) in every page: (browser, context)."""
+    browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
+    context = browser.new_context(viewport={"width": 1200, "height": 860})
+    context.add_init_script(init)
+    return browser, context
+
+
 def _card(page) -> str:
     return page.inner_text("#card-title")
 
@@ -69,13 +82,10 @@ def _wait_card(page, text, timeout=60):
 
 def test_a_person_teaches_in_the_browser(tmp_path):
     folder = tmp_path / "alice"
-    proc, url = _serve("teach", "--session", str(folder), "--port", "0", "--speed", "8", "--countdown", "1",
-                       "--hidden", "16", "16")
+    proc, url = _teach(folder, "--speed", "8", "--countdown", "1")
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
-            context = browser.new_context(viewport={"width": 1200, "height": 860})
-            context.add_init_script(GAMEPAD)
+            browser, context = _context(p)
             page = context.new_page()
             page.goto(url)
             assert "token" not in page.url  # exchanged for a cookie and dropped from the address bar
@@ -155,13 +165,10 @@ def test_over_a_slow_link_the_labels_are_what_the_person_did_while_seeing_each_s
     from r2bc.tasks import get_task
 
     folder = tmp_path / "slow"
-    proc, url = _serve("teach", "--session", str(folder), "--port", "0", "--speed", "1", "--countdown", "1",
-                       "--hidden", "16", "16")
+    proc, url = _teach(folder, "--speed", "1", "--countdown", "1")
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
-            context = browser.new_context(viewport={"width": 1200, "height": 860})
-            context.add_init_script(GAMEPAD + DELAYED_SOCKET)
+            browser, context = _context(p, GAMEPAD + DELAYED_SOCKET)
             page = context.new_page()
             page.goto(url)
             _wait_card(page, "You control robot 1 (blue)")
@@ -198,13 +205,10 @@ def test_a_watching_tab_says_another_page_drives_and_the_time_bar_starts_afresh(
     """Two tabs: the second's card says another page drives (not "You control robot 1 · Press A") and shows no
     keys; after an episode the time bar does not keep its last "0.1 s left"; Replay's panel says replaying."""
     folder = tmp_path / "two"
-    proc, url = _serve("teach", "--session", str(folder), "--port", "0", "--speed", "8", "--countdown", "0.5",
-                       "--hidden", "16", "16")
+    proc, url = _teach(folder, "--speed", "8", "--countdown", "0.5")
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
-            context = browser.new_context(viewport={"width": 1200, "height": 860})
-            context.add_init_script(GAMEPAD)
+            browser, context = _context(p)
             first = context.new_page()
             first.goto(url)
             _wait_card(first, "You control robot 1 (blue)")
