@@ -87,17 +87,13 @@ def refit_buffer(job: RefitJob) -> Buffers:
     new = [read_episode(Path(f), task) for f in job.demo_files[len(files):]]
     if new:
         part = to_demos(new, task, new[0].obs.shape[-1])
-        kept = part if kept is None else Buffers(torch.cat([kept.obs, part.obs], 1),
-                                                 torch.cat([kept.label, part.label], 1),
-                                                 torch.cat([kept.keep, part.keep], 1))
+        kept = part if kept is None else kept.add(part)
     _KEPT.clear()  # one session per studio: only the newest is worth its memory
     _KEPT[job.session] = (tuple(job.demo_files), kept)
     if job.extra is None:
         return kept
     extra = Buffers.from_state_dict(job.extra)
-    return extra if kept is None else Buffers(torch.cat([kept.obs, extra.obs], 1),
-                                              torch.cat([kept.label, extra.label], 1),
-                                              torch.cat([kept.keep, extra.keep], 1))
+    return extra if kept is None else kept.add(extra)
 
 
 def refit(job: RefitJob) -> RefitResult:
