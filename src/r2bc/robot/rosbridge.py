@@ -90,6 +90,12 @@ def _stamp(msg: dict) -> Optional[float]:
     return value if value > 0 else None  # ROS's zero stamp means "not stamped"
 
 
+def _twist(topic: str, v: float, w: float) -> str:
+    """rosbridge's publish of a geometry_msgs/Twist: forward velocity v (m/s), turn rate w (rad/s)."""
+    return json.dumps({"op": "publish", "topic": topic, "msg": {"linear": {"x": float(v), "y": 0.0, "z": 0.0},
+                                                                "angular": {"x": 0.0, "y": 0.0, "z": float(w)}}})
+
+
 def send_zeros(url: str, profile, robot_ids: list, timeout: float = 1.0) -> bool:
     """Zeros to every robot of ``robot_ids`` over a connection of its own (a start that was refused, perhaps
     before the link was made); whether the server confirmed it has them (answered a ping sent after them)."""
@@ -98,8 +104,7 @@ def send_zeros(url: str, profile, robot_ids: list, timeout: float = 1.0) -> bool
             for i in robot_ids:
                 topic = profile.cmd_vel_topic.format(id=i)
                 ws.send(json.dumps({"op": "advertise", "topic": topic, "type": "geometry_msgs/Twist"}))
-                ws.send(json.dumps({"op": "publish", "topic": topic, "msg": {
-                    "linear": {"x": 0.0, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}}))
+                ws.send(_twist(topic, 0.0, 0.0))
             return ws.ping().wait(PING_TIMEOUT + 0.5)
     except Exception:  # LinkError: nothing to reach the robots with
         return False
@@ -270,9 +275,7 @@ class RosbridgeLink:
         commands = np.asarray(commands, dtype=float)
         try:
             for topic, (v, w) in zip(self.cmd_topics, commands):
-                self.ws.send(json.dumps({"op": "publish", "topic": topic,
-                                         "msg": {"linear": {"x": float(v), "y": 0.0, "z": 0.0},
-                                                 "angular": {"x": 0.0, "y": 0.0, "z": float(w)}}}))
+                self.ws.send(_twist(topic, v, w))
         except ConnectionClosed as exc:  # the reader may not have seen it yet
             self._lose(f"{type(exc).__name__}: {exc}")
             raise LinkLost(self.lost) from None
