@@ -17,9 +17,14 @@ rule. For each robot task (robot navigation, block pushing):
    (the same for both methods and every seed), with 0, 1 and 2 takeovers by the scripted supervisor
    (r2bc.robot.deploy.Supervisor). Each deployment is a line of ``deployments.jsonl`` as soon as it ends; a
    rerun deploys only what is missing.
-3. Analyse, paired by configuration and over seeds: R2BC − JBC with a hierarchical bootstrap (training seeds
-   resampled within each method, configurations resampled and shared by both), its 95% interval and the verdict
-   (R2BC better, JBC better, or inconclusive when the interval holds 0); how many configurations carry the
+3. Analyse with the training seed as the unit (each seed's mean over the configurations): Welch's t over the
+   seed means per row (task x takeover budget), two-sided, Holm over the table's rows, the verdict from the
+   adjusted p (R2BC better, JBC better, or inconclusive); beside it R2BC − JBC with a hierarchical bootstrap
+   (training seeds resampled within each method, configurations resampled and shared by both) and its 95%
+   interval, the paper's ratio R2BC / JBC with its bootstrap interval where both means are positive (a ratio of
+   rewards that can be negative says nothing otherwise), and who gains from takeovers: each method's mean with
+   b takeovers minus without (the same seeds' policies on the same configurations), set beside the paper's
+   finding; how many configurations carry the
    difference (how many favour each method, and how many of the most favourable ones must be left out before
    the difference is gone); ``summary.md`` with the history of this experiment; ``robot_experiment.png`` (means)
    and ``configurations.png`` (every configuration, every seed).
@@ -41,7 +46,7 @@ DEFAULTS = {
     "tasks": ["robot_navigation", "block_pushing"],
     "methods": ["r2bc", "jbc"],
     "demos": 240,
-    "seeds": 5,
+    "seeds": 10,
     "configs": 20,
     "config_namespace": 6,
     "demonstrator": ["--demonstrator", "expert", "--reaction-delay", "0.25", "--stick-noise", "0.1", "--attention",
@@ -68,8 +73,11 @@ HISTORY = """## History of this experiment
   (p = 0.029), block pushing 21.75 vs -4.54 (p = 0.019), 0 takeovers.
 - 9f79a0d: the same policies deployed again with the pose estimator on the sim link: navigation 0.73 vs -2.14
   (p = 0.096; JBC's mean rests on configuration 18 at -40.85), block pushing 27.79 vs -7.02 (p = 0.004).
-- This run: the settings in `settings.json`, written before it; every training seed of both methods on the same
-  configurations, and the analysis over seeds above. One seed compared two policies; this compares two methods.
+- 5 training seeds (r2bc 0.5.0 before issue 27's tracking changes; `results/archive/robot-experiment-5seeds`):
+  over methods, R2BC better on both tasks without takeovers by the hierarchical bootstrap; with the training
+  seed as the unit and Holm over the table's rows (Welch over the 5 seed means), nothing on navigation held.
+- This run: the settings in `settings.json`, written before it, with 10 training seeds; the seed as the unit,
+  Holm over the rows, the paper's ratio, and who gains from takeovers.
 """
 
 
@@ -185,7 +193,52 @@ def carried_by(diff: np.ndarray) -> int:
     return len(diff)
 
 
+#: The paper's robot results (section VI-E, Fig. 7): R2BC / JBC and the p it reports, per task and takeovers.
+PAPER_RATIOS = {("robot_navigation", 0): (3.25, "0.0773"), ("robot_navigation", 1): (3.92, "0.0094"),
+                ("robot_navigation", 2): (3.36, "< 0.005"), ("block_pushing", 0): (5.9, "0.0126"),
+                ("block_pushing", 1): (5.84, "0.0107"), ("block_pushing", 2): (3.16, "0.0239")}
+PAPER_TAKEOVERS = ("supervisor corrections help the performance of both methods, yet slight corrections to R2BC "
+                   "policies appear to have a much greater effect on performance compared to equivalent corrections "
+                   "in JBC")
+ALPHA = 0.05
+DEFAULT_OUT = "results/robot-experiment"
+
+
+def ratio_interval(a: np.ndarray, b: np.ndarray, resamples: int, seed: int = 1) -> tuple:
+    """R2BC / JBC of the means and its 95% hierarchical bootstrap interval, or the reason it is not defined."""
+    from r2bc.stats import resampled_means
+
+    if a.mean() <= 0 or b.mean() <= 0:
+        return None, f"not defined: {'JBC' if b.mean() <= 0 else 'R2BC'}'s mean is {min(a.mean(), b.mean()):.2f} (≤ 0)"
+    rng = np.random.default_rng(seed)
+    S, C = a.shape
+    sa, sb, cs = rng.integers(0, S, (resamples, S)), rng.integers(0, S, (resamples, S)), rng.integers(0, C, (resamples, C))
+    ma, mb = resampled_means(a, sa, cs), resampled_means(b, sb, cs)
+    ok = mb > 0
+    low, high = np.percentile(ma[ok] / mb[ok], [2.5, 97.5])
+    share = "" if ok.all() else f"; {1 - ok.mean():.0%} of the resamples had JBC ≤ 0 and are left out"
+    return a.mean() / b.mean(), f"{a.mean() / b.mean():.2f}x [{low:.2f}, {high:.2f}]{share}"
+
+
+def takeover_gains(rows: list[dict], task: str, budget: int, s: dict, seed: int = 2) -> dict:
+    """Each method's mean with ``budget`` takeovers minus without — the same seeds' policies on the same
+    configurations — with bootstrap resamples of it (each method's seeds resampled, the configurations resampled
+    and shared by both): method -> (gain, resamples [R])."""
+    from r2bc.stats import resampled_means
+
+    rng = np.random.default_rng(seed)
+    R, S, C = s["bootstrap_resamples"], s["seeds"], s["configs"]
+    configs = rng.integers(0, C, (R, C))
+    out = {}
+    for method in ("r2bc", "jbc"):
+        d = rewards(rows, task, method, budget, s) - rewards(rows, task, method, 0, s)
+        out[method] = (float(d.mean()), resampled_means(d, rng.integers(0, S, (R, S)), configs))
+    return out
+
+
 def analyse(rows: list[dict], s: dict) -> list[dict]:
+    from r2bc.stats import holm, welch_p
+
     out = []
     for task in s["tasks"]:
         for budget in s["takeover_budgets"]:
@@ -195,14 +248,33 @@ def analyse(rows: list[dict], s: dict) -> list[dict]:
             boot = hierarchical_bootstrap(a, b, s["bootstrap_resamples"])
             low, high = np.percentile(boot, [2.5, 97.5])
             per_config = a.mean(0) - b.mean(0)
+            ratio, ratio_text = ratio_interval(a, b, s["bootstrap_resamples"])
             out.append({"task": task, "interventions": budget, "r2bc": a.mean(), "jbc": b.mean(),
                         "difference": a.mean() - b.mean(), "low": low, "high": high,
-                        "p_jbc_not_below": float((boot <= 0).mean()),
-                        "verdict": "R2BC better" if low > 0 else "JBC better" if high < 0 else "inconclusive",
+                        "p_welch": welch_p(a.mean(1), b.mean(1), "two-sided"), "ratio": ratio, "ratio_text": ratio_text,
                         "favour_r2bc": int((per_config > 0).sum()), "favour_jbc": int((per_config < 0).sum()),
                         "carried_by": carried_by(per_config),
                         "seed_means_r2bc": a.mean(1).tolist(), "seed_means_jbc": b.mean(1).tolist()})
+    for r, p in zip(out, holm([r["p_welch"] for r in out])):
+        r["p_holm"] = float(p)
+        r["verdict"] = ("R2BC better" if r["difference"] > 0 else "JBC better") if p < ALPHA else "inconclusive"
     return out
+
+
+def takeover_lines(rows: list[dict], s: dict) -> list[str]:
+    """Who gains from takeovers, per task and budget, beside the paper's finding."""
+    lines = ["| task | takeovers | R2BC's gain [95%] | JBC's gain [95%] | R2BC's gain − JBC's [95%] | who gains more |",
+             "|---|---|---|---|---|---|"]
+    for task in s["tasks"]:
+        for budget in [b for b in s["takeover_budgets"] if b]:
+            g = takeover_gains(rows, task, budget, s)
+            diff = g["r2bc"][1] - g["jbc"][1]
+            low, high = np.percentile(diff, [2.5, 97.5])
+            who = "R2BC" if low > 0 else "JBC" if high < 0 else "neither shown"
+            cell = lambda x: f"{x[0]:+.2f} [{np.percentile(x[1], 2.5):+.2f}, {np.percentile(x[1], 97.5):+.2f}]"
+            lines.append(f"| {task} | {budget} | {cell(g['r2bc'])} | {cell(g['jbc'])} | "
+                         f"{g['r2bc'][0] - g['jbc'][0]:+.2f} [{low:+.2f}, {high:+.2f}] | {who} |")
+    return lines
 
 
 def figures(rows: list[dict], summary: list[dict], s: dict, out: Path) -> None:
@@ -261,19 +333,28 @@ def figures(rows: list[dict], summary: list[dict], s: dict, out: Path) -> None:
 
 def write_summary(rows: list[dict], summary: list[dict], trained: list[dict], s: dict, out: Path,
                   minutes: float) -> str:
-    lines = ["| task | takeovers | R2BC | JBC | R2BC − JBC [95% interval] | verdict | configurations favouring "
-             "R2BC / JBC | configurations carrying it |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| task | takeovers | R2BC | JBC | R2BC − JBC [95% interval] | Welch p (Holm) | verdict | R2BC / JBC "
+             "[95%] | the paper: R2BC / JBC (p) | configurations favouring R2BC / JBC | configurations carrying it |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
+        paper = PAPER_RATIOS.get((r["task"], r["interventions"]))
         lines.append(f"| {r['task']} | {r['interventions']} | {r['r2bc']:.2f} | {r['jbc']:.2f} | "
-                     f"{r['difference']:+.2f} [{r['low']:+.2f}, {r['high']:+.2f}] | {r['verdict']} | "
+                     f"{r['difference']:+.2f} [{r['low']:+.2f}, {r['high']:+.2f}] | {r['p_holm']:.3g} | "
+                     f"{r['verdict']} | {r['ratio_text']} | {f'{paper[0]}x ({paper[1]})' if paper else '–'} | "
                      f"{r['favour_r2bc']} / {r['favour_jbc']} | {r['carried_by']} |")
     lines += ["", f"Mean cumulative reward over the 30 s horizon, over {s['seeds']} training seeds per method x "
               f"{s['configs']} initial configurations (the same for both), deployed through the sim link with the "
-              "sim-to-real perturbations of `settings.json`. The interval is a hierarchical bootstrap "
-              f"({s['bootstrap_resamples']} resamples: each method's training seeds resampled, the configurations "
-              "resampled and shared by both methods); the verdict says which method is better where the interval "
-              "excludes 0, inconclusive where it holds it. Configurations carrying it: how many of the "
-              "configurations most in favour of the difference must be left out before its sign turns.", "",
+              "sim-to-real perturbations of `settings.json`. The training seed is the unit: Welch's t (two-sided) "
+              f"over the {s['seeds']} seed means of each method, Holm over the table's {len(summary)} rows, the "
+              f"verdict from the adjusted p at {ALPHA}. The interval of the difference and of the ratio is a "
+              f"hierarchical bootstrap ({s['bootstrap_resamples']} resamples: each method's training seeds "
+              "resampled, the configurations resampled and shared by both methods); the ratio only where both "
+              "means are positive. Configurations carrying it: how many of the configurations most in favour of "
+              "the difference must be left out before its sign turns.", "",
+              "### Who gains from takeovers", "",
+              f"The paper (section VI-E): \"{PAPER_TAKEOVERS}\". Here, each method's mean with the takeovers minus "
+              "without (the same seeds' policies on the same configurations; 95% bootstrap intervals, seeds and "
+              "configurations resampled):", "", *takeover_lines(rows, s), "",
               "Each training seed's mean over the configurations:", ""]
     for r in summary:
         fmt = lambda v: ", ".join(f"{x:.2f}" for x in v)
@@ -302,7 +383,7 @@ def write_summary(rows: list[dict], summary: list[dict], trained: list[dict], s:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--out", default="results/robot-experiment")
+    parser.add_argument("--out", default=DEFAULT_OUT)
     parser.add_argument("--analyse-only", action="store_true", help="analyse deployments.jsonl as it is")
     args = parser.parse_args()
     out = Path(args.out)
@@ -326,6 +407,11 @@ def main() -> None:
     print(text)
     if any(math.isnan(r["difference"]) for r in summary):
         raise SystemExit("a difference is NaN: deployments are missing")
+    from r2bc.storage.stamps import EVERY_MODULE, write_stamp
+
+    # its numbers come from `r2bc train` and `r2bc export` subprocesses too: every module of r2bc counts
+    write_stamp(out, "python benchmarks/robot_experiment.py" + (f" --out {args.out}" if args.out != DEFAULT_OUT else ""),
+                EVERY_MODULE)
 
 
 if __name__ == "__main__":

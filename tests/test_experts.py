@@ -278,3 +278,20 @@ def test_expert_train_refuses_to_overwrite_a_training_and_says_how_to_resume_it(
     monkeypatch.setattr(mappo, "train_expert", interrupted)
     assert main(args + ["--resume"]) == 130
     assert "rerun the same command with --resume" in capsys.readouterr().err
+
+
+def test_a_task_where_standing_still_scores_near_the_expert_is_said_in_one_line(capsys):
+    """Buzz wire: standing still 0.90 of the expert (random's collisions set the 0): teach says so; navigation's
+    0.44 does not."""
+    from r2bc.evaluate import saturation_note
+    from r2bc.studio.commands import check_expert
+    from r2bc.tasks import get_task
+
+    check_expert(get_task("buzz_wire"), None, False)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "buzz_wire: standing still already scores 0.90" in err, err
+    check_expert(get_task("navigation"), None, False)
+    assert capsys.readouterr().err == ""
+    assert saturation_note("t", expert=1.0, random=0.0, still=0.79) is None
+    assert "scores 0.80" in saturation_note("t", expert=1.0, random=0.0, still=0.8)
+    assert saturation_note("t", expert=1.0, random=1.0, still=1.0) is None  # no scale at all: said elsewhere

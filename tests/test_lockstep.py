@@ -20,8 +20,12 @@ def test_this_process_uses_the_batch_invariant_kernels():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task,budget,methods", [("navigation", 6, tuple(METHODS)), ("transport", 8, tuple(METHODS)),
-                                                 ("buzz_wire", 4, ("dagger",))])  # long episodes: the method whose rows moved with the batch
+@pytest.mark.parametrize("task,budget,methods", [
+    ("navigation", 6, tuple(METHODS)),
+    # contacts: a method of each schedule (round-robin, joint once, DAgger's and DART's rounds; DART's rows were
+    # the ones that moved with the batch here), one network per agent and a joint one
+    ("transport", 8, ("r2bc", "jbc", "dec_dagger", "dart", "central_r2bc")),
+    ("buzz_wire", 4, ("dagger",))])  # long episodes: the method whose rows moved with the batch
 def test_every_method_alone_equals_its_seed_in_the_lockstep_run(task, budget, methods, tmp_path):
     small = dict(task=task, budget=budget, eval_every=budget // 2, hidden=(16, 16), fit=FitSettings(max_steps=100))
     lockstep = run_experiment(RunConfig(methods=methods, seeds=2, **small), tmp_path / "all", progress=False)

@@ -5,7 +5,7 @@ from literal_r2bc import literal_r2bc
 from r2bc.buffer import Buffers
 from r2bc.collect import collect
 from r2bc.evaluate import evaluate, reference
-from r2bc.methods import Context, get_method
+from r2bc.methods import METHODS, Context, get_method
 
 FAST = dict(hidden=(32, 32))
 
@@ -110,6 +110,23 @@ def test_dagger_relabels_every_visited_state(nav, nav_expert, nav_demonstrator):
     torch.testing.assert_close(demos.label[demos.keep], nav_expert(demos.obs)[demos.keep], rtol=0, atol=1e-5)
 
 
+@pytest.mark.parametrize("name", ["dagger", "dart"])
+def test_decentralized_dagger_and_dart_take_the_same_corrections_into_one_network_per_agent(nav, nav_demonstrator,
+                                                                                         name):
+    """Round 0 of DAgger (beta = 1) and DART (no noise yet) is the expert's alone: the joint and the
+    decentralized variant collect the same episodes; from round 1 each follows its own learner."""
+    ctx = Context(nav, nav_demonstrator, [0], budget=6, **FAST)
+    joint_team, joint = _run(ctx, name, 3)
+    dec_team, dec = _run(ctx, f"dec_{name}", 3)
+    assert joint_team.kind == "joint" and joint_team.net.n_models == 1
+    assert dec_team.kind == "decentralized" and dec_team.net.n_models == nav.n_agents
+    assert torch.equal(joint.buffer.obs, dec.buffer.obs) and torch.equal(joint.buffer.label, dec.buffer.label)
+    _, dec = _run(ctx, f"dec_{name}", 6)
+    assert dec.fits == 2 and dec.buffer.n_episodes == 6
+    later = dec.buffer.keep[:, 3:]
+    assert torch.equal(later, later.any(-1, keepdim=True).expand_as(later))  # every agent labelled, every step
+
+
 def test_offline_noop_fits_once_and_others_stand_still(nav, nav_expert, nav_demonstrator):
     ctx = Context(nav, nav_demonstrator, [0], budget=9, **FAST)
     method = get_method("offline_noop")
@@ -142,7 +159,7 @@ def test_other_methods_learn_navigation(nav, nav_expert, nav_demonstrator, name,
     assert score > 0.5, score
 
 
-ALL_METHODS = ["r2bc", "jbc", "dec_jbc", "dagger", "dart", "offline_noop", "offline_random", "central_r2bc"]
+ALL_METHODS = list(METHODS)
 
 
 @pytest.mark.slow
@@ -164,7 +181,7 @@ def test_a_seed_does_not_depend_on_the_seeds_beside_it(nav, nav_demonstrator, na
         kept = a.keep[0, episodes]
         torch.testing.assert_close(a.obs[0, episodes][kept], c.obs[1, episodes][kept], atol=tol, rtol=0)
         torch.testing.assert_close(a.label[0, episodes][kept], c.label[1, episodes][kept], atol=tol, rtol=0)
-    if name == "dart":
+    if name.endswith("dart"):
         torch.testing.assert_close(alone.dart_sigma2[0], crowd.dart_sigma2[1], atol=1e-6, rtol=1e-4)
         assert not torch.allclose(crowd.dart_sigma2[0], crowd.dart_sigma2[1])  # each seed its own noise
 

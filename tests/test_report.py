@@ -5,12 +5,14 @@ import pytest
 from r2bc.experiment.report import check_claims, write_report
 
 
-def _table(r2bc_shift=0.0, seeds=5, dagger=0.9, dart=0.88):
+def _table(r2bc_shift=0.0, seeds=5, dagger=0.9, dart=0.88, tasks=("navigation", "balance", "buzz_wire", "transport")):
     rng = np.random.default_rng(0)
     rows = []
-    for task in ("navigation", "balance", "buzz_wire", "transport"):
-        for method, level in [("r2bc", 0.9 + r2bc_shift), ("jbc", 0.8), ("dec_jbc", 0.85), ("dagger", dagger),
-                              ("dart", dart), ("offline_noop", 0.5), ("offline_random", 0.6), ("central_r2bc", 0.4)]:
+    for task in tasks:
+        dec_jbc = 0.9 if task in ("balance", "transport") else 0.8  # the paper: better there, on par elsewhere
+        for method, level in [("r2bc", 0.9 + r2bc_shift), ("jbc", 0.8), ("dec_jbc", dec_jbc), ("dagger", dagger),
+                              ("dart", dart), ("offline_noop", 0.5), ("offline_random", 0.6), ("central_r2bc", 0.4),
+                              ("dec_dagger", dagger), ("dec_dart", dart)]:
             for seed in range(seeds):
                 for demos in (6, 12):
                     score = level * demos / 12 + rng.normal(0, 0.02)
@@ -25,7 +27,7 @@ def _table(r2bc_shift=0.0, seeds=5, dagger=0.9, dart=0.88):
 
 def test_claims_follow_the_numbers():
     verdicts = {c.claim: c.verdict for c in check_claims(_table(seeds=10, dart=0.9))}
-    assert verdicts == {f"C{i}": "holds" for i in range(1, 7)}, verdicts
+    assert verdicts == {c: "holds" for c in ("C1", "C2", "C2s", "C3", "C4", "C5", "C6")}, verdicts
     dart_below = next(c for c in check_claims(_table()) if c.claim == "C2")  # 0.02 below on 5 seeds: undecided
     assert dart_below.verdict == "inconclusive", dart_below.evidence
     worse = {c.claim: c.verdict for c in check_claims(_table(r2bc_shift=-0.6))}
@@ -38,9 +40,13 @@ def test_two_seeds_decide_nothing():
     assert "too few seeds" in claims[0].evidence
 
 
-def test_far_above_a_baseline_is_not_comparable_and_every_p_comes_with_an_effect_size():
-    claims = {c.claim: c for c in check_claims(_table(dagger=0.5))}
-    assert claims["C2"].verdict == "fails" and "R2BC better" in claims["C2"].evidence
+def test_far_above_a_baseline_is_parity_or_better_but_not_similar_and_every_p_comes_with_an_effect_size():
+    """The paper's caption ("outperforms or achieves parity") is non-inferiority: far above DAgger holds, and is
+    reported better; its text ("similar performance") is equivalence: the same numbers fail it."""
+    claims = {c.claim: c for c in check_claims(_table(seeds=10, dagger=0.5))}
+    assert claims["C2"].verdict == "holds", claims["C2"].evidence
+    assert {c.outcome for c in claims["C2"].comparisons if "DAgger" in c.label} == {"better"}
+    assert claims["C2s"].verdict == "fails" and "R2BC better" in claims["C2s"].evidence
     for c in claims.values():
         assert all("g = " in comparison.effect or "spread" in comparison.effect for comparison in c.comparisons)
 
@@ -56,11 +62,37 @@ def test_parity_needs_the_margin_shown_not_just_no_significant_difference():
     assert c1.verdict == "inconclusive", c1.evidence
 
 
+def test_a_task_that_cannot_tell_methods_apart_is_saturated_not_evidence():
+    """Standing still at 0.9 of the expert on buzz wire: its comparisons leave the verdicts and the Holm family;
+    a claim tested on one task says so instead of "all four"."""
+    refs = {t: {"random_return": -1.0, "expert_return": 1.0, "still_return": 0.8 if t == "buzz_wire" else -0.5,
+                "expert_success": 1.0} for t in ("navigation", "balance", "buzz_wire", "transport")}
+    table = _table(seeds=10, dart=0.9)
+    buzz = (table.task == "buzz_wire") & (table.method == "jbc") & (table.eval_point == 12)
+    table.loc[buzz, "normalized_score"] += 0.5  # JBC far above R2BC there: would fail C1 if it counted
+    claims = {c.claim: c for c in check_claims(table, refs)}
+    assert claims["C1"].verdict == "holds", claims["C1"].evidence
+    buzz_c1 = next(c for c in claims["C1"].comparisons if c.label == "buzz_wire")
+    assert buzz_c1.outcome == "saturated" and "standing still scores 0.90" in claims["C1"].evidence
+    assert all(c.outcome == "saturated" for claim in claims.values() for c in claim.comparisons
+               if c.label.startswith("buzz_wire"))
+    assert "without saturated buzz_wire" in claims["C4"].evidence
+    unsaturated = {c.claim: c for c in check_claims(table)}
+    assert unsaturated["C1"].verdict == "fails"  # the same numbers, nothing saturated: the gap counts
+    near_one = _table(seeds=10, dagger=0.98, dart=0.98, r2bc_shift=0.08)  # R2BC and the online ones at ~0.98
+    c2 = next(c for c in check_claims(near_one) if c.claim == "C2")
+    assert {c.outcome for c in c2.comparisons} == {"saturated"} and c2.verdict == "saturated"
+    one = {c.claim: c for c in check_claims(_table(seeds=10, tasks=("navigation",)))}
+    assert "all four" not in one["C1"].text and "balance, buzz_wire, transport not in this table" in one["C1"].text
+
+
 def test_report_writes_figures_and_verdicts(tmp_path):
     _table().to_csv(tmp_path / "results.csv", index=False)
     report = write_report(tmp_path).read_text()
-    for claim in ("C1", "C2", "C3", "C4", "C5", "C6"):
+    for claim in ("C1", "C2", "C2s", "C3", "C4", "C5", "C6"):
         assert f"| {claim}:" in report
+    assert '"In each case, R2BC outperforms or achieves parity with all baseline oracle methods" (Fig. 2 caption)' \
+        in report and "| non-inferiority per task against DAgger and DART" in report
     assert "Holm-Bonferroni" in report and "| r2bc | 0.9" in report and "P(R2BC > it)" in report
     for fig in ("scores.png", "loss_gap.png", "ablations.png", "task_level.png"):
         assert (tmp_path / "figures" / fig).stat().st_size > 10_000

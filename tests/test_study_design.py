@@ -8,7 +8,7 @@ import pytest
 
 from r2bc.studio.study.design import balanced_latin_square, order_of, participant_id
 from r2bc.studio.study.instruments import check_sus, check_tlx, raw_tlx, sus_score
-from r2bc.studio.study.plan import read_plan
+from r2bc.studio.study.plan import plan_from, read_plan
 
 PLAN = {"task": "navigation", "conditions": [{"name": "round-robin", "mode": "round-robin"},
                                             {"name": "joint", "mode": "joint"}], "minutes_per_condition": 3}
@@ -42,6 +42,8 @@ def test_a_plan_is_read_from_json_or_toml_and_bad_settings_are_one_line(tmp_path
                                         'mode = "joint"\n')
     assert read_plan(tmp_path / "plan.toml").conditions[1].mode == "joint"
     assert plan.joint_gamepads and "two gamepads" in plan.consent  # the keyboard cannot drive every robot at once
+    assert plan.effect_sizes == (0.5, 0.8, 1.2)
+    assert plan_from({**PLAN, "effect_sizes": [0.6]}).effect_sizes == (0.6,)
     for change, message in [({"conditions": PLAN["conditions"][:1]}, "at least two"),
                             ({"minutes_per_condition": 0}, "minutes_per_condition"),
                             ({"order": "random"}, "order must be one of"),
@@ -53,6 +55,8 @@ def test_a_plan_is_read_from_json_or_toml_and_bad_settings_are_one_line(tmp_path
                             ({"questionnaires": {"tlx": "yes"}}, "questionnaires"),
                             ({"consent": "Teach with the keyboard."}, "taught with gamepads"),
                             ({"joint_gamepads": "yes"}, "joint_gamepads must be"),
+                            ({"effect_sizes": [0.5, -1]}, "effect_sizes must list"),
+                            ({"effect_sizes": []}, "effect_sizes must list"),
                             ({"participants": ["Alice"]}, "unknown setting")]:
         (tmp_path / "bad.json").write_text(json.dumps({**PLAN, **change}))
         with pytest.raises(ValueError, match=message):
@@ -139,6 +143,23 @@ def partial_copy(folder, to):
 
 
 @pytest.mark.slow
+def test_power_is_the_plans_effect_at_the_reports_holm_level():
+    """Simulated Wilcoxon power against the t-test's exact power (noncentral t) for normal differences: the
+    signed-rank test's efficiency is 3/pi = 0.955 there, so it lands a little below, never above by more than noise."""
+    from scipy import stats as st
+
+    from r2bc.studio.study.report import power
+
+    alpha = 0.05 / 8
+    table = power(0.8, alpha, sizes=(12, 24, 36), reps=4000).set_index("participants").power
+    for n in (12, 24, 36):
+        t_crit = st.t.ppf(1 - alpha / 2, n - 1)
+        t_power = st.nct.sf(t_crit, n - 1, 0.8 * n**0.5)
+        assert t_power - 0.12 < table[n] < t_power + 0.03, (n, table[n], t_power)
+    assert table.is_monotonic_increasing
+    assert power(0.8, 0.05, sizes=(24,)).power[0] > table[24]  # the unadjusted level overstates it
+
+
 def test_simulated_participants_walk_the_plan_and_the_report_reads_the_folder(tmp_path):
     """r2bc study simulate and report from the command line, on a plan small enough for the suite: one
     participant, then a rerun with two adds the second and redoes nothing; one episode per condition."""
@@ -176,6 +197,8 @@ def test_simulated_participants_walk_the_plan_and_the_report_reads_the_folder(tm
     assert all(o["simulated"] == "True" and o["demos"] == "1" for o in outcomes)
     report = (folder / "report" / "report.md").read_text()
     assert "Every answer and demonstration here is simulated" in report and "Wilcoxon" in report
+    assert "α = 0.05 / 8 = 0.00625" in report and "| power at d_z = 0.8 |" in report  # Holm's level, the plan's effects
+    assert (folder / "report" / "power.png").stat().st_size > 10_000
     assert (folder / "report" / "conditions.png").stat().st_size > 10_000
     schema = json.loads((folder / "meta" / "schema.json").read_text())
     assert set(schema["tables"]) >= {"responses.jsonl", "report/outcomes.csv", "report/curves.csv"}

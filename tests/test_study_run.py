@@ -62,7 +62,14 @@ class Server:
     def stop(self) -> int:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
-            self.proc.wait(timeout=30)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:  # a hang: where every thread is (r2bc.cli's SIGUSR1), then kill
+                self.proc.send_signal(signal.SIGUSR1)
+                time.sleep(2)
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+                raise AssertionError("r2bc study run did not stop within 30 s of SIGTERM:\n" + "".join(self.lines))
         return self.proc.returncode
 
 
@@ -78,7 +85,8 @@ def _where(page, text, timeout=90):
 
 READY: list[float] = []
 """Seconds from each teaching step shown to its studio's first card, in order (the first measures the references
-once; every later one reads them back)."""
+once; every later one reads them back, and one that follows questions or a break was started while they were
+answered: measured 0.2, 1.4 and 0.2 s here)."""
 
 
 def _studio(page):

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import atexit
 import dataclasses
+import faulthandler
 import os
 import signal
 import sys
@@ -159,6 +160,8 @@ def main(argv: Optional[list[str]] = None) -> int:
 def run_command(argv: list[str], as_program: bool = False) -> tuple[Optional[str], int]:
     """(the command's name, its exit status); ``as_program``: batch commands lower this process's priority."""
     set_threads()
+    if as_program and hasattr(signal, "SIGUSR1"):  # `kill -USR1 <pid>`: where every thread is, on stderr (a hang)
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     args = build_parser().parse_args(argv)
     command = args.command_name if args.command is not None else None
     if as_program and command not in INTERACTIVE:

@@ -98,6 +98,23 @@ def weakness(expert: float, random: float, still: Optional[float]) -> Optional[s
             f"a normalized score against it would be upside down")
 
 
+#: Standing still scoring this much of the expert on a task's normalized scale: the task cannot tell a team
+#: that moves well from one that does not move (r2bc.experiment.claims marks its comparisons saturated).
+SATURATED = 0.8
+
+
+def saturation_note(task_name: str, expert: float, random: float, still: Optional[float]) -> Optional[str]:
+    """One line where standing still already scores SATURATED or more on the task's normalized scale, else None."""
+    if still is None or expert == random:
+        return None
+    score = (still - random) / (expert - random)
+    if score < SATURATED:
+        return None
+    return (f"{task_name}: standing still already scores {score:.2f} on this task's normalized scale (random 0, the "
+            f"expert 1), so a score near 1 here does not show that a team learned anything; judge it by success "
+            f"or the final distance too")
+
+
 class WeakExpert(ValueError):
     """A reference whose expert does not beat random and standing still: one line."""
 

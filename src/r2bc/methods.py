@@ -326,6 +326,14 @@ METHODS: dict[str, Method] = {
         Method("dart", JOINT, _advance_dart,
                "DART, joint oracle: expert drives with noise fit to the learner's error, clean labels",
                needs_relabel=True),
+        # the same oracle corrections into N independent networks: with dagger and dart, which architecture
+        # carries a difference to R2BC (on transport every joint network fails) is measured, not assumed
+        Method("dec_dagger", DECENTRALIZED, _advance_dagger,
+               "Decentralized DAgger, joint oracle: DAgger's rounds and relabels, one network per agent",
+               needs_relabel=True),
+        Method("dec_dart", DECENTRALIZED, _advance_dart,
+               "Decentralized DART, joint oracle: DART's noise and clean labels, one network per agent",
+               needs_relabel=True),
         Method("offline_noop", DECENTRALIZED, _offline("noop"),
                "Offline R2BC: round-robin demonstrations, the other agents stand still, one fit", round_robin=True),
         Method("offline_random", DECENTRALIZED, _offline("random"),

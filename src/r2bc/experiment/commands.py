@@ -108,6 +108,9 @@ def sweep(options: SweepOptions, argv: tuple = ()) -> None:
         print(f"r2bc sweep: {exc}", file=sys.stderr)
         raise SystemExit(1) from None
     print(f"report: {write_report(out, command=shlex.join(['r2bc', *argv]))}")
+    from r2bc.storage.stamps import write_stamp
+
+    write_stamp(out, shlex.join(["r2bc", *argv]))  # the code its numbers came from (tests/test_results_fresh.py)
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,8 @@ STYLE = {
     "dec_jbc": ("Decentralized JBC (oracle)", "#ff7f0e", "--"),
     "dagger": ("DAgger (oracle)", "#2ca02c", "--"),
     "dart": ("DART (oracle)", "#9467bd", "--"),
+    "dec_dagger": ("Decentralized DAgger (oracle)", "#98df8a", (0, (5, 1, 1, 1))),
+    "dec_dart": ("Decentralized DART (oracle)", "#c5b0d5", (0, (5, 1, 1, 1))),
     "offline_noop": ("Offline R2BC, no-op others", "#8c564b", ":"),
     "offline_random": ("Offline R2BC, random others", "#e377c2", ":"),
     "central_r2bc": ("Centralized R2BC", "#17becf", "-."),
@@ -47,7 +49,7 @@ def _curves(results: pd.DataFrame, value: str, ylabel: str, title: str, out: Pat
             if s.empty:
                 continue
             label, color, ls = _style(method)
-            ax.plot(s["demos"], s["mean"], ls, color=color, label=label, marker="o", ms=3)
+            ax.plot(s["demos"], s["mean"], linestyle=ls, color=color, label=label, marker="o", ms=3)
             ci = s["ci"].fillna(0)
             ax.fill_between(s["demos"], s["mean"] - ci, s["mean"] + ci, color=color, alpha=0.15, lw=0)
         ax.set_title(task.replace("_", " "))

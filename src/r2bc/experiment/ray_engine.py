@@ -35,7 +35,7 @@ def _unit(config_json: dict, folder: str, method: str) -> dict:
 
 #: Methods that refit after every round (or every DAgger/DART iteration): several times the cost of a method
 #: that fits once on its demonstrations.
-_REFITTING = ("r2bc", "central_r2bc", "dagger", "dart")
+_REFITTING = ("r2bc", "central_r2bc", "dagger", "dart", "dec_dagger", "dec_dart")
 
 
 def _expected_seconds(folder: Path, config: RunConfig, task: str, method: str) -> float:

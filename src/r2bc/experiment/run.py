@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Optional
@@ -38,7 +39,7 @@ from r2bc import __version__
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec, ExpertDemonstrator
 from r2bc.engine import Collect, run_alone, run_lockstep
-from r2bc.evaluate import Reference, cached_reference, check_reference, evaluation
+from r2bc.evaluate import Reference, cached_reference, check_reference, evaluation, saturation_note
 from r2bc.experiment import heldout
 from r2bc.experiment.table import conclusion, format_table
 from r2bc.experts import expert_path, load_expert
@@ -194,6 +195,9 @@ def run_experiment(config: RunConfig, folder: Path, progress: bool = True,
     """Run (or resume) every method of ``config`` and return the long results table."""
     folder = Path(folder)
     task, expert, demonstrator, ref = prepare_run(config, folder, accept_weak_expert)
+    note = saturation_note(task.name, ref.expert_return, ref.random_return, ref.still_return)
+    if note:
+        print(note, file=sys.stderr)
     ctx = _context(config, task, expert, demonstrator)  # JBC and decentralized JBC share its joint demonstrations
     # every method in lockstep: each round's episodes and each evaluation of every method one VMAS batch
     run_lockstep(task, [_run_method(ctx, config, name, folder / name, ref, progress) for name in config.methods],

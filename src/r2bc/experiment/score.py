@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
-from r2bc.evaluate import evaluate, reference
+from r2bc.evaluate import evaluate, reference, saturation_note
 from r2bc.experts import load_expert
 from r2bc.policies import load_policy
 from r2bc.session import Session
@@ -42,4 +42,5 @@ def score_policies(target: Path, expert: Optional[str] = None) -> list[str]:
                      f"{ref.expert_return:.3f}), success "
                      + (f"{episodes.success[i].float().mean().item():.0%}" if task.has_success else "n/a (the scenario "
                         "has no done())"))
-    return lines
+    note = saturation_note(task.name, ref.expert_return, ref.random_return, ref.still_return)
+    return lines + ([note] if note else [])

@@ -33,16 +33,20 @@ class PersonOrSimulated(DemonstratorOptions):
 
 def check_expert(task, expert: Optional[str], accept: bool) -> None:
     """Refuse (one line) an expert no better than random or standing still, from its card or measured."""
-    from r2bc.evaluate import check_reference, reference, refuse_weak_expert, weakness
+    from r2bc.evaluate import check_reference, reference, refuse_weak_expert, saturation_note, weakness
     from r2bc.experts import expert_card
     from r2bc.tasks import observation_size
 
     card = expert_card(task, Path(expert) if expert else None)
     if "eval_return" in card and "random_return" in card:
-        refuse_weak_expert(task, weakness(card["eval_return"], card["random_return"], card.get("still_return")),
-                           accept)
-        return
-    check_reference(reference(task, load_expert(task, expert, obs_dim=observation_size(task))), task, accept)
+        expert_return, random_return, still = card["eval_return"], card["random_return"], card.get("still_return")
+        refuse_weak_expert(task, weakness(expert_return, random_return, still), accept)
+    else:
+        ref = check_reference(reference(task, load_expert(task, expert, obs_dim=observation_size(task))), task, accept)
+        expert_return, random_return, still = ref.expert_return, ref.random_return, ref.still_return
+    note = saturation_note(task.name, expert_return, random_return, still)
+    if note:
+        print(note, file=sys.stderr)
 
 
 @dataclass(frozen=True)

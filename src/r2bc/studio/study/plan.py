@@ -58,6 +58,10 @@ class StudyPlan:
     """Joint conditions start only with the gamepads their stick mapping needs (one stick per robot): a person
     at the keyboard would leave robots idle and skew the condition. False lets the keyboard's key clusters
     drive them too."""
+    effect_sizes: tuple[float, ...] = (0.5, 0.8, 1.2)
+    """The paired effects the study is designed to detect, as Cohen's d_z (the mean difference between two
+    conditions over its standard deviation across participants); the report draws power against participants
+    for each, at its own Holm-adjusted α. The first is the one the study is sized for."""
 
     def to_json(self) -> dict:
         return {**asdict(self), "conditions": [asdict(c) for c in self.conditions]}
@@ -131,7 +135,12 @@ def plan_from(raw: dict, where: str = "the plan") -> StudyPlan:
     if joint_gamepads and any(c.mode == "joint" for c in parsed) and "consent" in raw:
         need("gamepads" in consent.lower(), "consent must tell participants that a joint condition is taught with "
              "gamepads (joint_gamepads is true); or set joint_gamepads to false")
+    effects = raw.get("effect_sizes", list(StudyPlan.effect_sizes))
+    need(isinstance(effects, list) and 1 <= len(effects) <= 3
+         and all(isinstance(e, (int, float)) and not isinstance(e, bool) and 0 < e <= 5 for e in effects),
+         "effect_sizes must list one to three effects (Cohen's d_z, each in (0, 5]) the study should detect")
     return StudyPlan(task=raw["task"], conditions=tuple(parsed), minutes_per_condition=float(minutes), title=title,
                      agents=agents, practice_episodes=practice, order=order,
                      questionnaires={k: questionnaires.get(k, False) for k in QUESTIONNAIRES}, consent=consent,
-                     break_seconds=float(break_seconds), joint_gamepads=joint_gamepads)
+                     break_seconds=float(break_seconds), joint_gamepads=joint_gamepads,
+                     effect_sizes=tuple(float(e) for e in effects))

@@ -5,9 +5,10 @@ Outcomes per participant and condition: the team's normalized score after the co
 Wilcoxon signed-rank on the paired values (two-sided), the matched-pairs rank-biserial correlation as its
 effect size, Holm over the family (the score, RTLX and the six subscales); with more than two conditions every
 pair. Order effects: the paired difference compared between the groups that taught in one order and the other
-(Mann-Whitney). Power: participants drawn with replacement from this study's paired score differences, at each
-n the share of Wilcoxon tests under 0.05 — an estimate under the study's own (for a simulated study: the
-simulation's) assumptions.
+(Mann-Whitney). Power: for each effect the plan states (Cohen's d_z), studies of n participants simulated
+with normal paired differences of that size, the share whose Wilcoxon test is under the report's own level —
+α over the size of its Holm family, the level the first (smallest) p must reach — against n. The observed
+differences are not the effect: an effect taken from the data it is tested on overstates power.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ def tables(study: StudyFolder) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame
     for record in study.participants():
         for position, name in enumerate(record["order"], 1):
             progress = Session.progress_of(study.session_folder(record["id"], name))  # the manifest alone
-            if progress is None:
+            if progress is None or not progress["demos"]:  # not taught (a studio started ahead of the step)
                 continue
             scores, demos = progress["scores"], progress["demos"]
             tlx = responses[(responses.participant == record["id"]) & (responses.condition == name)
@@ -126,19 +127,38 @@ def order_effect(outcomes: pd.DataFrame, a: str, b: str) -> dict:
             "p": p}
 
 
-def power(differences: np.ndarray, sizes=POWER_SIZES, reps: int = POWER_REPS, seed: int = 0) -> pd.DataFrame:
-    """At each study size, the share of ``reps`` resampled studies whose Wilcoxon test is under ALPHA. Drawn with
-    replacement, a resample has ties, which rule out the exact test: the normal approximation with the tie
-    correction (all of a size's resamples in one vectorized call)."""
+def power(effect: float, alpha: float, sizes=POWER_SIZES, reps: int = POWER_REPS, seed: int = 0) -> pd.DataFrame:
+    """At each study size n, the share of ``reps`` simulated studies — n paired differences drawn from
+    N(effect, 1), ``effect`` a Cohen's d_z — whose two-sided Wilcoxon signed-rank test is under ``alpha`` (the
+    normal approximation: all of a size's studies in one vectorized call)."""
     g = np.random.default_rng(seed)
     rows = []
     for n in sizes:
-        d = g.choice(differences, size=(reps, n), replace=True)
-        nonzero = np.any(d != 0, axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            p = st.wilcoxon(d[nonzero], axis=1, method="approx").pvalue if nonzero.any() else np.array([])
-        rows.append({"participants": n, "power": float(np.sum(p < ALPHA)) / reps})
+        d = g.normal(effect, 1.0, size=(reps, n))
+        p = st.wilcoxon(d, axis=1, method="approx").pvalue
+        rows.append({"participants": n, "effect_size": effect, "power": float(np.mean(p < alpha))})
     return pd.DataFrame(rows)
+
+
+def power_figure(frame: pd.DataFrame, alpha: float, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for effect, g in frame.groupby("effect_size"):
+        ax.plot(g.participants, g.power, marker="o", ms=3, label=f"d_z = {effect:g}")
+    ax.axhline(0.8, color="grey", lw=0.8, ls="--")
+    ax.set_xlabel("participants (each teaches every condition)")
+    ax.set_ylabel("power")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"Wilcoxon signed-rank at α = {alpha:.4g} (Holm's first step)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(frameon=False)
+    fig.tight_layout()
+    fig.savefig(out / "power.png", dpi=120)
+    plt.close(fig)
 
 
 def figures(outcomes: pd.DataFrame, curves: pd.DataFrame, conditions: list[str], out: Path) -> None:
@@ -267,32 +287,35 @@ def write_report(folder: Path, command: str = "") -> Path:
                                                 f"{num(paired[paired.condition == c][f'tlx_{key}'].std(), '.1f')}"
                                                 for c in conditions) + " |")
     if len(conditions) == 2:
-        lines += ["", "## Power", "", f"Participants drawn with replacement from this study's paired differences "
-                  f"({conditions[0]} - {conditions[1]}), {POWER_REPS} studies at each size, the share whose Wilcoxon "
-                  f"test is under α = {ALPHA} (normal approximation with ties corrected): an estimate under this "
-                  "study's assumptions (`power.csv`).", ""]
-        rows, columns = [], {}
+        family = len(tests)
+        alpha = ALPHA / family
+        lines += ["", "## Power", "", f"For each effect the plan states (Cohen's d_z: the mean paired difference "
+                  f"{conditions[0]} - {conditions[1]} over its standard deviation across participants), "
+                  f"{POWER_REPS} simulated studies at each size, the share whose Wilcoxon signed-rank test is under "
+                  f"α = {ALPHA} / {family} = {alpha:.4g}: this report adjusts its {family} paired tests by Holm, "
+                  f"whose first step asks that much of the smallest p, so a study sized here detects the effect "
+                  f"whichever measure carries it (`power.csv`, `power.png`). The effects are the plan's, not this "
+                  f"study's differences: power from an effect measured on the same data overstates it.", ""]
+        frame = pd.concat([power(e, alpha) for e in plan.effect_sizes], ignore_index=True)
+        frame.to_csv(out / "power.csv", index=False)
+        power_figure(frame, alpha, out)
+        for effect, g in frame.groupby("effect_size", sort=False):
+            enough = g[g.power >= 0.8]
+            lines.append(f"- d_z = {effect:g}: " + (f"**{int(enough.participants.iloc[0])} participants** give 80% "
+                         "power" if len(enough) else f"80% power is not reached with {max(POWER_SIZES)} "
+                         "participants"))
         for measure, label in (("normalized_score", "the team's score"), ("rtlx", "raw TLX")):
             pairs = wide(paired, measure, conditions)
-            d = (pairs[conditions[0]] - pairs[conditions[1]]).dropna().to_numpy()
-            if len(d) < 2:
-                rows.append(f"- {label}: not estimated ({len(d)} participant(s) have it in both conditions; at "
-                            "least 2 are needed to resample from)")
-                continue
-            table = power(d)
-            columns[measure] = table.set_index("participants").power
-            enough = table[table.power >= 0.8]
-            rows.append(f"- {label} (median difference {np.median(d):+.3f}): " + (
-                f"**{int(enough.participants.iloc[0])} participants** give 80% power" if len(enough) else
-                f"80% power is not reached with {max(POWER_SIZES)} participants"))
-        lines += rows
-        if columns:
-            frame = pd.DataFrame(columns).rename_axis("participants").reset_index()
-            frame.to_csv(out / "power.csv", index=False)
-            lines += ["", "| participants | " + " | ".join(str(n) for n in frame.participants) + " |",
-                      "|---|" + "---|" * len(frame)]
-            lines += [f"| power: {m.replace('normalized_score', 'score')} | " + " | ".join(f"{v:.2f}" for v in frame[m])
-                      + " |" for m in columns]
+            d = (pairs[conditions[0]] - pairs[conditions[1]]).dropna().to_numpy(dtype=float)
+            if len(d) >= 2 and d.std(ddof=1) > 0:
+                lines.append(f"- observed here, for comparison only: {label} d_z = {d.mean() / d.std(ddof=1):+.2f} "
+                             f"over {len(d)} participants")
+        wide_power = frame.pivot(index="effect_size", columns="participants", values="power")
+        lines += ["", "| participants | " + " | ".join(str(n) for n in wide_power.columns) + " |",
+                  "|---|" + "---|" * len(wide_power.columns)]
+        lines += [f"| power at d_z = {e:g} | " + " | ".join(f"{v:.2f}" for v in row) + " |"
+                  for e, row in wide_power.iterrows()]
+        lines += ["", "![power](power.png)"]
     figures(outcomes, curves, conditions, out)
     lines += ["", "![learning curves](learning_curves.png)", "", "![conditions](conditions.png)", "",
               "Tables: `responses.csv` (every answer, tidy), `outcomes.csv` (one row per participant and condition, "

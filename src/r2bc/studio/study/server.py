@@ -121,6 +121,11 @@ class StudyServer:
         self.teaching[pid] = teaching
         return teaching
 
+    def _teaching_now(self, pid: str, walk: Walk) -> bool:
+        """The participant is at a teaching step and its studio runs (not one started ahead of the step)."""
+        current = self.teaching.get(pid)
+        return current is not None and not current.task.done() and current.step == walk.current()
+
     @staticmethod
     def _ended(pid: str, step: Step, task: asyncio.Task) -> None:
         if not task.cancelled() and task.exception() is not None:  # the page asks again, and a new one starts
@@ -172,6 +177,9 @@ class StudyServer:
                 "demos": demos, "episodes": step.episodes,
                 "seconds_left": round(max(0.0, (step.episodes - demos) * walk.task.episode_seconds - running), 1),
                 "finishing": demos >= step.episodes}
+        upcoming = walk.next_teaching()
+        if upcoming is not None:  # started while they read and answer: the studio is ready when they arrive
+            self.teaching_of(pid, upcoming)
         return state
 
     def late_ticks(self, pid: str, order: list[str]) -> list[dict]:
@@ -193,7 +201,7 @@ class StudyServer:
                          "late_ticks": self.late_ticks(record["id"], record["order"]),
                          "order": record["order"], **walk.progress(),
                          "link": f"/p/{record['id']}?key={record['key']}" if record.get("key") else None,
-                         "teaching": record["id"] in self.teaching and not self.teaching[record["id"]].task.done()})
+                         "teaching": self._teaching_now(record["id"], walk)})
         return {"title": self.plan.title, "task": self.plan.task, "folder": str(self.study.folder),
                 "late_tick_ms": LATE_TICK_MS,
                 "conditions": [c.name for c in self.plan.conditions], "minutes": self.plan.minutes_per_condition,

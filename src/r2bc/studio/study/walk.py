@@ -113,6 +113,19 @@ class Walk:
             return Step("withdrawn")
         return next(step for step in self.steps() if not self.done(step))
 
+    def next_teaching(self) -> Optional[Step]:
+        """The teaching step the participant reaches once the steps they answer on the page (consent, questions,
+        a break) are done; None where a questionnaire of the end, or nothing, comes first."""
+        steps, step = self.steps(), self.current()
+        if step.kind not in ("consent", "tlx", "break"):
+            return None
+        for later in steps[steps.index(step) + 1:]:
+            if later.kind in (PRACTICE, "teach"):
+                return later
+            if later.kind not in ("tlx", "break"):
+                return None
+        return None
+
     def progress(self) -> dict:
         """Where the participant is: the step, how many of the walk's steps are done, the next condition."""
         steps, step = self.steps(), self.current()

@@ -1,0 +1,118 @@
+"""Which code made a results folder: its stamp, and whether today's code would write the same one.
+
+A results folder's ``stamp.json`` names the r2bc version, the versions of the packages its numbers depend on
+(torch, VMAS, numpy) and the SHA-256 of every r2bc source file loaded by the process that wrote it, presentation
+left out (the command line, the report's text and figures: they are rewritten from the numbers in seconds).
+``stale`` compares a stamp with the files and packages of today: a change to any of the code a folder's numbers
+came from makes it stale, whether or not the numbers would move — rerun it and see (a rerun that gives the same
+numbers is the proof), or move it under ``results/archive/`` with the version that made it and why it is kept.
+tests/test_results_fresh.py fails on a stale folder, so a change that moves numbers cannot land beside numbers
+made before it.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Optional
+
+from r2bc.storage.files import write_json
+
+STAMP = "stamp.json"
+ARCHIVE = "archive"
+PACKAGES = ("torch", "vmas", "numpy")
+#: Modules whose changes cannot move a number: they parse the command line or write text and pictures from numbers.
+PRESENTATION = ("r2bc.cli", "r2bc.options", "r2bc.storage.stamps", "r2bc.experiment.commands",
+                "r2bc.experiment.report", "r2bc.experiment.plots", "r2bc.experiment.table", "r2bc.experiment.claims",
+                "r2bc.studio.study.report")
+SOURCE_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+EVERY_MODULE = "every module"
+"""For a script whose numbers come from r2bc commands it runs as subprocesses: all of r2bc's source counts."""
+
+
+def _module_name(path: Path) -> str:
+    parts = path.resolve().relative_to(SOURCE_ROOT.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def numeric_sources(modules=None) -> dict[str, str]:
+    """r2bc source files (relative to the package's parent) -> their SHA-256: those of ``modules``, every r2bc
+    module this process has loaded (None), or every r2bc source file (EVERY_MODULE); presentation left out."""
+    if modules == EVERY_MODULE:
+        files = sorted(SOURCE_ROOT.rglob("*.py"))
+        return {str(f.resolve().relative_to(SOURCE_ROOT.parent)): _digest(f) for f in files
+                if _module_name(f) not in PRESENTATION}
+    names = modules if modules is not None else [n for n in sys.modules if n == "r2bc" or n.startswith("r2bc.")]
+    out = {}
+    for name in sorted(set(names)):
+        if name in PRESENTATION:
+            continue
+        module = sys.modules.get(name)
+        file = getattr(module, "__file__", None)
+        if file and Path(file).suffix == ".py" and SOURCE_ROOT in Path(file).resolve().parents:
+            out[str(Path(file).resolve().relative_to(SOURCE_ROOT.parent))] = _digest(Path(file))
+    return out
+
+
+def package_versions() -> dict[str, str]:
+    return {p: metadata.version(p) for p in PACKAGES}
+
+
+def write_stamp(folder: Path, command: str, modules=None) -> Path:
+    """Stamp ``folder`` with the code that made it (call it once the numbers are written); ``modules`` as
+    ``numeric_sources`` takes them."""
+    from r2bc import __version__
+
+    folder = Path(folder)
+    return write_json(folder / STAMP, {"r2bc_version": __version__, "command": command,
+                                       "written": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                                       "packages": package_versions(), "sources": numeric_sources(modules)})
+
+
+def stale(folder: Path) -> Optional[str]:
+    """Why ``folder``'s numbers are not what today's code would write (one line), or None when they are."""
+    from r2bc import __version__
+
+    folder = Path(folder)
+    try:
+        stamp = json.loads((folder / STAMP).read_text())
+    except FileNotFoundError:
+        return f"{folder} has no {STAMP}: no record of the code that made it"
+    except json.JSONDecodeError as exc:
+        return f"{folder / STAMP} is not JSON ({exc})"
+    why = []
+    if stamp.get("r2bc_version") != __version__:
+        why.append(f"r2bc {stamp.get('r2bc_version')} made it, this is {__version__}")
+    moved = [p for p, v in stamp.get("packages", {}).items() if _installed(p) != v]
+    why += [f"{p} {stamp['packages'][p]} then, {_installed(p)} now" for p in moved]
+    changed = [f for f, digest in stamp.get("sources", {}).items()
+               if not (SOURCE_ROOT.parent / f).exists() or _digest(SOURCE_ROOT.parent / f) != digest]
+    if changed:
+        shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")
+        why.append(f"changed since: {shown}")
+    if not why:
+        return None
+    return (f"{folder} is stale ({'; '.join(why)}): rerun `{stamp.get('command', '?')}`, or move it under "
+            f"results/{ARCHIVE}/ with a note of the version that made it and why it is kept")
+
+
+def _installed(package: str) -> Optional[str]:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def results_folders(root: Path) -> list[Path]:
+    """The folders under ``root`` (results/) that must be fresh: every one but the archive's."""
+    return sorted(p for p in Path(root).iterdir() if p.is_dir() and p.name != ARCHIVE)

@@ -1,0 +1,34 @@
+"""Every results folder is made by today's code, or archived (r2bc.storage.stamps)."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from r2bc.storage.stamps import STAMP, results_folders, stale, write_stamp
+
+RESULTS = Path(__file__).resolve().parent.parent / "results"
+
+
+@pytest.mark.parametrize("folder", [p.name for p in results_folders(RESULTS)])
+def test_a_results_folder_is_made_by_todays_code(folder):
+    why = stale(RESULTS / folder)
+    assert why is None, why
+
+
+def test_a_stale_folder_is_named_with_what_changed_and_what_to_do(tmp_path):
+    import r2bc.methods  # noqa: F401  (loaded: its source is part of the stamp)
+
+    folder = tmp_path / "made-today"
+    folder.mkdir()
+    assert "no stamp.json" in stale(folder)
+    write_stamp(folder, "r2bc sweep --profile quick --out made-today")
+    assert stale(folder) is None
+    stamp = json.loads((folder / STAMP).read_text())
+    assert "r2bc/methods.py" in stamp["sources"] and "r2bc/cli.py" not in stamp["sources"]  # numbers, not text
+    stamp["sources"]["r2bc/methods.py"] = "0" * 64  # as if methods.py had changed since the folder was made
+    stamp["packages"]["vmas"] = "1.0.0"
+    (folder / STAMP).write_text(json.dumps(stamp))
+    why = stale(folder)
+    assert "changed since: r2bc/methods.py" in why and "vmas 1.0.0 then" in why
+    assert "rerun `r2bc sweep --profile quick --out made-today`" in why and "results/archive/" in why
