@@ -146,6 +146,9 @@ def main() -> None:
                   "zeros (the wait for poses and the clocks' second included). The profile's limits: 0.15 m/s, "
                   "2.0 rad/s."]
     (out / "faults.md").write_text("\n".join(lines) + "\n")
+    from r2bc.storage.stamps import EVERY_MODULE, script_command, write_stamp
+
+    write_stamp(out, script_command(), EVERY_MODULE)  # the code these numbers came from
     print("\n".join(lines))
 
 

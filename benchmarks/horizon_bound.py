@@ -54,7 +54,11 @@ def com_bound(force: torch.Tensor, mass: float, drag: float, dt: float, substeps
     return x
 
 
-def bound(name: str) -> None:
+HORIZONS = (100, 200, 300, 500, 800, 1200)
+"""Horizons at which the second table says how many evaluation episodes a policy could finish at all."""
+
+
+def bound(name: str, horizons=HORIZONS) -> tuple[str, str]:
     task = get_task(name)
     world = make_env(task, 1).world
     bodies = [e for e in world.entities if e.movable]
@@ -82,7 +86,7 @@ def bound(name: str) -> None:
     need = to_goal.norm(dim=-1)
     u = to_goal / need[:, None]
     force = sum(a.u_multiplier for a in agents) * u.abs().sum(-1) + total * (gravity * u).sum(-1)
-    com_max = com_bound(force.clamp_min(0), float(total), drags.pop(), world._dt, world._substeps, task.horizon)
+    com_max = com_bound(force.clamp_min(0), float(total), next(iter(drags)), world._dt, world._substeps, task.horizon)
 
     offset_change, achieved = torch.zeros(()), {}
     for who, ep in runs.items():
@@ -107,8 +111,15 @@ def bound(name: str) -> None:
         print(f"  {who} moved the payload {gain.mean():.3f} toward the goal (max {gain.max():.3f}); "
               f"return {runs[who].returns.mean():.3f}, success {runs[who].success.float().mean():.0%}")
     print(f"  evaluation episodes whose goal lies within the bound: {reachable.float().mean():.0%}")
+    # the same bound at longer horizons (the offset change as measured in 100 steps): where a long-horizon
+    # profile must end for some episode to be within reach
+    within = []
+    for h in horizons:
+        reach = com_bound(force.clamp_min(0), float(total), next(iter(drags)), world._dt, world._substeps, h)
+        within.append(f"{(need <= reach + offset_change).float().mean():.0%}")
     return (f"| {name} | {need.mean():.2f}, {need.min():.2f} | {com_max.mean():.2f}, {com_max.max():.2f} | "
-            f"{offset_change:.2f} | {achieved['expert'].mean():.2f} | {reachable.float().mean():.0%} |")
+            f"{offset_change:.2f} | {achieved['expert'].mean():.2f} | {reachable.float().mean():.0%} |",
+            f"| {name} | " + " | ".join(within) + " |")
 
 
 def main() -> None:
@@ -119,12 +130,18 @@ def main() -> None:
     set_threads()
     rows = [bound(name) for name in (PAYLOAD if args.task == "all" else [args.task])]
     table = ["| task | package must travel (mean, min) | centre of mass can travel (mean, max) | + offset change "
-             "| expert moved it | episodes within reach |", "|---|---|---|---|---|---|", *rows]
+             "| expert moved it | episodes within reach |", "|---|---|---|---|---|---|", *(r[0] for r in rows), "",
+             "Evaluation episodes whose goal lies within the bound at longer horizons (steps; the offset change as "
+             "measured in 100):", "", "| task | " + " | ".join(str(h) for h in HORIZONS) + " |",
+             "|---|" + "---|" * len(HORIZONS), *(r[1] for r in rows)]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "summary.md", "\n".join(table) + f"\n\nWritten by `python benchmarks/horizon_bound.py "
                f"--task {args.task}`: distances in VMAS units toward each evaluation episode's goal, over the 50 "
                f"evaluation episodes, each task at its horizon (100 steps).\n")
+    from r2bc.storage.stamps import script_command, write_stamp
+
+    write_stamp(out, script_command())  # the code these numbers came from
     print(f"wrote {out / 'summary.md'}")
 
 

@@ -161,6 +161,9 @@ def main() -> None:
     pd.DataFrame(rows).to_csv(out / "results.csv", index=False)
     text = summarize(rows, args, (time.monotonic() - started) / 60)
     (out / "summary.md").write_text(text)
+    from r2bc.storage.stamps import EVERY_MODULE, script_command, write_stamp
+
+    write_stamp(out, script_command(), EVERY_MODULE)  # the code these numbers came from
     print(text)
 
 

@@ -123,6 +123,9 @@ def main() -> None:
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     write_summary(results, args, out)
+    from r2bc.storage.stamps import script_command, write_stamp
+
+    write_stamp(out, script_command())  # the code these numbers came from
 
 
 if __name__ == "__main__":

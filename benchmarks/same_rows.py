@@ -49,10 +49,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("first")
     parser.add_argument("second")
+    parser.add_argument("--out", help="also write what it prints to this file (with the command that made it)")
     args = parser.parse_args()
     lines, same = compare(pd.read_csv(args.first), pd.read_csv(args.second))
+    lines.append("every shared row bitwise equal" if same else "SOME SHARED ROWS DIFFER")
     print("\n".join(lines))
-    print("every shared row bitwise equal" if same else "SOME SHARED ROWS DIFFER")
+    if args.out:
+        from pathlib import Path
+
+        Path(args.out).write_text(f"python benchmarks/same_rows.py {args.first} {args.second}\n" + "\n".join(lines) + "\n")
     sys.exit(0 if same else 1)
 
 

@@ -45,6 +45,9 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.md").write_text("\n".join(lines) + "\n")
+    from r2bc.storage.stamps import script_command, write_stamp
+
+    write_stamp(out, script_command())  # the code these numbers came from
 
 
 if __name__ == "__main__":

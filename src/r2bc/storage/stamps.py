@@ -74,9 +74,26 @@ def write_stamp(folder: Path, command: str, modules=None) -> Path:
     from r2bc import __version__
 
     folder = Path(folder)
+    sources = numeric_sources(modules)
+    script = Path(sys.argv[0]).resolve() if sys.argv and sys.argv[0] else None
+    benchmarks = SOURCE_ROOT.parents[1] / "benchmarks"
+    if script is not None and script.suffix == ".py" and benchmarks in script.parents:  # its analysis counts too
+        sources[f"../benchmarks/{script.relative_to(benchmarks)}"] = _digest(script)
     return write_json(folder / STAMP, {"r2bc_version": __version__, "command": command,
                                        "written": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                                       "packages": package_versions(), "sources": numeric_sources(modules)})
+                                       "packages": package_versions(), "sources": sources})
+
+
+def script_command() -> str:
+    """How this benchmark script was run, as a command to rerun it from the repository's root."""
+    import shlex
+
+    script = Path(sys.argv[0]).resolve()
+    try:
+        script = script.relative_to(SOURCE_ROOT.parents[1])
+    except ValueError:
+        pass
+    return shlex.join(["python", str(script), *sys.argv[1:]])
 
 
 def stale(folder: Path) -> Optional[str]:
