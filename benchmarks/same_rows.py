@@ -40,8 +40,9 @@ def compare(a: pd.DataFrame, b: pd.DataFrame) -> tuple[list[str], bool]:
     for name, table, other in (("first", a, b), ("second", b, a)):
         only = table.merge(other[KEY], on=KEY, how="left", indicator=True)
         only = only[only["_merge"] == "left_only"]
-        for (task, method), g in only.groupby(["task", "method"], sort=False):
-            lines.append(f"{task} {method}: {len(g)} rows only in the {name}")
+        for task, g in only.groupby("task", sort=False):
+            methods = list(dict.fromkeys(g.method))
+            lines.append(f"{task}: {len(g)} rows only in the {name} ({', '.join(methods)})")
     return lines, same_everywhere
 
 
