@@ -207,7 +207,7 @@ class ExpertEvalOptions:
     scenario: ScenarioOptions = group(ScenarioOptions)
     checkpoint: Optional[str] = option(None, "the expert checkpoint to score (default: the task's)")
     out: Optional[str] = option(None, "also write the table (Markdown) to this file, with the command that made "
-                                      "it (the README's experts table is results/experts.md)")
+                                      "it (the README's experts table is results/experts/summary.md)")
     update_cards: bool = option(False, "write the measured returns into each expert's card (after a change of "
                                        "r2bc or VMAS that moves them)")
 

@@ -133,3 +133,19 @@ def _installed(package: str) -> Optional[str]:
 def results_folders(root: Path) -> list[Path]:
     """The folders under ``root`` (results/) that must be fresh: every one but the archive's."""
     return sorted(p for p in Path(root).iterdir() if p.is_dir() and p.name != ARCHIVE)
+
+
+def main(argv=None) -> None:
+    """``python -m r2bc.storage.stamps FOLDER COMMAND``: stamp FOLDER as made by COMMAND (an r2bc command that
+    writes no stamp itself, e.g. ``r2bc expert eval --out FOLDER/summary.md``), with every module of r2bc."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=main.__doc__.split("\n")[0])
+    parser.add_argument("folder")
+    parser.add_argument("command")
+    args = parser.parse_args(argv)
+    print(write_stamp(Path(args.folder), args.command, EVERY_MODULE))
+
+
+if __name__ == "__main__":
+    main()
