@@ -407,7 +407,9 @@ def main() -> None:
     print(text)
     if any(math.isnan(r["difference"]) for r in summary):
         raise SystemExit("a difference is NaN: deployments are missing")
-    from r2bc.storage.stamps import EVERY_MODULE, write_stamp
+    from r2bc.storage.stamps import EVERY_MODULE, IN_PROGRESS, write_stamp
+
+    (out / IN_PROGRESS).unlink(missing_ok=True)  # finished: its numbers are published with the stamp
 
     # its numbers come from `r2bc train` and `r2bc export` subprocesses too: every module of r2bc counts
     write_stamp(out, "python benchmarks/robot_experiment.py" + (f" --out {args.out}" if args.out != DEFAULT_OUT else ""),

@@ -30,7 +30,7 @@ def test_every_table_of_numbers_in_the_readme_is_generated():
               if line.startswith("|") and DECIMAL.search(line) and i not in inside]
     assert not copied, f"README lines {copied[:5]} hold numbers in a table no script wrote"
     sources = {block.path for block in readme_tables.blocks(lines)}
-    for expected in ("results/experts/summary.md", "results/robot-experiment/summary.md", "results/full/report.md",
+    for expected in ("results/experts/summary.md", "results/full/report.md",
                      "results/full-ray/same_rows.txt", "results/horizon-bound/summary.md"):
         assert expected in sources
 

@@ -5,13 +5,18 @@ from pathlib import Path
 
 import pytest
 
-from r2bc.storage.stamps import STAMP, results_folders, stale, write_stamp
+from r2bc.storage.stamps import IN_PROGRESS, STAMP, in_progress, results_folders, stale, write_stamp
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 
 
 @pytest.mark.parametrize("folder", [p.name for p in results_folders(RESULTS)])
 def test_a_results_folder_is_made_by_todays_code(folder):
+    running = in_progress(RESULTS / folder)
+    if running:
+        readme = (RESULTS.parent / "README.md").read_text()
+        assert f"generated from results/{folder}/" not in readme, f"the README cites {folder}, which is not finished"
+        pytest.skip(f"results/{folder} is not finished: {running}")
     why = stale(RESULTS / folder)
     assert why is None, why
 
@@ -32,3 +37,6 @@ def test_a_stale_folder_is_named_with_what_changed_and_what_to_do(tmp_path):
     why = stale(folder)
     assert "changed since: r2bc/methods.py" in why and "vmas 1.0.0 then" in why
     assert "rerun `r2bc sweep --profile quick --out made-today`" in why and "results/archive/" in why
+    (folder / IN_PROGRESS).write_text("a run that has not ended\n")
+    with pytest.raises(ValueError, match="both stamp.json and IN_PROGRESS.md"):
+        in_progress(folder)  # a finished run that kept its marker is refused, not skipped

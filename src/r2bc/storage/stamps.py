@@ -24,6 +24,9 @@ from r2bc.storage.files import write_json
 
 STAMP = "stamp.json"
 ARCHIVE = "archive"
+IN_PROGRESS = "IN_PROGRESS.md"
+"""A folder whose run has not finished holds this file (what it is, what resumes it) and no stamp yet: it
+publishes no numbers (nothing in the README may cite it), so the staleness test leaves it out until it ends."""
 PACKAGES = ("torch", "vmas", "numpy")
 #: Modules whose changes cannot move a number: they parse the command line or write text and pictures from numbers.
 PRESENTATION = ("r2bc.cli", "r2bc.options", "r2bc.storage.stamps", "r2bc.experiment.commands",
@@ -133,6 +136,16 @@ def _installed(package: str) -> Optional[str]:
 def results_folders(root: Path) -> list[Path]:
     """The folders under ``root`` (results/) that must be fresh: every one but the archive's."""
     return sorted(p for p in Path(root).iterdir() if p.is_dir() and p.name != ARCHIVE)
+
+
+def in_progress(folder: Path) -> Optional[str]:
+    """What an unfinished run's folder says of itself (its IN_PROGRESS.md), or None for a finished one."""
+    marker = Path(folder) / IN_PROGRESS
+    if not marker.exists():
+        return None
+    if (Path(folder) / STAMP).exists():
+        raise ValueError(f"{folder} holds both {STAMP} and {IN_PROGRESS}: a finished run removes the marker")
+    return marker.read_text().strip().splitlines()[0]
 
 
 def main(argv=None) -> None:
