@@ -50,7 +50,11 @@ def test_teach_leaves_no_process_behind(tmp_path, stop):
     time.sleep(1.0)  # the first episode is under way (the page is served once the reference is in)
     workers = descendants(proc.pid)
     proc.send_signal(stop)
-    out, _ = proc.communicate(timeout=30)
+    try:
+        out, _ = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:  # leave no process behind, and say so
+        proc.kill()
+        raise
     assert wait_gone(workers, 5.0) == set(), f"alive 5 s after {stop.name}: {workers}"
     if stop != signal.SIGKILL:  # stopped as by Ctrl-C: it says so, and what is saved
         assert proc.returncode == 0 and f"stopped ({stop.name})" in out and "are safe in" in out, out

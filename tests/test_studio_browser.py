@@ -9,6 +9,7 @@ import os
 import re
 import shutil
 import subprocess
+import threading
 import sys
 import time
 from pathlib import Path
@@ -54,7 +55,18 @@ def _serve(*args: str):
             raise AssertionError(f"r2bc {args[0]} exited before printing its URL:\n{''.join(said)[-3000:]}")
         found = re.search(r"open (http://\S+)", line)
         if found:
+            # what it prints from here on is read as it comes: a pipe nobody reads fills (a loaded machine's late
+            # ticks are logged) and the command blocks on its next write, which looks like a hang at its stop
+            proc.said = said
+            proc.reader = threading.Thread(target=lambda: said.extend(proc.stdout), daemon=True)
+            proc.reader.start()
             return proc, found.group(1)
+
+
+def _output(proc) -> str:
+    """Everything a command started by ``_serve`` printed, once it has exited."""
+    proc.reader.join(timeout=10)
+    return "".join(proc.said)
 
 
 def _teach(folder, *args: str):
@@ -274,7 +286,7 @@ def test_a_supervisor_watches_a_deployment_and_takes_over_a_robot_in_the_browser
                                    "document.querySelector('#card-title').innerText.includes(t))", timeout=30_000)
             browser.close()
         assert proc.wait(timeout=30) == 0
-        out = proc.stdout.read()
+        out = _output(proc)
         assert "deployment 1: 80 ticks (the run's steps are done); 1 takeovers" in out, out
     finally:
         if proc.poll() is None:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_studio_browser import CHROMIUM, GAMEPAD, LAUNCH_ARGS, _serve, _wait_card
+from test_studio_browser import CHROMIUM, GAMEPAD, LAUNCH_ARGS, _output, _serve, _wait_card
 
 from r2bc.storage import episodes as storage
 from r2bc.storage.files import read_manifest
@@ -173,7 +173,8 @@ def test_a_page_open_across_a_restart_carries_on_and_another_sessions_page_stops
             _wait_card(page, "You control robot 1")
             start = time.monotonic()
             proc.send_signal(signal.SIGTERM)
-            out = proc.communicate(timeout=30)[0]
+            proc.wait(timeout=30)
+            out = _output(proc)
             assert time.monotonic() - start < 2.0 and proc.returncode == 0
             assert "stopped (SIGTERM)" in out and "safe in" in out, out
             page.wait_for_function("document.querySelector('#connection').innerText !== 'connected'", timeout=10_000)

@@ -145,8 +145,23 @@ def ignore_stop_signals() -> None:
         signal.signal(s, signal.SIG_IGN)
 
 
+def _end_children() -> None:
+    """At exit, before multiprocessing waits for its children (it joins them without a timeout): end any worker
+    still running — one whose close did not run waits on its parent, so the two would wait on each other."""
+    import multiprocessing
+
+    for child in multiprocessing.active_children():
+        child.terminate()
+    for child in multiprocessing.active_children():
+        child.join(timeout=5)
+
+
 def main(argv: Optional[list[str]] = None) -> int:
     as_program = argv is None  # not a test calling main([...]) in its own process
+    if as_program:
+        import multiprocessing.util  # noqa: F401  (its exit handler first: atexit runs ours, registered after, before it)
+
+        atexit.register(_end_children)
     command, code = run_command(sys.argv[1:] if as_program else list(argv), as_program)
     if as_program and command in INTERACTIVE:
         ignore_stop_signals()  # done: a late Ctrl-C changes nothing now
