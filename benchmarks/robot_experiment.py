@@ -389,6 +389,13 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     s = settings_of(out)
+    from r2bc.storage.stamps import IN_PROGRESS, PendingStamp
+
+    # its numbers come from `r2bc train` and `r2bc export` subprocesses and the deployments here: the code of
+    # all three, read now (an edit made while it runs is not what made them)
+    stamp = PendingStamp("python benchmarks/robot_experiment.py" + (f" --out {args.out}" if args.out != DEFAULT_OUT else ""),
+                         ("r2bc.experiment.run", "r2bc.robot.export", "r2bc.robot.deploy", "r2bc.robot.links",
+                          "r2bc.robot.runtime", "r2bc.experts", "r2bc.takeovers"))
     started = time.monotonic()
     trained = train_and_export(s, out)
     if args.analyse_only:
@@ -407,13 +414,8 @@ def main() -> None:
     print(text)
     if any(math.isnan(r["difference"]) for r in summary):
         raise SystemExit("a difference is NaN: deployments are missing")
-    from r2bc.storage.stamps import EVERY_MODULE, IN_PROGRESS, write_stamp
-
     (out / IN_PROGRESS).unlink(missing_ok=True)  # finished: its numbers are published with the stamp
-
-    # its numbers come from `r2bc train` and `r2bc export` subprocesses too: every module of r2bc counts
-    write_stamp(out, "python benchmarks/robot_experiment.py" + (f" --out {args.out}" if args.out != DEFAULT_OUT else ""),
-                EVERY_MODULE)
+    stamp.write(out)
 
 
 if __name__ == "__main__":

@@ -104,10 +104,10 @@ def test_report_writes_figures_and_verdicts(tmp_path):
 
 @pytest.mark.slow
 def test_sweep_collects_every_task_into_one_table(tmp_path, monkeypatch):
-    import r2bc.experiment.sweep as sweep
+    import r2bc.experiment.profiles as profiles
 
-    tiny = sweep.Profile(seeds=1, budgets={"navigation": (3, 3), "buzz_wire": (2, 2)}, methods=("r2bc", "jbc"))
-    monkeypatch.setitem(sweep.PROFILES, "tiny", tiny)
+    tiny = profiles.Profile(seeds=1, budgets={"navigation": (3, 3), "buzz_wire": (2, 2)}, methods=("r2bc", "jbc"))
+    monkeypatch.setitem(profiles.PROFILES, "tiny", tiny)
     sweep.run_sweep("tiny", tmp_path, tasks=["navigation"], progress=False)
     table = sweep.run_sweep("tiny", tmp_path, tasks=["buzz_wire"], progress=False)
     assert set(table.task) == {"navigation", "buzz_wire"} and set(table.method) == {"r2bc", "jbc"}

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from r2bc.storage.stamps import IN_PROGRESS, STAMP, in_progress, results_folders, stale, write_stamp
+from r2bc.storage.stamps import IN_PROGRESS, STAMP, PendingStamp, in_progress, results_folders, stale
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 
@@ -21,16 +21,27 @@ def test_a_results_folder_is_made_by_todays_code(folder):
     assert why is None, why
 
 
-def test_a_stale_folder_is_named_with_what_changed_and_what_to_do(tmp_path):
-    import r2bc.methods  # noqa: F401  (loaded: its source is part of the stamp)
+def test_a_stale_folder_is_named_with_what_changed_and_what_to_do(tmp_path, monkeypatch):
+    import r2bc.experiment.profiles as profiles
+    import r2bc.storage.stamps as stamps
 
     folder = tmp_path / "made-today"
     folder.mkdir()
     assert "no stamp.json" in stale(folder)
-    write_stamp(folder, "r2bc sweep --profile quick --out made-today")
+    pending = PendingStamp("r2bc sweep --profile quick --out made-today", ("r2bc.experiment.sweep",), profile="quick")
+    monkeypatch.setattr(stamps, "_digest", lambda path: "edited while it ran")
+    pending.write(folder)  # the sources as they were when the run began
+    monkeypatch.undo()
     assert stale(folder) is None
     stamp = json.loads((folder / STAMP).read_text())
-    assert "r2bc/methods.py" in stamp["sources"] and "r2bc/cli.py" not in stamp["sources"]  # numbers, not text
+    assert "r2bc/methods.py" in stamp["sources"] and "r2bc/engine.py" in stamp["sources"]  # what computes numbers
+    assert not [f for f in stamp["sources"] if f in ("r2bc/cli.py", "r2bc/experiment/profiles.py")
+                or f.startswith(("r2bc/studio/", "r2bc/robot/"))]  # not text, the profile table, or other commands
+    monkeypatch.setitem(profiles.PROFILES, "full-long", profiles.Profile(seeds=1, budgets={}))
+    assert stale(folder) is None  # another profile changed: not this folder's
+    monkeypatch.setitem(profiles.PROFILES, "quick", profiles.Profile(seeds=3, budgets={}))
+    assert "profile 'quick' changed since" in stale(folder)
+    monkeypatch.undo()
     stamp["sources"]["r2bc/methods.py"] = "0" * 64  # as if methods.py had changed since the folder was made
     stamp["packages"]["vmas"] = "1.0.0"
     (folder / STAMP).write_text(json.dumps(stamp))

@@ -7,6 +7,7 @@ import os
 import pandas as pd
 import pytest
 
+import r2bc.experiment.profiles as profiles
 import r2bc.experiment.sweep as sweep
 
 try:
@@ -16,12 +17,12 @@ except ImportError:
         raise
     pytest.skip("ray is not installed (pip install -e '.[ray]')", allow_module_level=True)
 
-TINY = sweep.Profile(seeds=2, budgets={"navigation": (6, 3)}, methods=("r2bc", "jbc", "dagger"))
+TINY = profiles.Profile(seeds=2, budgets={"navigation": (6, 3)}, methods=("r2bc", "jbc", "dagger"))
 
 
 @pytest.fixture
 def tiny(monkeypatch):
-    monkeypatch.setitem(sweep.PROFILES, "tiny", TINY)  # the driver reads profiles; units get their configs
+    monkeypatch.setitem(profiles.PROFILES, "tiny", TINY)  # the driver reads profiles; units get their configs
 
 
 @pytest.mark.slow

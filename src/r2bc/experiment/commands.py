@@ -14,6 +14,7 @@ from r2bc.experiment.experts import expert_table, format_expert_rows
 from r2bc.experiment.report import write_report
 from r2bc.experiment.run import RunConfig, run_experiment, session_run
 from r2bc.experiment.score import score_policies
+from r2bc.experiment.profiles import PROFILES
 from r2bc.experiment.sweep import ENGINES, SweepFailed, run_sweep
 from r2bc.experts import expert_path, load_expert
 from r2bc.experts.settings import MappoSettings
@@ -81,8 +82,11 @@ DEFAULT_JOB = TrainOptions(budget=48, seeds=2, eval_every=12)
 class SweepOptions:
     """tasks x methods x seeds x budgets (the paper's study), then the report"""
 
-    profile: str = option("quick", "quick (a few minutes) or full (the paper's protocol)")
-    task: Optional[tuple[str, ...]] = option(None, "only these tasks (default: the paper's four); " + TASK_HELP,
+    profile: str = option("quick", "quick (a few minutes), full (the paper's protocol) or full-long (full on balance "
+                                   "and transport at horizons where their episodes can be finished)",
+                          choices=tuple(PROFILES))
+    task: Optional[tuple[str, ...]] = option(None, "only these tasks (default: the profile's; quick and full: the "
+                                                   "paper's four); " + TASK_HELP,
                                               many=True)
     scenario: ScenarioOptions = group(ScenarioOptions)
     out: Optional[str] = option(None, "folder (default results/<profile>)")
@@ -96,8 +100,18 @@ class SweepOptions:
     accept_weak_expert: bool = option(False, "score against experts no better than random or standing still")
 
 
+#: What a sweep's numbers are computed by: the sweep's module and everything it imports (r2bc.storage.stamps).
+SWEEP_ROOTS = ("r2bc.experiment.sweep",)
+
+
 def sweep(options: SweepOptions, argv: tuple = ()) -> None:
     """``argv``: the command line that made it, named in the report."""
+    from r2bc.storage.stamps import PendingStamp
+
+    command = shlex.join(["r2bc", *argv])
+    # the code its numbers come from, read now: an edit made while it runs is not what made them
+    stamp = PendingStamp(command, SWEEP_ROOTS + (("r2bc.experiment.ray_engine",) if options.engine == "ray" else ()),
+                         profile=options.profile)
     tasks = [options.scenario.resolve(t) for t in options.task] if options.task else None
     out = Path(options.out or f"results/{options.profile}")
     try:
@@ -107,10 +121,8 @@ def sweep(options: SweepOptions, argv: tuple = ()) -> None:
     except SweepFailed as exc:
         print(f"r2bc sweep: {exc}", file=sys.stderr)
         raise SystemExit(1) from None
-    print(f"report: {write_report(out, command=shlex.join(['r2bc', *argv]))}")
-    from r2bc.storage.stamps import write_stamp
-
-    write_stamp(out, shlex.join(["r2bc", *argv]))  # the code its numbers came from (tests/test_results_fresh.py)
+    print(f"report: {write_report(out, command=command)}")
+    stamp.write(out)  # tests/test_results_fresh.py compares it with today's code
 
 
 @dataclass(frozen=True)

@@ -1,13 +1,15 @@
 """Which code made a results folder: its stamp, and whether today's code would write the same one.
 
 A results folder's ``stamp.json`` names the r2bc version, the versions of the packages its numbers depend on
-(torch, VMAS, numpy) and the SHA-256 of every r2bc source file loaded by the process that wrote it, presentation
-left out (the command line, the report's text and figures: they are rewritten from the numbers in seconds).
-``stale`` compares a stamp with the files and packages of today: a change to any of the code a folder's numbers
-came from makes it stale, whether or not the numbers would move — rerun it and see (a rerun that gives the same
-numbers is the proof), or move it under ``results/archive/`` with the version that made it and why it is kept.
-tests/test_results_fresh.py fails on a stale folder, so a change that moves numbers cannot land beside numbers
-made before it.
+(torch, VMAS, numpy), the SHA-256 of every r2bc source file its numbers are computed by — the modules a fresh
+interpreter loads to import the command's *roots* (e.g. the sweep's module), read when the run starts, plus any
+the run imported on the way — and, for a sweep, its profile's entry by value. Presentation is left out (the
+command line, the report's text and figures: they are rewritten from the numbers in seconds), and so is the
+profile table (only the folder's own entry counts). ``stale`` compares a stamp with the files and packages of
+today: a change to any of the code a folder's numbers came from makes it stale, whether or not the numbers would
+move — rerun it and see (a rerun that gives the same numbers is the proof), or move it under
+``results/archive/`` with the version that made it and why it is kept. tests/test_results_fresh.py fails on a
+stale folder, so a change that moves numbers cannot land beside numbers made before it.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ from __future__ import annotations
 import datetime
 import hashlib
 import json
+import os
+import subprocess
 import sys
 from importlib import metadata
 from pathlib import Path
@@ -28,10 +32,11 @@ IN_PROGRESS = "IN_PROGRESS.md"
 """A folder whose run has not finished holds this file (what it is, what resumes it) and no stamp yet: it
 publishes no numbers (nothing in the README may cite it), so the staleness test leaves it out until it ends."""
 PACKAGES = ("torch", "vmas", "numpy")
-#: Modules whose changes cannot move a number: they parse the command line or write text and pictures from numbers.
+#: Modules whose changes cannot move a folder's numbers: they parse the command line or write text and pictures
+#: from numbers, or hold the profile table (a folder's own profile is compared by value).
 PRESENTATION = ("r2bc.cli", "r2bc.options", "r2bc.storage.stamps", "r2bc.experiment.commands",
                 "r2bc.experiment.report", "r2bc.experiment.plots", "r2bc.experiment.table", "r2bc.experiment.claims",
-                "r2bc.studio.study.report")
+                "r2bc.studio.study.report", "r2bc.experiment.profiles")
 SOURCE_ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -48,43 +53,94 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+def import_closure(roots) -> list[str]:
+    """The r2bc modules a fresh interpreter loads to import ``roots``: what their code can run, whatever else
+    the calling process (a command line that imports every command) happens to hold."""
+    script = ("import importlib, json, sys\n"
+              f"for name in {list(roots)!r}: importlib.import_module(name)\n"
+              "print(json.dumps(sorted(n for n in sys.modules if n == 'r2bc' or n.startswith('r2bc.'))))")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SOURCE_ROOT.parent), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300)
+    if done.returncode:
+        raise RuntimeError(f"importing {', '.join(roots)} failed: {done.stderr.strip().splitlines()[-1:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _loaded() -> set[str]:
+    return {n for n in sys.modules if n == "r2bc" or n.startswith("r2bc.")}
+
+
 def numeric_sources(modules=None) -> dict[str, str]:
-    """r2bc source files (relative to the package's parent) -> their SHA-256: those of ``modules``, every r2bc
-    module this process has loaded (None), or every r2bc source file (EVERY_MODULE); presentation left out."""
+    """r2bc source files (relative to the package's parent) -> their SHA-256, presentation left out: those of
+    the module names ``modules``, every r2bc module this process has loaded (None), or every r2bc source file
+    (EVERY_MODULE)."""
     if modules == EVERY_MODULE:
         files = sorted(SOURCE_ROOT.rglob("*.py"))
         return {str(f.resolve().relative_to(SOURCE_ROOT.parent)): _digest(f) for f in files
                 if _module_name(f) not in PRESENTATION}
-    names = modules if modules is not None else [n for n in sys.modules if n == "r2bc" or n.startswith("r2bc.")]
+    names = modules if modules is not None else _loaded()
     out = {}
     for name in sorted(set(names)):
         if name in PRESENTATION:
             continue
-        module = sys.modules.get(name)
-        file = getattr(module, "__file__", None)
+        spec = sys.modules.get(name)
+        file = getattr(spec, "__file__", None)
+        if file is None:
+            import importlib.util
+
+            found = importlib.util.find_spec(name)
+            file = found.origin if found else None
         if file and Path(file).suffix == ".py" and SOURCE_ROOT in Path(file).resolve().parents:
             out[str(Path(file).resolve().relative_to(SOURCE_ROOT.parent))] = _digest(Path(file))
     return out
+
+
+class PendingStamp:
+    """A stamp begun when a run starts (its sources read then) and written when its numbers are: the code a
+    folder records is the code that ran, even if a file is edited while it runs. ``roots``: the modules the
+    numbers are computed by (their import closure counts; None: what this process has loaded by now);
+    ``profile``: the sweep profile whose entry the folder ran."""
+
+    def __init__(self, command: str, roots=None, profile: Optional[str] = None):
+        self.command = command
+        self.sources = {**numeric_sources(import_closure(roots) if roots is not None else None), **_script_source()}
+        self.loaded = _loaded()
+        self.profile = profile
+        self.profile_entry = None
+        if profile is not None:
+            from r2bc.experiment.profiles import profile_record
+
+            self.profile_entry = profile_record(profile)
+
+    def write(self, folder: Path) -> Path:
+        imported_since = numeric_sources(_loaded() - self.loaded)  # what the run imported on its way
+        extra = {"profile": {"name": self.profile, "entry": self.profile_entry}} if self.profile else {}
+        return write_stamp(folder, self.command, sources={**imported_since, **self.sources}, **extra)
 
 
 def package_versions() -> dict[str, str]:
     return {p: metadata.version(p) for p in PACKAGES}
 
 
-def write_stamp(folder: Path, command: str, modules=None) -> Path:
-    """Stamp ``folder`` with the code that made it (call it once the numbers are written); ``modules`` as
-    ``numeric_sources`` takes them."""
+def _script_source() -> dict[str, str]:
+    """The benchmark script this process runs, if it is one: its analysis counts too."""
+    script = Path(sys.argv[0]).resolve() if sys.argv and sys.argv[0] else None
+    benchmarks = SOURCE_ROOT.parents[1] / "benchmarks"
+    if script is not None and script.suffix == ".py" and benchmarks in script.parents:
+        return {f"../benchmarks/{script.relative_to(benchmarks)}": _digest(script)}
+    return {}
+
+
+def write_stamp(folder: Path, command: str, modules=None, sources: Optional[dict] = None, **extra) -> Path:
+    """Stamp ``folder`` with the code that made it (call it once the numbers are written): ``sources`` as
+    read when the run began (PendingStamp), else ``modules`` as ``numeric_sources`` takes them, read now."""
     from r2bc import __version__
 
     folder = Path(folder)
-    sources = numeric_sources(modules)
-    script = Path(sys.argv[0]).resolve() if sys.argv and sys.argv[0] else None
-    benchmarks = SOURCE_ROOT.parents[1] / "benchmarks"
-    if script is not None and script.suffix == ".py" and benchmarks in script.parents:  # its analysis counts too
-        sources[f"../benchmarks/{script.relative_to(benchmarks)}"] = _digest(script)
+    sources = dict(sources) if sources is not None else {**numeric_sources(modules), **_script_source()}
     return write_json(folder / STAMP, {"r2bc_version": __version__, "command": command,
                                        "written": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                                       "packages": package_versions(), "sources": sources})
+                                       "packages": package_versions(), "sources": sources, **extra})
 
 
 def script_command() -> str:
@@ -117,6 +173,13 @@ def stale(folder: Path) -> Optional[str]:
     why += [f"{p} {stamp['packages'][p]} then, {_installed(p)} now" for p in moved]
     changed = [f for f, digest in stamp.get("sources", {}).items()
                if not (SOURCE_ROOT.parent / f).exists() or _digest(SOURCE_ROOT.parent / f) != digest]
+    profile = stamp.get("profile")
+    if profile:
+        from r2bc.experiment.profiles import PROFILES, profile_record
+
+        now = profile_record(profile["name"]) if profile["name"] in PROFILES else None
+        if now != profile["entry"]:
+            why.append(f"profile {profile['name']!r} " + ("changed since" if now else "is gone"))
     if changed:
         shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")
         why.append(f"changed since: {shown}")
@@ -150,14 +213,16 @@ def in_progress(folder: Path) -> Optional[str]:
 
 def main(argv=None) -> None:
     """``python -m r2bc.storage.stamps FOLDER COMMAND``: stamp FOLDER as made by COMMAND (an r2bc command that
-    writes no stamp itself, e.g. ``r2bc expert eval --out FOLDER/summary.md``), with every module of r2bc."""
+    writes no stamp itself, e.g. ``r2bc expert eval --out FOLDER/summary.md``) just after it ended: with the
+    import closure of ``--roots`` (the modules its numbers are computed by), else every module of r2bc."""
     import argparse
 
     parser = argparse.ArgumentParser(description=main.__doc__.split("\n")[0])
     parser.add_argument("folder")
     parser.add_argument("command")
+    parser.add_argument("--roots", nargs="+", help="modules the numbers are computed by (default: all of r2bc)")
     args = parser.parse_args(argv)
-    print(write_stamp(Path(args.folder), args.command, EVERY_MODULE))
+    print(write_stamp(Path(args.folder), args.command, import_closure(args.roots) if args.roots else EVERY_MODULE))
 
 
 if __name__ == "__main__":
