@@ -105,6 +105,7 @@ def test_report_writes_figures_and_verdicts(tmp_path):
 @pytest.mark.slow
 def test_sweep_collects_every_task_into_one_table(tmp_path, monkeypatch):
     import r2bc.experiment.profiles as profiles
+    import r2bc.experiment.sweep as sweep
 
     tiny = profiles.Profile(seeds=1, budgets={"navigation": (3, 3), "buzz_wire": (2, 2)}, methods=("r2bc", "jbc"))
     monkeypatch.setitem(profiles.PROFILES, "tiny", tiny)
@@ -117,6 +118,29 @@ def test_sweep_collects_every_task_into_one_table(tmp_path, monkeypatch):
     assert "navigation" in timing and "buzz_wire" in timing
     with pytest.raises(ValueError, match="unknown profile 'huge'"):
         sweep.run_sweep("huge", tmp_path)
+
+
+def test_the_long_profile_runs_balance_and_transport_at_its_horizons_and_its_verdicts_meet_the_short_ones():
+    from r2bc.experiment.claims import Claim, Comparison
+    from r2bc.experiment.report import agreement_lines
+    from r2bc.experiment.sweep import sweep_configs
+    from r2bc.tasks import get_task
+
+    configs = sweep_configs("full-long")
+    assert [get_task(t).horizon for t in configs] == [300, 500] and all(c.seeds == 10 for c in configs.values())
+
+    def claims(task, outcomes):
+        claim = Claim("C2", "")
+        claim.comparisons = [Comparison(f"{task} vs {name}", f"{name} means", 0, 1, "", outcome=o)
+                             for name, o in outcomes.items()]
+        return [claim]
+
+    long = claims("transport[horizon=500]", {"DAgger": "better", "Dec-DAgger": "holds", "DART": "fails"})
+    short = claims("transport", {"DAgger": "holds", "Dec-DAgger": "fails", "DART": "fails"})
+    rows = agreement_lines(long, short, "results/full")[2:]
+    assert [r.rsplit("|", 2)[1].strip() for r in rows] == ["agrees", "**disagrees**", "agrees"]
+    assert rows[1].startswith("| C2 | transport vs Dec-DAgger | Dec-DAgger means → holds | Dec-DAgger means → fails")
+    assert "no paper task in common" in agreement_lines(long, claims("navigation", {"DAgger": "holds"}), "x")[0]
 
 
 def _episodes(heldout_shift: dict, seeds=5):

@@ -181,12 +181,17 @@ def saturation(task: str, still: dict, *score_arrays) -> str:
     return ""
 
 
+def paper_task(task: str) -> str:
+    """The paper's task a run's task is (``transport[horizon=500]`` is transport, longer), else the task itself."""
+    return task.partition("[")[0]
+
+
 def _scope(tasks: list[str], wanted=PAPER_TASKS) -> str:
     """'on all four tasks', or which of them this table holds (a claim made on four refuses to say all four)."""
-    missing = [t for t in wanted if t not in tasks]
+    missing = [t for t in wanted if t not in {paper_task(x) for x in tasks}]
     if not missing:
         return "on all four tasks"
-    ran = [t for t in wanted if t in tasks] or tasks
+    ran = [t for t in tasks if paper_task(t) in wanted] or tasks
     return f"on {', '.join(ran)} only ({', '.join(missing)} not in this table)"
 
 
@@ -253,15 +258,15 @@ def check_claims(results, references: Optional[dict] = None) -> list[Claim]:
             pair(claims["C3"], t, "r2bc", "jbc", ("R2BC", "JBC"), SUPERIORITY, value="loss_gap")
     _offline_reliability(claims["C4"], final, tasks, methods, still)
     if needs(claims["C5"], "r2bc", "central_r2bc"):
-        if "transport" in tasks:
-            pair(claims["C5"], "transport", "r2bc", "central_r2bc", ("R2BC", "centralized"), SUPERIORITY)
-        else:
+        for t in [t for t in tasks if paper_task(t) == "transport"]:
+            pair(claims["C5"], t, "r2bc", "central_r2bc", ("R2BC", "centralized"), SUPERIORITY)
+        if not claims["C5"].comparisons:
             claims["C5"].needs = "needs transport"
     if needs(claims["C6"], "dec_jbc", "jbc"):
         for t in tasks:
-            if t in ("balance", "transport"):
+            if paper_task(t) in ("balance", "transport"):
                 pair(claims["C6"], t, "dec_jbc", "jbc", ("Dec-JBC", "JBC"), SUPERIORITY)
-            elif t in ("navigation", "buzz_wire"):
+            elif paper_task(t) in ("navigation", "buzz_wire"):
                 pair(claims["C6"], t, "dec_jbc", "jbc", ("Dec-JBC", "JBC"), EQUIVALENCE)
         if not claims["C6"].comparisons:
             claims["C6"].needs = "needs one of the paper's four tasks"

@@ -130,10 +130,12 @@ class ReportOptions:
     """figures and the reproduction report of a sweep folder"""
 
     results: str = option(None, "a sweep folder with results.csv", required=True)
+    against: Optional[str] = option(None, "another sweep folder: its verdicts beside these, comparison by comparison "
+                                          "(e.g. results/full for results/full-long)")
 
 
 def report(options: ReportOptions) -> None:
-    print(f"report: {write_report(Path(options.results))}")
+    print(f"report: {write_report(Path(options.results), against=options.against)}")
 
 
 @dataclass(frozen=True)

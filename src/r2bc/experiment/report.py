@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from r2bc.experiment import heldout
-from r2bc.experiment.claims import ALPHA, MARGIN, MIN_SEEDS, SATURATED, check_claims, headroom
+from r2bc.experiment.claims import ALPHA, MARGIN, MIN_SEEDS, SATURATED, check_claims, headroom, paper_task
 from r2bc.experiment.plots import ablation_figure, loss_gap_figure, scores_figure, task_level_figure
 from r2bc.stats import (aggregate_probability_of_improvement, compare_to_baselines, final_rows, holm, iqm,
                         stratified_bootstrap, summarize, welch_p)
@@ -133,10 +133,32 @@ def architecture_lines(results) -> list[str]:
     return lines + [""]
 
 
-def write_report(folder, command: str = "") -> Path:
-    """Figures, tables and the claim-by-claim report for a sweep folder (its results.csv)."""
+def agreement_lines(claims, theirs, where: str) -> list[str]:
+    """Each comparison of ``claims`` beside the same comparison in ``theirs`` (another sweep's claims: the same
+    paper task at another horizon, say), and whether the two say the same."""
+    def key(claim, comparison):
+        task, _, rest = comparison.label.partition(" vs ")
+        return claim.claim, paper_task(task), rest
+
+    other = {key(c, x): x for c in theirs for x in c.comparisons}
+    rows = [(key(c, x), x, other[key(c, x)]) for c in claims for x in c.comparisons if key(c, x) in other]
+    if not rows:
+        return [f"No comparison of this sweep is in {where} (no paper task in common)."]
+    lines = [f"| claim | comparison | here | in {where} | |", "|---|---|---|---|---|"]
+    for (claim, task, rest), ours, them in rows:
+        same = ours.outcome == them.outcome or {ours.outcome, them.outcome} <= {"holds", "better"}
+        lines.append(f"| {claim} | {task}{' vs ' + rest if rest else ''} | {ours.means} → {ours.outcome} | "
+                     f"{them.means} → {them.outcome} | {'agrees' if same else '**disagrees**'} |")
+    return lines
+
+
+def write_report(folder, command: str = "", against=None) -> Path:
+    """Figures, tables and the claim-by-claim report for a sweep folder (its results.csv); ``against``: another
+    sweep folder whose verdicts are set beside these, comparison by comparison."""
     folder = Path(folder)
     results = pd.read_csv(folder / "results.csv")
+    if not command and (folder / "stamp.json").exists():  # rewritten later: the command its stamp names
+        command = json.loads((folder / "stamp.json").read_text()).get("command", "")
     figures = folder / "figures"
     scores_figure(results, figures / "scores.png")
     loss_gap_figure(results, figures / "loss_gap.png")
@@ -191,6 +213,13 @@ def write_report(folder, command: str = "") -> Path:
               "| claim | test | verdict | evidence |", "|---|---|---|---|"]
     for c in claims:
         lines.append(f"| {c.claim} | {c.paper.test} | **{c.verdict}** | {c.evidence} |")
+    if against is not None:
+        against = Path(against)
+        theirs = check_claims(pd.read_csv(against / "results.csv"), read_references(against))
+        lines += ["", f"## Against `{against}`", "",
+                  f"Each comparison beside the same one (the same paper task, claim and baseline) in `{against}`: "
+                  f"*disagrees* where one says holds or better and the other fails, is inconclusive or saturated.",
+                  "", *agreement_lines(claims, theirs, f"`{against}`")]
     architectures = architecture_lines(results)
     if architectures:
         lines += ["", "## One joint network or one per agent, on the same data", "",
