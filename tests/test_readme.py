@@ -33,6 +33,8 @@ def test_every_table_of_numbers_in_the_readme_is_generated():
     for expected in ("results/experts/summary.md", "results/full/report.md",
                      "results/full-ray/same_rows.txt", "results/horizon-bound/summary.md"):
         assert expected in sources
+    archived = sorted(p for p in sources if p.startswith("results/archive/"))
+    assert not archived, f"the README shows numbers older code made: {archived} (rerun them into results/)"
 
 
 def test_a_number_edited_by_hand_is_found(tmp_path):
