@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pytest
 
+from r2bc.experiment.profiles import stale_profile
 from r2bc.storage.stamps import IN_PROGRESS, STAMP, PendingStamp, in_progress, results_folders, stale
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
@@ -17,7 +18,7 @@ def test_a_results_folder_is_made_by_todays_code(folder):
         readme = (RESULTS.parent / "README.md").read_text()
         assert f"generated from results/{folder}/" not in readme, f"the README cites {folder}, which is not finished"
         pytest.skip(f"results/{folder} is not finished: {running}")
-    why = stale(RESULTS / folder)
+    why = stale(RESULTS / folder) or stale_profile(RESULTS / folder)
     assert why is None, why
 
 
@@ -28,7 +29,8 @@ def test_a_stale_folder_is_named_with_what_changed_and_what_to_do(tmp_path, monk
     folder = tmp_path / "made-today"
     folder.mkdir()
     assert "no stamp.json" in stale(folder)
-    pending = PendingStamp("r2bc sweep --profile quick --out made-today", ("r2bc.experiment.sweep",), profile="quick")
+    pending = PendingStamp("r2bc sweep --profile quick --out made-today", ("r2bc.experiment.sweep",),
+                           profile={"name": "quick", "entry": profiles.profile_record("quick")})
     monkeypatch.setattr(stamps, "_digest", lambda path: "edited while it ran")
     pending.write(folder)  # the sources as they were when the run began
     monkeypatch.undo()
@@ -38,9 +40,9 @@ def test_a_stale_folder_is_named_with_what_changed_and_what_to_do(tmp_path, monk
     assert not [f for f in stamp["sources"] if f in ("r2bc/cli.py", "r2bc/experiment/profiles.py")
                 or f.startswith(("r2bc/studio/", "r2bc/robot/"))]  # not text, the profile table, or other commands
     monkeypatch.setitem(profiles.PROFILES, "full-long", profiles.Profile(seeds=1, budgets={}))
-    assert stale(folder) is None  # another profile changed: not this folder's
+    assert stale(folder) is None and stale_profile(folder) is None  # another profile changed: not this folder's
     monkeypatch.setitem(profiles.PROFILES, "quick", profiles.Profile(seeds=3, budgets={}))
-    assert "profile 'quick' changed since" in stale(folder)
+    assert "profile 'quick' changed since" in stale_profile(folder)
     monkeypatch.undo()
     stamp["sources"]["r2bc/methods.py"] = "0" * 64  # as if methods.py had changed since the folder was made
     stamp["packages"]["vmas"] = "1.0.0"

@@ -106,12 +106,13 @@ SWEEP_ROOTS = ("r2bc.experiment.sweep",)
 
 def sweep(options: SweepOptions, argv: tuple = ()) -> None:
     """``argv``: the command line that made it, named in the report."""
+    from r2bc.experiment.profiles import profile_record
     from r2bc.storage.stamps import PendingStamp
 
     command = shlex.join(["r2bc", *argv])
     # the code its numbers come from, read now: an edit made while it runs is not what made them
     stamp = PendingStamp(command, SWEEP_ROOTS + (("r2bc.experiment.ray_engine",) if options.engine == "ray" else ()),
-                         profile=options.profile)
+                         profile={"name": options.profile, "entry": profile_record(options.profile)})
     tasks = [options.scenario.resolve(t) for t in options.task] if options.task else None
     out = Path(options.out or f"results/{options.profile}")
     try:

@@ -6,7 +6,10 @@ A profile is configuration, not computation: a sweep folder's stamp records its 
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Optional
 
 from r2bc.methods import METHODS
 from r2bc.tasks import PAPER_TASKS
@@ -45,6 +48,19 @@ PROFILES = {
 
 def profile_record(name: str) -> dict:
     """A profile's entry as a folder's stamp records it (JSON: lists, not tuples)."""
-    import json
-
     return json.loads(json.dumps(asdict(PROFILES[name])))
+
+
+def stale_profile(folder: Path) -> Optional[str]:
+    """Why the profile a sweep folder ran is not today's entry of that name (one line), or None: a stamp's
+    sources leave the profile table out, so that only the folder's own profile counts."""
+    stamp_file = Path(folder) / "stamp.json"
+    recorded = json.loads(stamp_file.read_text()).get("profile") if stamp_file.exists() else None
+    if not recorded:
+        return None
+    name = recorded["name"]
+    if name not in PROFILES:
+        return f"{folder} ran profile {name!r}, which is gone: rerun it under another, or archive it"
+    if profile_record(name) != recorded["entry"]:
+        return f"{folder} is stale: profile {name!r} changed since it ran; rerun `r2bc sweep --profile {name}`"
+    return None

@@ -3,7 +3,8 @@
 A results folder's ``stamp.json`` names the r2bc version, the versions of the packages its numbers depend on
 (torch, VMAS, numpy), the SHA-256 of every r2bc source file its numbers are computed by — the modules a fresh
 interpreter loads to import the command's *roots* (e.g. the sweep's module), read when the run starts, plus any
-the run imported on the way — and, for a sweep, its profile's entry by value. Presentation is left out (the
+the run imported on the way — and, for a sweep, its profile's entry by value (compared by
+r2bc.experiment.profiles.stale_profile). Presentation is left out (the
 command line, the report's text and figures: they are rewritten from the numbers in seconds), and so is the
 profile table (only the folder's own entry counts). ``stale`` compares a stamp with the files and packages of
 today: a change to any of the code a folder's numbers came from makes it stale, whether or not the numbers would
@@ -99,23 +100,17 @@ class PendingStamp:
     """A stamp begun when a run starts (its sources read then) and written when its numbers are: the code a
     folder records is the code that ran, even if a file is edited while it runs. ``roots``: the modules the
     numbers are computed by (their import closure counts; None: what this process has loaded by now);
-    ``profile``: the sweep profile whose entry the folder ran."""
+    ``extra``: more of what made the numbers, recorded as given (a sweep's profile entry)."""
 
-    def __init__(self, command: str, roots=None, profile: Optional[str] = None):
+    def __init__(self, command: str, roots=None, **extra):
         self.command = command
         self.sources = {**numeric_sources(import_closure(roots) if roots is not None else None), **_script_source()}
         self.loaded = _loaded()
-        self.profile = profile
-        self.profile_entry = None
-        if profile is not None:
-            from r2bc.experiment.profiles import profile_record
-
-            self.profile_entry = profile_record(profile)
+        self.extra = extra
 
     def write(self, folder: Path) -> Path:
         imported_since = numeric_sources(_loaded() - self.loaded)  # what the run imported on its way
-        extra = {"profile": {"name": self.profile, "entry": self.profile_entry}} if self.profile else {}
-        return write_stamp(folder, self.command, sources={**imported_since, **self.sources}, **extra)
+        return write_stamp(folder, self.command, sources={**imported_since, **self.sources}, **self.extra)
 
 
 def package_versions() -> dict[str, str]:
@@ -173,13 +168,6 @@ def stale(folder: Path) -> Optional[str]:
     why += [f"{p} {stamp['packages'][p]} then, {_installed(p)} now" for p in moved]
     changed = [f for f, digest in stamp.get("sources", {}).items()
                if not (SOURCE_ROOT.parent / f).exists() or _digest(SOURCE_ROOT.parent / f) != digest]
-    profile = stamp.get("profile")
-    if profile:
-        from r2bc.experiment.profiles import PROFILES, profile_record
-
-        now = profile_record(profile["name"]) if profile["name"] in PROFILES else None
-        if now != profile["entry"]:
-            why.append(f"profile {profile['name']!r} " + ("changed since" if now else "is gone"))
     if changed:
         shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")
         why.append(f"changed since: {shown}")
