@@ -123,10 +123,11 @@ def test_sweep_collects_every_task_into_one_table(tmp_path, monkeypatch):
 def test_the_long_profile_runs_balance_and_transport_at_its_horizons_and_its_verdicts_meet_the_short_ones():
     from r2bc.experiment.claims import Claim, Comparison
     from r2bc.experiment.report import agreement_lines
+    from r2bc.experiment.profiles import default_tasks
     from r2bc.experiment.sweep import sweep_configs
     from r2bc.tasks import get_task
 
-    configs = sweep_configs("full-long")
+    configs = sweep_configs("full-long", default_tasks("full-long"))
     assert [get_task(t).horizon for t in configs] == [300, 500] and all(c.seeds == 10 for c in configs.values())
 
     def claims(task, outcomes):

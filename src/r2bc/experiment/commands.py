@@ -14,7 +14,7 @@ from r2bc.experiment.experts import expert_table, format_expert_rows
 from r2bc.experiment.report import write_report
 from r2bc.experiment.run import RunConfig, run_experiment, session_run
 from r2bc.experiment.score import score_policies
-from r2bc.experiment.profiles import PROFILES
+from r2bc.experiment.profiles import PROFILES, default_tasks, profile_record
 from r2bc.experiment.sweep import ENGINES, SweepFailed, run_sweep
 from r2bc.experts import expert_path, load_expert
 from r2bc.experts.settings import MappoSettings
@@ -106,14 +106,13 @@ SWEEP_ROOTS = ("r2bc.experiment.sweep",)
 
 def sweep(options: SweepOptions, argv: tuple = ()) -> None:
     """``argv``: the command line that made it, named in the report."""
-    from r2bc.experiment.profiles import profile_record
     from r2bc.storage.stamps import PendingStamp
 
     command = shlex.join(["r2bc", *argv])
     # the code its numbers come from, read now: an edit made while it runs is not what made them
     stamp = PendingStamp(command, SWEEP_ROOTS + (("r2bc.experiment.ray_engine",) if options.engine == "ray" else ()),
                          profile={"name": options.profile, "entry": profile_record(options.profile)})
-    tasks = [options.scenario.resolve(t) for t in options.task] if options.task else None
+    tasks = [options.scenario.resolve(t) for t in options.task] if options.task else default_tasks(options.profile)
     out = Path(options.out or f"results/{options.profile}")
     try:
         run_sweep(options.profile, out, tasks=tasks, progress=not options.quiet, engine=options.engine,

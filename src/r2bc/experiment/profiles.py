@@ -1,49 +1,37 @@
-"""The sweep's profiles: which tasks, seeds and demonstration budgets ``r2bc sweep --profile NAME`` runs.
+"""The sweep's profiles beyond the paper's protocol, and how a folder's profile is compared with today's.
 
-A profile is configuration, not computation: a sweep folder's stamp records its profile's entry by value
-(r2bc.storage.stamps), so adding or changing another profile leaves folders made under this one fresh.
+``r2bc sweep --profile NAME`` reads r2bc.experiment.sweep.PROFILES (quick, full); the long-horizon profile is
+added to that table here, where the command line loads it, so that a profile added or changed leaves the
+sweep module — whose source every sweep folder's stamp holds — as it is. A profile is configuration, not
+computation: a sweep folder's stamp records its own profile's entry by value (``stale_profile``).
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Optional
 
-from r2bc.methods import METHODS
-from r2bc.tasks import PAPER_TASKS
+from r2bc.experiment.sweep import ALL_METHODS, DEFAULT_TASKS, PROFILES, Profile
 
-ALL_METHODS = tuple(METHODS)
-
-
-@dataclass(frozen=True)
-class Profile:
-    seeds: int
-    budgets: dict
-    """task -> (budget, eval_every) in demonstration episodes."""
-    methods: tuple = ALL_METHODS
-    tasks: tuple = PAPER_TASKS
-    """What the sweep runs unless ``--task`` says otherwise."""
-
+__all__ = ["ALL_METHODS", "LONG_TASKS", "PROFILES", "Profile", "default_tasks", "profile_record", "stale_profile"]
 
 #: The long-horizon profile's tasks: at 100 steps no balance or transport episode can be finished
 #: (results/horizon-bound: 0% of the evaluation episodes within reach); at 300 steps 90% of balance's are, at
 #: 500 steps 44% of transport's. Their experts are trained at these horizons (experts/, `r2bc expert train`).
 LONG_TASKS = ("balance[horizon=300]", "transport[horizon=500]")
 
-PROFILES = {
-    "quick": Profile(seeds=2, budgets={"navigation": (12, 6), "balance": (12, 6), "buzz_wire": (8, 4),
-                                       "transport": (12, 6), "robot_navigation": (6, 3), "block_pushing": (6, 3)}),
-    # Past the paper's crossing points (R2BC overtakes JBC after 96, 144 and 54 demonstrations on navigation,
-    # balance and buzz wire) so that each curve can level off; transport's curves were still rising at 144.
-    "full": Profile(seeds=10, budgets={"navigation": (144, 24), "balance": (216, 36), "buzz_wire": (96, 16),
-                                      "transport": (288, 48), "robot_navigation": (240, 48),
-                                      "block_pushing": (240, 48)}),
-    # The same protocol where the tasks can be finished: an episode 3 and 5 times as long holds 3 and 5 times
-    # as many labelled steps, so two thirds and half of the full profile's demonstrations give more data.
-    "full-long": Profile(seeds=10, budgets={LONG_TASKS[0]: (144, 24), LONG_TASKS[1]: (144, 24)}, tasks=LONG_TASKS),
-}
+# The full protocol where the tasks can be finished: an episode 3 and 5 times as long holds 3 and 5 times as
+# many labelled steps, so two thirds and half of the full profile's demonstrations give more data.
+PROFILES["full-long"] = Profile(seeds=10, budgets={LONG_TASKS[0]: (144, 24), LONG_TASKS[1]: (144, 24)})
+
+_TASKS = {"full-long": LONG_TASKS}
+
+
+def default_tasks(name: str) -> tuple:
+    """What ``r2bc sweep --profile NAME`` runs unless ``--task`` says otherwise."""
+    return _TASKS.get(name, DEFAULT_TASKS)
 
 
 def profile_record(name: str) -> dict:

@@ -20,6 +20,7 @@ import json
 import os
 import time
 from concurrent.futures import wait
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
@@ -29,12 +30,36 @@ from r2bc.experiment import heldout
 from tqdm import tqdm
 
 from r2bc.engine import batch_invariant
-from r2bc.experiment.profiles import PROFILES
 from r2bc.experiment.run import RunConfig, prepare_run, progress_of, run_experiment, task_folder
+from r2bc.methods import METHODS
 from r2bc.processes import Worker
 from r2bc.storage.files import atomic_write, write_json
-from r2bc.tasks import get_task
+from r2bc.tasks import PAPER_TASKS, get_task
 from r2bc.timing import SECONDS, phases
+
+ALL_METHODS = tuple(METHODS)
+
+
+@dataclass(frozen=True)
+class Profile:
+    seeds: int
+    budgets: dict
+    """task -> (budget, eval_every) in demonstration episodes."""
+    methods: tuple = ALL_METHODS
+
+
+PROFILES = {
+    "quick": Profile(seeds=2, budgets={"navigation": (12, 6), "balance": (12, 6), "buzz_wire": (8, 4),
+                                       "transport": (12, 6), "robot_navigation": (6, 3), "block_pushing": (6, 3)}),
+    # Past the paper's crossing points (R2BC overtakes JBC after 96, 144 and 54 demonstrations on navigation,
+    # balance and buzz wire) so that each curve can level off; transport's curves were still rising at 144.
+    "full": Profile(seeds=10, budgets={"navigation": (144, 24), "balance": (216, 36), "buzz_wire": (96, 16),
+                                      "transport": (288, 48), "robot_navigation": (240, 48),
+                                      "block_pushing": (240, 48)}),
+}
+#: What a sweep runs unless ``--task`` says otherwise: the paper's simulated study (section V).
+DEFAULT_TASKS = PAPER_TASKS
+
 
 ENGINES = ("local", "ray")
 
@@ -45,7 +70,7 @@ def sweep_configs(profile_name: str, tasks=None, device: str = "cpu") -> dict[st
         raise ValueError(f"unknown profile {profile_name!r}; expected one of {', '.join(PROFILES)}")
     profile = PROFILES[profile_name]
     configs = {}
-    for task in tasks or profile.tasks:
+    for task in tasks or DEFAULT_TASKS:
         if task in profile.budgets:
             budget, every = profile.budgets[task]
         elif task.startswith("vmas:"):  # any VMAS scenario: whole rounds, as many per agent as the profile's navigation
