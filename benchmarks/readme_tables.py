@@ -1,7 +1,12 @@
-"""Write the README's result tables from the results folders, or check that they agree.
+"""Write the README's and the documentation's generated parts from their sources, or check that they agree.
 
-    python benchmarks/readme_tables.py            # rewrite every generated block of README.md
-    python benchmarks/readme_tables.py --check    # exit 1 and name each block that differs from its file
+    python benchmarks/readme_tables.py            # rewrite every generated block, page and figure
+    python benchmarks/readme_tables.py --check    # exit 1 and name each one that differs from its source
+
+Three kinds of generated content: the blocks of README.md and docs/**/*.md (below), the reference pages
+(``GENERATED_PAGES``: every command's ``--help``, every file format from its record), and the figures a docs
+page shows as ``figures/<folder>/<name>``, copied from ``results/<folder>/figures/<name>`` (the site cannot
+reach outside docs/).
 
 A generated block sits between two comments that name its source:
 
@@ -94,7 +99,7 @@ def fenced_blocks(text: str) -> list[list[str]]:
 def content(root: Path, block: Block) -> list[str]:
     source = root / block.path
     if not source.is_file():
-        raise TableError(f"{block.path} (named by the README's block at line {block.first}) does not exist")
+        raise TableError(f"{block.path} (named by a generated block at line {block.first}) does not exist")
     text = source.read_text()
     if block.part == "file":
         return ["```"] + [line.rstrip() for line in text.rstrip("\n").splitlines()] + ["```"]
@@ -121,23 +126,72 @@ def regenerate(readme: str, root: Path = ROOT) -> tuple[str, list[str]]:
     return "\n".join(out) + ("\n" if readme.endswith("\n") else ""), changed
 
 
+def pages(root: Path = ROOT) -> list[Path]:
+    """Every page that may hold generated blocks: the README and the documentation's pages."""
+    return [root / "README.md"] + sorted((root / "docs").rglob("*.md"))
+
+
+FIGURE = re.compile(r"\]\((figures/(?P<folder>[\w.-]+)/(?P<name>[\w.-]+\.png))\)")
+
+
+def figures(root: Path = ROOT) -> dict[Path, Path]:
+    """docs/figures/<folder>/<name> -> results/<folder>/figures/<name>, for every figure a docs page shows."""
+    wanted = {}
+    for page in sorted((root / "docs").rglob("*.md")):
+        for m in FIGURE.finditer(page.read_text()):
+            wanted[page.parent / m.group(1)] = root / "results" / m.group("folder") / "figures" / m.group("name")
+    return wanted
+
+
+def generated_pages(root: Path = ROOT) -> dict[Path, str]:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("docs_pages", Path(__file__).resolve().parent / "docs_pages.py")
+    docs_pages = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(docs_pages)
+    return {root / path: make() for path, make in docs_pages.GENERATED_PAGES.items()}
+
+
+def check_or_write(root: Path = ROOT, write: bool = True) -> list[str]:
+    """What differs from its source ('page: what'), after rewriting it when ``write``."""
+    changed = []
+    for page in pages(root):
+        text, blocks_changed = regenerate(page.read_text(), root)
+        changed += [f"{page.relative_to(root)} {line}" for line in blocks_changed]
+        if write and blocks_changed:
+            page.write_text(text)
+    for page, text in generated_pages(root).items():
+        if not page.exists() or page.read_text() != text:
+            changed.append(f"{page.relative_to(root)}: generated page")
+            if write:
+                page.parent.mkdir(parents=True, exist_ok=True)
+                page.write_text(text)
+    for copy, source in figures(root).items():
+        if not source.is_file():
+            raise TableError(f"{copy.relative_to(root)} is shown by a docs page, but {source.relative_to(root)} "
+                             "does not exist")
+        if not copy.exists() or copy.read_bytes() != source.read_bytes():
+            changed.append(f"{copy.relative_to(root)}: figure")
+            if write:
+                copy.parent.mkdir(parents=True, exist_ok=True)
+                copy.write_bytes(source.read_bytes())
+    return changed
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--check", action="store_true", help="change nothing; exit 1 if a block differs")
-    parser.add_argument("--readme", default=str(ROOT / "README.md"))
+    parser.add_argument("--check", action="store_true", help="change nothing; exit 1 if anything differs")
     args = parser.parse_args(argv)
-    readme = Path(args.readme)
     try:
-        text, changed = regenerate(readme.read_text(), readme.resolve().parent)
+        changed = check_or_write(ROOT, write=not args.check)
     except TableError as err:
         print(f"readme_tables: {err}", file=sys.stderr)
         return 2
     if args.check:
         for line in changed:
-            print(f"README.md {line} differs from its file: run python benchmarks/readme_tables.py")
+            print(f"{line} differs from its source: run python benchmarks/readme_tables.py")
         return 1 if changed else 0
-    readme.write_text(text)
-    print(f"{len(changed)} block(s) rewritten" + "".join(f"\n  {line}" for line in changed))
+    print(f"{len(changed)} part(s) rewritten" + "".join(f"\n  {line}" for line in changed))
     return 0
 
 

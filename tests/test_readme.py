@@ -16,25 +16,34 @@ spec.loader.exec_module(readme_tables)
 DECIMAL = re.compile(r"\d\.\d")
 
 
-def test_every_generated_block_equals_its_file():
-    _, changed = readme_tables.regenerate(README.read_text(), ROOT)
+def test_every_generated_block_page_and_figure_equals_its_source():
+    changed = readme_tables.check_or_write(ROOT, write=False)
     assert not changed, f"run python benchmarks/readme_tables.py: {changed}"
 
 
-def test_every_table_of_numbers_in_the_readme_is_generated():
-    lines = README.read_text().splitlines()
-    inside = set()
-    for block in readme_tables.blocks(lines):
-        inside.update(range(block.first, block.last))
-    copied = [i + 1 for i, line in enumerate(lines)
-              if line.startswith("|") and DECIMAL.search(line) and i not in inside]
-    assert not copied, f"README lines {copied[:5]} hold numbers in a table no script wrote"
-    sources = {block.path for block in readme_tables.blocks(lines)}
+def test_every_table_of_numbers_in_the_readme_and_the_docs_is_generated():
+    sources = set()
+    whole_pages = set(readme_tables.generated_pages(ROOT))  # written from the code, every line
+    for page in readme_tables.pages(ROOT):
+        if page in whole_pages:
+            continue
+        lines = page.read_text().splitlines()
+        inside = set()
+        for block in readme_tables.blocks(lines):
+            inside.update(range(block.first, block.last))
+        copied = [i + 1 for i, line in enumerate(lines)
+                  if line.startswith("|") and DECIMAL.search(line) and i not in inside]
+        assert not copied, f"{page.relative_to(ROOT)} lines {copied[:5]} hold numbers in a table no script wrote"
+        sources |= {block.path for block in readme_tables.blocks(lines)}
     for expected in ("results/experts/summary.md", "results/full/report.md",
                      "results/full-ray/same_rows.txt", "results/horizon-bound/summary.md"):
         assert expected in sources
     archived = sorted(p for p in sources if p.startswith("results/archive/"))
-    assert not archived, f"the README shows numbers older code made: {archived} (rerun them into results/)"
+    assert not archived, f"the README or the docs show numbers older code made: {archived} (rerun them)"
+
+
+def test_the_readme_fits_a_screenful_of_pages():
+    assert len(README.read_text().splitlines()) <= 200, "the README is a front door: the manual is docs/"
 
 
 def test_a_number_edited_by_hand_is_found(tmp_path):
