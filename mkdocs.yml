@@ -1,6 +1,5 @@
 site_name: r2bc
 site_description: Round-Robin Behavior Cloning — teach a robot team by demonstrating for one robot at a time
-repo_url: https://github.com/r2bc/r2bc
 docs_dir: docs
 strict: true
 theme:
