@@ -1,4 +1,5 @@
-"""The package's shape: layers with arrows one way (README, Architecture).
+"""The package's shape: layers with arrows one way (docs/architecture.md), checked by import-linter's
+contract in pyproject.toml (``lint-imports``); cycles and file lengths here.
 
     ground floor   randomness, timing, scaling, processes, storage.files     (need nothing of r2bc's)
     tasks          r2bc.tasks (the task table, VMAS probing, envs, the robot tasks)
@@ -20,24 +21,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import import_graph  # noqa: E402
 
 GROUND = {"r2bc.randomness", "r2bc.timing", "r2bc.scaling", "r2bc.processes", "r2bc.storage.files"}
-APPLICATIONS = ("r2bc.experiment", "r2bc.studio", "r2bc.robot")
 MAX_LINES = 400
-
-
-def layer(module: str) -> int:
-    if module in GROUND or module in ("r2bc", "r2bc.storage"):
-        return 0
-    if module.startswith("r2bc.tasks"):
-        return 1
-    if module.startswith(APPLICATIONS):
-        return 3
-    if module == "r2bc.cli":
-        return 4
-    return 2
-
-
-def application(module: str):
-    return next((a for a in APPLICATIONS if module == a or module.startswith(a + ".")), None)
 
 
 @pytest.fixture(scope="module")
@@ -51,18 +35,21 @@ def test_no_import_cycles(graph):
     assert not cycles, f"import cycles: {cycles}"
 
 
-def test_arrows_run_down_the_layers_and_applications_stay_apart(graph):
-    edges, _, _ = graph
-    upward = [(a, b) for a, ws in edges.items() for b in ws if layer(b) > layer(a)]
-    assert not upward, f"imports of a higher layer: {upward}"
-    across = [(a, b) for a, ws in edges.items() for b in ws
-              if application(a) and application(b) and application(a) != application(b)]
-    assert not across, f"an application imports another one: {across}"
+def test_arrows_run_down_the_layers_and_applications_stay_apart():
+    """import-linter's layers contract: nothing imports the command line, no application another, no module
+    one of a higher layer (every import counts, also one inside a function)."""
+    import os
+    import shutil
+    import subprocess
 
-
-def test_nothing_imports_the_command_line(graph):
-    edges, _, _ = graph
-    assert [a for a, ws in edges.items() if "r2bc.cli" in ws] == []
+    lint = shutil.which("lint-imports", path=str(Path(sys.executable).parent)) or shutil.which("lint-imports")
+    if lint is None:
+        if os.environ.get("CI"):
+            pytest.fail("import-linter is not installed: CI installs the test extra (.ci/run)")
+        pytest.skip("import-linter is not installed (pip install -e '.[test]')")
+    done = subprocess.run([lint, "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout[-3000:]
+    assert "1 kept, 0 broken" in done.stdout
 
 
 def test_no_source_file_is_over_400_lines(graph):
