@@ -60,8 +60,9 @@ def test_every_flag_of_0_3_0_is_still_there(command):
 
 
 def _readme_commands() -> list[list[str]]:
-    """Every ``r2bc ...`` line in the README's code blocks (continuations joined, comments dropped)."""
-    text = README.read_text()
+    """Every ``r2bc ...`` line in the code blocks of the README and the documentation's pages (continuations
+    joined, comments dropped)."""
+    text = "\n".join(p.read_text() for p in [README, *sorted((README.parent / "docs").glob("*.md"))])
     lines = []
     for block in re.findall(r"```bash\n(.*?)```", text, flags=re.S):
         for line in block.replace("\\\n", " ").splitlines():
@@ -71,7 +72,7 @@ def _readme_commands() -> list[list[str]]:
     return lines
 
 
-def test_every_command_line_the_readme_shows_parses_into_its_options_record():
+def test_every_command_line_the_readme_and_the_docs_show_parses_into_its_options_record():
     commands = _readme_commands()
     assert len(commands) >= 20
     parser = build_parser()
