@@ -38,6 +38,7 @@ from r2bc.tasks import make_env, reset_episodes
 from r2bc.tasks.robots.profiles import ARENA, PROFILES
 from r2bc.web import protocol
 from r2bc.web.pages import COUNTDOWN, DEADMAN, DEFAULT_CONTROLS, Pages, action_layout, agents_on_page, cancel
+from r2bc.web.launch import announce
 from r2bc.web.server import PageServer, folder_token
 from r2bc.web.world import VIEW, geometry, replay_message, show_reading
 
@@ -307,11 +308,9 @@ async def serve_deployment(studio: DeploymentStudio, options: ServerOptions = Se
     await server.start()
     try:
         await studio.start()
-        print(f"r2bc deploy: {studio.task.name} via the {studio.link_name} link; open {server.url}", flush=True)
-        if options.open:
-            import webbrowser
-
-            webbrowser.open(server.url)
+        announce(options.host, f"r2bc deploy: {studio.task.name} via the {studio.link_name} link", server.url,
+                 "anyone on this network who has the link below can\ntake over the robots. Share it only with "
+                 "the supervisor.", options.open)
         if on_ready is not None:
             on_ready(server)
         await studio.done.wait()

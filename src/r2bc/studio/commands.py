@@ -20,9 +20,6 @@ from r2bc.studio.timing import StudioOptions
 from r2bc.takeovers import TakeoverBudget
 from r2bc.tasks import get_task, task_slug
 
-LOOPBACK = ("127.0.0.1", "localhost", "::1")
-
-
 @dataclass(frozen=True)
 class PersonOrSimulated(DemonstratorOptions):
     """who demonstrates (you, or a simulated person through the page's own messages)"""
@@ -101,6 +98,7 @@ async def serve(session: Session, options: StudioOptions, server_options: Server
     demonstrator (the session's, unless a person) drives it through the websocket."""
     try:  # the studio extra: FastAPI, uvicorn, websockets
         from r2bc.studio.simulated import drive
+        from r2bc.web.launch import announce
         from r2bc.web.server import PageServer, folder_token
     except ImportError as exc:
         raise ValueError(f"the studio needs the studio extra ({exc.name} is missing): pip install -e '.[studio]'") \
@@ -113,16 +111,9 @@ async def serve(session: Session, options: StudioOptions, server_options: Server
     driver = None
     try:
         await studio.start()
-        if server_options.host not in LOOPBACK:
-            print("\n" + "!" * 78 + f"\nWARNING: the studio listens on {server_options.host}: anyone on this "
-                  "network who has the link below can\ndrive the session. Share the link only with the person "
-                  "teaching.\n" + "!" * 78, file=sys.stderr)
-        print(f"r2bc studio: {session.task.name}, {session.config.mode}, session {session.folder}")
-        print(f"open {server.url}", flush=True)
-        if server_options.open:
-            import webbrowser
-
-            webbrowser.open(server.url)
+        announce(server_options.host, f"r2bc studio: {session.task.name}, {session.config.mode}, session "
+                 f"{session.folder}", server.url, "anyone on this network who has the link below can\ndrive the "
+                 "session. Share the link only with the person teaching.", server_options.open)
         if on_ready is not None:
             on_ready(server)
         spec = session.config.demonstrator

@@ -28,12 +28,12 @@ from typing import Optional
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
+from r2bc.web.launch import host_names_this_machine, origin
 from r2bc.web.pages import DEFAULT_PORT, Pages
 from r2bc.web.protocol import MAX_MESSAGE_BYTES, BadMessage, parse
 
 log = logging.getLogger("r2bc.web")
 COOKIE = "r2bc_studio"
-LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
 STATIC = {"studio.js": "text/javascript", "studio.css": "text/css"}
 FORBIDDEN = """<!doctype html><meta charset="utf-8"><title>r2bc studio</title>
 <body style="font-family:sans-serif;max-width:40em;margin:4em auto">
@@ -103,11 +103,7 @@ def build_app(pages: Pages, token: str, port_of, bind_host: str) -> FastAPI:
     n_agents, action_dim = pages.task.n_agents, pages.task.action_dim
 
     def host_ok(host: Optional[str]) -> bool:
-        if not host:
-            return False
-        if bind_host not in ("127.0.0.1", "localhost", "::1"):
-            return True  # reached over the LAN: the token is the guard
-        return host in {f"{name}:{port_of()}" for name in LOOPBACK_NAMES}
+        return host_names_this_machine(host, bind_host, port_of())
 
     def authorised(value: Optional[str]) -> bool:
         return bool(value) and secrets.compare_digest(value, token)
@@ -220,8 +216,7 @@ class PageServer:
 
     @property
     def origin(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
-        return f"http://{host}:{self.port}"
+        return origin(self.host, self.port)
 
     @property
     def url(self) -> str:

@@ -79,6 +79,7 @@ def run_study(options: StudyRunOptions) -> None:
     try:
         from r2bc.studio.commands import check_expert
         from r2bc.studio.study.server import StudyServer
+        from r2bc.web.launch import announce
     except ImportError as exc:
         raise ValueError(f"the study needs the studio extra ({exc.name} is missing): pip install -e '.[studio]'") \
             from None
@@ -90,16 +91,14 @@ def run_study(options: StudyRunOptions) -> None:
     if options.countdown < 0:
         raise ValueError(f"--countdown must be >= 0, got {options.countdown}")
     server = StudyServer(study, plan, options.server, options.speed, options.countdown)
-    if options.server.host not in ("127.0.0.1", "localhost", "::1"):
-        print("\n" + "!" * 78 + f"\nWARNING: the study listens on {options.server.host}: anyone on this network who "
-              "has a link can\nopen it. Give the experimenter's link to no one; each participant gets their own.\n"
-              + "!" * 78, file=sys.stderr)
 
     def ready(s):
         done = sum(r["status"] != "enrolled" for r in study.participants())
-        print(f"r2bc study: {plan.title} ({plan.task}; {', '.join(c.name for c in plan.conditions)}), "
-              f"folder {study.folder}; {len(study.participants())} participants so far ({done} finished or withdrawn)")
-        print(f"open {s.origin}/?token={s.token}", flush=True)
+        announce(options.server.host, f"r2bc study: {plan.title} ({plan.task}; "
+                 f"{', '.join(c.name for c in plan.conditions)}), folder {study.folder}; "
+                 f"{len(study.participants())} participants so far ({done} finished or withdrawn)",
+                 f"{s.origin}/?token={s.token}", "anyone on this network who has a link can\nopen it. Give the "
+                 "experimenter's link to no one; each participant gets their own.", options.server.open)
         print("The experimenter's page enrols each participant and gives their link (open it on the participant's "
               "screen). Ctrl-C stops; the same command resumes everyone where they were.", flush=True)
 

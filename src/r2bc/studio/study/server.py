@@ -38,13 +38,13 @@ from r2bc.studio.study.instruments import SUS, TLX
 from r2bc.studio.study.plan import StudyPlan
 from r2bc.studio.study.walk import PRACTICE, Step, Walk, enroll
 from r2bc.studio.timing import LATE_TICK_MS, StudioOptions
+from r2bc.web.launch import host_names_this_machine, origin
 from r2bc.web.server import FORBIDDEN, folder_token
 
 log = logging.getLogger("r2bc.study")
 COOKIE, PARTICIPANT_COOKIE = "r2bc_study", "r2bc_participant"
 PAGES = {"experimenter": "experimenter.html", "participant": "participant.html"}
 STATIC = {"study.js": "text/javascript", "study.css": "text/css"}
-LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
 
@@ -83,8 +83,7 @@ class StudyServer:
 
     @property
     def origin(self) -> str:
-        host = "127.0.0.1" if self.options.host in ("0.0.0.0", "::") else self.options.host
-        return f"http://{host}:{self.port}"
+        return origin(self.options.host, self.port)
 
     async def run(self, on_ready=None) -> None:
         task = asyncio.create_task(self.server.serve())
@@ -212,12 +211,7 @@ class StudyServer:
         app = FastAPI(docs_url=None, redoc_url=None, openapi_url=None)
 
         def host_ok(request: Request) -> bool:
-            host = request.headers.get("host")
-            if not host:
-                return False
-            if self.options.host not in LOOPBACK:
-                return True  # reached over the LAN: the token and the keys are the guard
-            return host in {f"{name}:{self.port}" for name in ("127.0.0.1", "localhost", "[::1]")}
+            return host_names_this_machine(request.headers.get("host"), self.options.host, self.port)
 
         def experimenter(request: Request) -> bool:
             given = request.cookies.get(COOKIE)
