@@ -4,6 +4,7 @@ import time
 
 import numpy as np
 import pytest
+from extras import needs
 
 from r2bc.policies import DECENTRALIZED, Team, save_policy
 from r2bc.robot.deploy import Supervisor, deploy
@@ -16,7 +17,7 @@ from r2bc.takeovers import TakeoverBudget
 from r2bc.tasks import get_task
 from r2bc.tasks.robots.profiles import HERO
 
-pytest.importorskip("websockets")
+needs("websockets")
 from fake_rosbridge import FakeRosbridge  # noqa: E402
 
 NAV = get_task("robot_navigation")

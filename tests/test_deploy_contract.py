@@ -7,8 +7,9 @@ import threading
 
 import numpy as np
 import pytest
+from extras import needs
 
-pytest.importorskip("websockets")
+needs("websockets")
 
 import deploy_faults as faults  # noqa: E402
 from r2bc.cli import main  # noqa: E402

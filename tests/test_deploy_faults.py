@@ -7,8 +7,9 @@ import re
 import signal
 
 import pytest
+from extras import needs
 
-pytest.importorskip("websockets")
+needs("websockets")
 
 import deploy_faults as faults  # noqa: E402
 from r2bc.robot.runtime import load  # noqa: E402

@@ -7,10 +7,11 @@ import time
 
 import numpy as np
 import pytest
+from extras import needs
 import torch
 
-pytest.importorskip("fastapi")
-websockets = pytest.importorskip("websockets")
+needs("fastapi")
+websockets = needs("websockets")
 
 from r2bc.policies import DECENTRALIZED, Team, save_policy  # noqa: E402
 from r2bc.robot.export import export  # noqa: E402

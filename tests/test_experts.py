@@ -1,4 +1,5 @@
 import pytest
+from extras import needs
 import torch
 
 from r2bc.evaluate import evaluate, random_return
@@ -53,7 +54,7 @@ def test_expert_of_the_wrong_size_is_refused(tmp_path, nav):
 def test_exported_actor_acts_like_benchmarl_policy(name, tmp_path):
     """The plain-torch expert gives BenchMARL's deterministic MAPPO action exactly, also where the actions are
     bounded otherwise than [-1, 1] (the robots' velocities)."""
-    pytest.importorskip("benchmarl")
+    needs("benchmarl")
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -77,7 +78,7 @@ def test_exported_actor_acts_like_benchmarl_policy(name, tmp_path):
 
 def test_expert_loaded_into_benchmarl_actor_exports_back_unchanged(nav, tmp_path):
     """--init-from and --init-from-heuristic start MAPPO's actor from an r2bc expert: the round trip is exact."""
-    pytest.importorskip("benchmarl")
+    needs("benchmarl")
     from r2bc.experts.mappo import _load_actor, build_experiment, export_actor
     from r2bc.experts.settings import MappoSettings
 
@@ -92,7 +93,7 @@ def test_expert_loaded_into_benchmarl_actor_exports_back_unchanged(nav, tmp_path
 def test_the_sampled_expert_draws_from_benchmarls_policy_and_the_start_scale_is_set(nav, tmp_path):
     """Expert.sampled is the policy MAPPO collects with (TanhNormal around the mean action, BenchMARL's scale),
     and --start-std sets that scale for a training from scratch."""
-    pytest.importorskip("benchmarl")
+    needs("benchmarl")
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -172,7 +173,7 @@ def test_expert_train_ends_with_the_expert_beside_random_still_and_the_heuristic
 def test_an_expert_of_agents_that_differ_acts_like_each_benchmarl_group(name, tmp_path):
     """Agents that differ are one BenchMARL group each (its own actor, its own action size and bounds): the
     exported expert gives each group's deterministic MAPPO action, padded to the widest agent's with zeros."""
-    pytest.importorskip("benchmarl")
+    needs("benchmarl")
     from tensordict import TensorDict
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -258,7 +259,7 @@ def test_the_experts_kept_weight_copies_follow_its_weights(nav):
 def test_expert_train_refuses_to_overwrite_a_training_and_says_how_to_resume_it(tmp_path, capsys, monkeypatch):
     """A plain rerun on a work folder that holds a training refuses with one line (it would rewrite
     validation.csv and the best checkpoint); an interrupted training says to add --resume."""
-    pytest.importorskip("benchmarl")
+    needs("benchmarl")
     import r2bc.experts.mappo as mappo
     from r2bc.cli import main
 

@@ -10,9 +10,10 @@ import sys
 import time
 
 import pytest
+from extras import needs
 from process_table import descendants, processes, wait_gone
 
-pytest.importorskip("fastapi")
+needs("fastapi")
 
 from r2bc.demonstrators import DemonstratorSpec  # noqa: E402
 from r2bc.options import ServerOptions  # noqa: E402

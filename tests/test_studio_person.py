@@ -11,10 +11,11 @@ import threading
 import time
 
 import pytest
+from extras import needs
 import torch
 
-pytest.importorskip("fastapi")
-websockets = pytest.importorskip("websockets")
+needs("fastapi")
+websockets = needs("websockets")
 
 from studio_helpers import with_server  # noqa: E402
 

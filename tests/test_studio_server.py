@@ -9,11 +9,12 @@ import sys
 import time
 
 import pytest
+from extras import needs
 import torch
 
-pytest.importorskip("fastapi")
-httpx = pytest.importorskip("httpx")
-websockets = pytest.importorskip("websockets")
+needs("fastapi")
+httpx = needs("httpx")
+websockets = needs("websockets")
 
 from studio_helpers import with_server  # noqa: E402
 
