@@ -97,6 +97,10 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     from r2bc.robot.runtime import load
+    from r2bc.storage.stamps import PendingStamp, script_command
+
+    # `r2bc deploy` subprocesses and the export they drive: the deploy command's code and the export's, read now
+    stamp = PendingStamp(script_command(), ("r2bc.robot.commands", "r2bc.robot.export"))
 
     exported = faults.hard_driving_export(Path(tempfile.mkdtemp()))
     controller = load(exported)
@@ -146,9 +150,7 @@ def main() -> None:
                   "zeros (the wait for poses and the clocks' second included). The profile's limits: 0.15 m/s, "
                   "2.0 rad/s."]
     (out / "faults.md").write_text("\n".join(lines) + "\n")
-    from r2bc.storage.stamps import EVERY_MODULE, script_command, write_stamp
-
-    write_stamp(out, script_command(), EVERY_MODULE)  # the code these numbers came from
+    stamp.write(out)  # the code these numbers came from
     print("\n".join(lines))
 
 

@@ -148,6 +148,10 @@ def main() -> None:
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    from r2bc.storage.stamps import PendingStamp, script_command
+
+    # `r2bc train` subprocesses, then refits and scores here: the code of both, read now
+    stamp = PendingStamp(script_command(), ("r2bc.experiment.run", "r2bc.storage.episodes", "r2bc.stats"))
     started = time.monotonic()
     rows = []
     for task in args.tasks:
@@ -161,9 +165,7 @@ def main() -> None:
     pd.DataFrame(rows).to_csv(out / "results.csv", index=False)
     text = summarize(rows, args, (time.monotonic() - started) / 60)
     (out / "summary.md").write_text(text)
-    from r2bc.storage.stamps import EVERY_MODULE, script_command, write_stamp
-
-    write_stamp(out, script_command(), EVERY_MODULE)  # the code these numbers came from
+    stamp.write(out)  # the code these numbers came from
     print(text)
 
 
