@@ -99,7 +99,8 @@ def numeric_sources(modules=None) -> dict[str, str]:
 class PendingStamp:
     """A stamp begun when a run starts (its sources read then) and written when its numbers are: the code a
     folder records is the code that ran, even if a file is edited while it runs. ``roots``: the modules the
-    numbers are computed by (their import closure counts; None: what this process has loaded by now);
+    numbers are computed by (their import closure counts — a module a subprocess imports inside a function is
+    not in it, so name it too; None: what this process has loaded by now);
     ``extra``: more of what made the numbers, recorded as given (a sweep's profile entry)."""
 
     def __init__(self, command: str, roots=None, **extra):
