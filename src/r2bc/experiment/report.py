@@ -53,8 +53,15 @@ def task_level_table(results) -> list[str]:
 
 
 def read_references(folder: Path) -> dict:
-    """task -> the reference.json of each task's run folder in a sweep folder (random, expert, standing still)."""
-    return {p.parent.name: json.loads(p.read_text()) for p in sorted(Path(folder).glob("*/reference.json"))}
+    """task -> the reference.json of each task's run folder in a sweep folder (random, expert, standing still),
+    by the task its config.json names (a folder's name is the task's slug: ``transport_horizon=500``)."""
+    out = {}
+    for p in sorted(Path(folder).glob("*/reference.json")):
+        config = p.parent / "config.json"
+        task = json.loads(config.read_text()).get("config", {}).get("task", p.parent.name) if config.exists() \
+            else p.parent.name
+        out[task] = json.loads(p.read_text())
+    return out
 
 
 def headroom_lines(references: dict) -> list[str]:
