@@ -5,8 +5,8 @@
 
 Three kinds of generated content: the blocks of README.md and docs/**/*.md (below), the reference pages
 (``GENERATED_PAGES``: every command's ``--help``, every file format from its record), and the figures a docs
-page shows as ``figures/<folder>/<name>``, copied from ``results/<folder>/figures/<name>`` (the site cannot
-reach outside docs/).
+page shows as ``figures/<folder>/<name>``, copied from ``results/<folder>/figures/<name>`` or
+``results/<folder>/<name>`` (the site cannot reach outside docs/).
 
 A generated block sits between two comments that name its source:
 
@@ -135,11 +135,13 @@ FIGURE = re.compile(r"\]\((figures/(?P<folder>[\w.-]+)/(?P<name>[\w.-]+\.png))\)
 
 
 def figures(root: Path = ROOT) -> dict[Path, Path]:
-    """docs/figures/<folder>/<name> -> results/<folder>/figures/<name>, for every figure a docs page shows."""
+    """docs/figures/<folder>/<name> -> its file under results/<folder>/, for every figure a docs page shows."""
     wanted = {}
     for page in sorted((root / "docs").rglob("*.md")):
         for m in FIGURE.finditer(page.read_text()):
-            wanted[page.parent / m.group(1)] = root / "results" / m.group("folder") / "figures" / m.group("name")
+            folder = root / "results" / m.group("folder")
+            in_figures = folder / "figures" / m.group("name")  # a sweep's figures/, else the folder itself
+            wanted[page.parent / m.group(1)] = in_figures if in_figures.exists() else folder / m.group("name")
     return wanted
 
 

@@ -300,7 +300,7 @@ def figures(rows: list[dict], summary: list[dict], s: dict, out: Path) -> None:
         ax.set_xticks(x, [f"{r['interventions']} takeover" + ("" if r["interventions"] == 1 else "s") for r in part])
         ax.set(title=task.replace("_", " "), ylabel="cumulative reward (30 s)")
         ax.axhline(0, color="k", lw=0.5)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="lower right")  # the differences are written across the top
     fig.suptitle(f"Mean over {s['seeds']} training seeds x {s['configs']} configurations (dots: each seed); "
                  "R2BC − JBC with its 95% hierarchical bootstrap interval", fontsize=9)
     fig.tight_layout()
