@@ -75,12 +75,12 @@ def _default(f: dataclasses.Field) -> str:
 
 
 def record_table(cls) -> list[str]:
-    hints = typing.get_type_hints(cls) if not isinstance(cls, str) else {}
+    hints = typing.get_type_hints(cls)
     docs = _field_docs(cls)
     lines = ["| field | type | default | meaning |", "|---|---|---|---|"]
     for f in dataclasses.fields(cls):
         meaning = docs.get(f.name, "").replace("|", "\\|")
-        lines.append(f"| `{f.name}` | {_type_name(hints.get(f.name, f.type)).replace('|', 'or')} | "
+        lines.append(f"| `{f.name}` | {_type_name(hints.get(f.name, f.type))} | "
                      f"{_default(f).replace('|', chr(92) + '|')} | {meaning} |")
     return lines
 

@@ -38,15 +38,11 @@ def test_no_import_cycles(graph):
 def test_arrows_run_down_the_layers_and_applications_stay_apart():
     """import-linter's layers contract: nothing imports the command line, no application another, no module
     one of a higher layer (every import counts, also one inside a function)."""
-    import os
-    import shutil
     import subprocess
 
-    lint = shutil.which("lint-imports", path=str(Path(sys.executable).parent)) or shutil.which("lint-imports")
-    if lint is None:
-        if os.environ.get("CI"):
-            pytest.fail("import-linter is not installed: CI installs the test extra (.ci/run)")
-        pytest.skip("import-linter is not installed (pip install -e '.[test]')")
+    from extras import tool
+
+    lint = tool("lint-imports", "test")
     done = subprocess.run([lint, "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-3000:]
     assert "1 kept, 0 broken" in done.stdout

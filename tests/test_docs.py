@@ -2,29 +2,20 @@
 
 import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from extras import tool
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _mkdocs() -> str:
-    found = shutil.which("mkdocs", path=str(Path(sys.executable).parent)) or shutil.which("mkdocs")
-    if found is None:
-        if os.environ.get("CI"):
-            pytest.fail("mkdocs is not installed: CI installs the docs extra (.ci/run)")
-        pytest.skip("mkdocs is not installed (pip install -e '.[docs]')")
-    return found
-
-
 def test_the_site_builds_strict(tmp_path):
     """--strict: a link to a page or an anchor that does not exist, or a page outside the nav, fails."""
-    done = subprocess.run([_mkdocs(), "build", "--strict", "--site-dir", str(tmp_path / "site")], cwd=ROOT,
-                          capture_output=True, text=True, timeout=300,
+    done = subprocess.run([tool("mkdocs", "docs"), "build", "--strict", "--site-dir", str(tmp_path / "site")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300,
                           env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
     assert done.returncode == 0, done.stderr[-3000:]
     for page in ("index.html", "reference/cli/index.html", "reference/formats/index.html", "api/index.html"):

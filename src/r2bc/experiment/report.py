@@ -13,10 +13,11 @@ import pandas as pd
 from r2bc.experiment import heldout
 from r2bc.experiment.claims import ALPHA, MARGIN, MIN_SEEDS, SATURATED, check_claims, headroom, paper_task
 from r2bc.experiment.plots import ablation_figure, loss_gap_figure, scores_figure, task_level_figure
+from r2bc.experiment.run import RUN_FOLDER
 from r2bc.stats import (aggregate_probability_of_improvement, compare_to_baselines, final_rows, holm, iqm,
                         stratified_bootstrap, summarize, welch_p)
 from r2bc.experiment.table import format_table
-from r2bc.storage.files import write_text
+from r2bc.storage.files import read_marker, write_text
 
 def aggregates(results) -> list[str]:
     """Markdown: each method's IQM of the normalized score over every task's runs at the final budget, with its
@@ -57,9 +58,8 @@ def read_references(folder: Path) -> dict:
     by the task its config.json names (a folder's name is the task's slug: ``transport_horizon=500``)."""
     out = {}
     for p in sorted(Path(folder).glob("*/reference.json")):
-        config = p.parent / "config.json"
-        task = json.loads(config.read_text()).get("config", {}).get("task", p.parent.name) if config.exists() \
-            else p.parent.name
+        run = p.parent
+        task = read_marker(run, RUN_FOLDER)["config"]["task"] if (run / RUN_FOLDER.marker).exists() else run.name
         out[task] = json.loads(p.read_text())
     return out
 

@@ -84,9 +84,9 @@ def numeric_sources(modules=None) -> dict[str, str]:
     for name in sorted(set(names)):
         if name in PRESENTATION:
             continue
-        spec = sys.modules.get(name)
-        file = getattr(spec, "__file__", None)
-        if file is None:
+        module = sys.modules.get(name)
+        file = getattr(module, "__file__", None)
+        if file is None:  # a module of another process's closure, not loaded here
             import importlib.util
 
             found = importlib.util.find_spec(name)

@@ -47,7 +47,6 @@ PAGES = {"experimenter": "experimenter.html", "participant": "participant.html"}
 STATIC = {"study.js": "text/javascript", "study.css": "text/css"}
 
 
-
 def _static(name: str) -> str:
     return resources.files("r2bc.studio.study").joinpath("static", name).read_text()
 
