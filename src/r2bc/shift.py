@@ -75,3 +75,21 @@ def covariate_shift(taught: torch.Tensor, visited: torch.Tensor, max_points: int
         floors.append(energy_distance(shuffled[:half], shuffled[half:]))
     floors = torch.tensor(floors, dtype=torch.float64)
     return Shift(distance, float(floors.mean()), float(floors.std()) if repeats > 1 else 0.0)
+
+
+def agent_shifts(buffer_obs: torch.Tensor, buffer_keep: torch.Tensor, visited_obs: torch.Tensor,
+                 visited_alive: torch.Tensor, max_points: int = 1000) -> list[list[Shift]]:
+    """Every training seed's and agent's shift ``[S][N]``: its demonstrated observations (buffer obs
+    [S, E, T, N, O] where keep [S, E, T, N]) against its observations as its team acts at evaluation
+    (obs [S, M, T, N, O] where alive [S, M, T]). An agent taught fewer than 4 steps has no shift (None)."""
+    S, N = buffer_obs.shape[0], buffer_obs.shape[3]
+    out = []
+    for s in range(S):
+        row = []
+        for n in range(N):
+            taught = buffer_obs[s, :, :, n][buffer_keep[s, :, :, n]]
+            visited = visited_obs[s, :, :, n][visited_alive[s]]
+            row.append(covariate_shift(taught, visited, max_points, seed=s * 1009 + n) if len(taught) >= 4
+                       else None)
+        out.append(row)
+    return out

@@ -1,0 +1,122 @@
+"""Learning curves of R2BC under a turn rule or several teachers, measured at every budget point, and the
+statistics that compare two of them (the turns and teachers studies: benchmarks/turns.py, benchmarks/teachers.py).
+
+``learning_curve`` advances a schedule (r2bc.turns.NeedSchedule, r2bc.turns.TeacherSchedule) to each point and
+scores the policies there on the 50 evaluation episodes, as a sweep does (r2bc.experiment.run): the normalized
+score, the loss gap (the expert relabels the visited states), and the covariate shift of every agent — the
+energy distance between the states it was taught on and the states it visits as its team acts
+(r2bc.shift.agent_shifts, with its noise floor). It is a generator of r2bc.engine, so several curves run in
+lockstep, their episodes one VMAS batch.
+
+``compare``: paired by training seed (the same initial states for every rule), the area under the learning
+curve (normalized score averaged over the budget points) and the demonstrations needed to reach a fraction of
+the expert's score, each rule against a baseline; two-sided paired t-tests, Holm over every comparison given,
+and the paired effect size d_z = mean difference / its standard deviation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+from r2bc.engine import Collect, Steps
+from r2bc.evaluate import Reference, evaluation
+from r2bc.experiment.run import _mse
+from r2bc.methods import Context
+from r2bc.policies import DECENTRALIZED
+from r2bc.shift import agent_shifts
+from r2bc.stats import holm
+
+
+def learning_curve(ctx: Context, schedule, points: list[int], ref: Reference, labels: dict) -> Steps:
+    """Rows (one per training seed and point, ``labels`` added to each) of ``schedule`` taught up to each of
+    ``points``; returns (rows, team, state)."""
+    team, state, rows = ctx.new_team(DECENTRALIZED), ctx.start(), []
+    for point in points:
+        while state.demos < point:
+            state = yield from schedule.steps(ctx, state, team, point)
+        seeds, roles = evaluation(ctx.task, team.act, len(ctx.seeds), labeller=ctx.expert)
+        episodes = yield Collect(seeds, roles, phase="evaluation")
+        shifts = agent_shifts(state.buffer.obs, state.buffer.keep, episodes.obs, episodes.alive)
+        taught = state.buffer.keep.any(2).sum(1)  # [S, N] demonstrations per agent
+        buffer = state.buffer  # the loss gap as a sweep measures it (r2bc.experiment.run)
+        train_loss = _mse(team.act(buffer.obs.flatten(1, 2)), buffer.label.flatten(1, 2), buffer.keep.flatten(1, 2))
+        test_loss = _mse(episodes.action.flatten(1, 2), episodes.label.flatten(1, 2), episodes.keep.flatten(1, 2))
+        for i, seed in enumerate(ctx.seeds):
+            ret = episodes.returns[i].mean().item()
+            known = [x for x in shifts[i] if x is not None]
+            rows.append({**labels, "seed": seed, "demos": state.demos, "return": ret,
+                         "normalized_score": float(ref.normalize(ret)),
+                         "success": episodes.success[i].float().mean().item() if ctx.task.has_success else math.nan,
+                         "train_loss": train_loss[i].item(), "test_loss": test_loss[i].item(),
+                         "loss_gap": (test_loss[i] - train_loss[i]).item(),
+                         "shift": float(np.mean([x.distance for x in known])) if known else math.nan,
+                         "shift_floor": float(np.mean([x.floor for x in known])) if known else math.nan,
+                         "shift_above_floor": sum(x.above_floor for x in known),
+                         "taught_per_agent": " ".join(str(int(c)) for c in taught[i])})
+    return rows, team, state
+
+
+def area_under_curve(curve: pd.DataFrame) -> float:
+    """The normalized score averaged over the budget points (one seed's curve, one row per point)."""
+    return float(curve.sort_values("demos").normalized_score.mean())
+
+
+def demos_to_reach(curve: pd.DataFrame, level: float) -> float:
+    """The first budget point whose normalized score is at least ``level``; inf where none is."""
+    reached = curve[curve.normalized_score >= level].demos
+    return float(reached.min()) if len(reached) else math.inf
+
+
+def per_seed(rows: pd.DataFrame, level: float, by: list[str]) -> pd.DataFrame:
+    """Each curve's (``by`` + seed) area under the curve, demonstrations to ``level`` and final score."""
+    out = []
+    for key, curve in rows.groupby(by + ["seed"], sort=False):
+        final = curve[curve.demos == curve.demos.max()]
+        out.append({**dict(zip(by + ["seed"], key)), "auc": area_under_curve(curve),
+                    "to_level": demos_to_reach(curve, level), "final": float(final.normalized_score.mean()),
+                    "final_shift": float(final["shift"].mean()), "final_loss_gap": float(final.loss_gap.mean())})
+    return pd.DataFrame(out)
+
+
+def compare(seeds: pd.DataFrame, arm: str, baseline: str, within: list[str], budget_of) -> pd.DataFrame:
+    """Every arm of column ``arm`` against ``baseline``, per group of ``within``, paired by seed: the mean
+    paired difference in AUC and in demonstrations to the level (a curve that never reaches it counts as one
+    point past the budget, ``budget_of(group)``; reported as reached by how many seeds), p (two-sided paired
+    t), Holm over every row, d_z and a verdict."""
+    from scipy import stats as st
+
+    rows = []
+    for key, group in seeds.groupby(within, sort=False):
+        key = key if isinstance(key, tuple) else (key,)
+        base = group[group[arm] == baseline].set_index("seed")
+        for other in [a for a in group[arm].unique() if a != baseline]:
+            mine = group[group[arm] == other].set_index("seed").reindex(base.index)
+            for measure in ("auc", "to_level"):
+                past = budget_of(dict(zip(within, key)))
+                a = mine[measure].replace(math.inf, past).to_numpy(float)
+                b = base[measure].replace(math.inf, past).to_numpy(float)
+                d = a - b
+                p = st.ttest_rel(a, b).pvalue if len(d) > 1 and np.std(d) > 0 else (1.0 if len(d) > 1 else math.nan)
+                rows.append({**dict(zip(within, key)), "rule": other, "against": baseline, "measure": measure,
+                             "arm": float(np.mean(a)), "baseline": float(np.mean(b)), "difference": float(d.mean()),
+                             "d_z": float(d.mean() / d.std(ddof=1)) if len(d) > 1 and d.std(ddof=1) > 0 else 0.0,
+                             "p": float(p), "reached": int(np.isfinite(mine[measure]).sum()),
+                             "baseline_reached": int(np.isfinite(base[measure]).sum()), "seeds": len(d),
+                             "saturated": bool(base.final.mean() >= 0.95 and mine.final.mean() >= 0.95
+                                               and measure == "auc" and base.auc.mean() >= 0.9)})
+    table = pd.DataFrame(rows)
+    if len(table):
+        table["p_holm"] = holm(table.p.to_numpy())
+        table["verdict"] = [_verdict(r) for r in table.itertuples()]
+    return table
+
+
+def _verdict(row) -> str:
+    if row.measure == "to_level" and row.reached == 0 and row.baseline_reached == 0:
+        return "neither reaches it"
+    if not row.p_holm < 0.05:
+        return "saturated" if row.saturated else "no difference detected"
+    better = row.difference > 0 if row.measure == "auc" else row.difference < 0
+    return "helps" if better else "hurts"
