@@ -170,7 +170,10 @@ def main() -> None:
     parser.add_argument("--out", default="results/turns")
     args = parser.parse_args()
     sys.path.insert(0, str(ROOT / "src"))
+    from r2bc.processes import set_threads
     from r2bc.storage.stamps import IN_PROGRESS, PendingStamp, script_command
+
+    set_threads()
 
     out = Path(args.out)
     (out / "cells").mkdir(parents=True, exist_ok=True)
