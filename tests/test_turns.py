@@ -1,0 +1,102 @@
+"""Turn rules and several teachers (r2bc.turns): who is taught next, and by whom."""
+
+import pytest
+import torch
+from literal_turns import literal_uncertainty
+
+from r2bc.buffer import Buffers
+from r2bc.demonstrators import Demonstrator, ExpertDemonstrator, Imperfections, SimulatedPerson
+from r2bc.engine import run_alone
+from r2bc.methods import Context, get_method
+from r2bc.turns import NeedSchedule, TeacherSchedule, bootstrap, check_rule, most_in_need, seat_drives
+
+FAST = dict(hidden=(32, 32))
+
+
+def _teach(ctx, schedule, target):
+    team, state = ctx.new_team("decentralized"), ctx.start()
+    while state.demos < target:
+        state = run_alone(ctx.task, schedule.steps(ctx, state, team, target))
+    return team, state
+
+
+def test_the_most_needy_agent_is_taught_and_ties_go_round_robin():
+    need = torch.tensor([[0.1, 0.5, 0.2], [0.3, 0.3, 0.3], [0.3, 0.1, 0.3]])
+    assert most_in_need(need, torch.tensor([0, 0, 0])).tolist() == [1, 1, 2]
+    assert most_in_need(need, torch.tensor([2, 1, 2])).tolist() == [1, 2, 0]
+
+
+def test_seats_cover_every_agent_once_per_round():
+    assert [seat_drives(3, 2, e) for e in range(4)] == [[0, 1], [2, -1], [0, 1], [2, -1]]
+    assert [seat_drives(3, 1, e) for e in range(3)] == [[0], [1], [2]]  # one teacher: round-robin
+    assert [seat_drives(6, 3, e) for e in range(2)] == [[0, 1, 2], [3, 4, 5]]
+    with pytest.raises(ValueError, match="between 1 and the number of agents"):
+        seat_drives(2, 3, 0)
+
+
+def test_each_member_draws_its_own_share_of_the_demonstrated_steps():
+    keep = torch.zeros(2, 3, 50, 2, dtype=torch.bool)
+    keep[:, :, :40, 0] = True
+    buffer = Buffers(torch.randn(2, 3, 50, 2, 4), torch.randn(2, 3, 50, 2, 1), keep)
+    shares = bootstrap(buffer, [0, 1], 3, draw=0)
+    assert shares.keep.shape == (6, 3, 50, 2)
+    assert not (shares.keep & ~keep.repeat_interleave(3, 0)).any()  # only what was demonstrated
+    fraction = shares.keep.float().sum() / keep.repeat_interleave(3, 0).float().sum()
+    assert 0.58 < fraction < 0.68  # 1 - 1/e of it
+    assert not torch.equal(shares.keep[0], shares.keep[1])  # members differ
+    assert torch.equal(bootstrap(buffer, [0, 1], 3, draw=0).keep, shares.keep)  # and are reproducible
+    assert not torch.equal(bootstrap(buffer, [0, 1], 3, draw=1).keep, shares.keep)  # each refit draws afresh
+    alone = bootstrap(Buffers(buffer.obs[1:], buffer.label[1:], keep[1:]), [1], 3, draw=0)
+    assert torch.equal(alone.keep, shares.keep[3:])  # a seed's draws do not depend on the seeds beside it
+
+
+def test_round_robin_through_the_need_schedule_is_r2bc(nav, nav_demonstrator):
+    ctx = Context(nav, nav_demonstrator, [0, 1], budget=6, **FAST)
+    _, mine = _teach(ctx, NeedSchedule(ctx, "round-robin"), 6)
+    _, theirs = _teach(ctx, get_method("r2bc"), 6)
+    assert torch.equal(mine.buffer.obs, theirs.buffer.obs) and torch.equal(mine.buffer.label, theirs.buffer.label)
+
+
+class _Still(Demonstrator):
+    name = "still"
+
+    def act(self, obs, drives):
+        return torch.zeros(*obs.shape[:-1], 2)
+
+
+def test_one_teacher_is_r2bc_and_each_seat_labels_only_its_own_robot(nav, nav_expert):
+    person = lambda: SimulatedPerson(ExpertDemonstrator(nav_expert), nav, Imperfections(reaction_delay=0.2, seed=0))
+    ctx = Context(nav, person(), [0, 1], budget=6, **FAST)
+    _, alone = _teach(ctx, TeacherSchedule([person()]), 6)
+    _, r2bc = _teach(ctx, get_method("r2bc"), 6)
+    assert torch.equal(alone.buffer.obs, r2bc.buffer.obs) and torch.equal(alone.buffer.label, r2bc.buffer.label)
+
+    ctx = Context(nav, ExpertDemonstrator(nav_expert), [0], budget=6, **FAST)
+    _, two = _teach(ctx, TeacherSchedule([ExpertDemonstrator(nav_expert), _Still()]), 6)
+    taught = two.buffer.keep.any(2)[0]  # [episodes, agents]
+    assert taught.tolist() == [[True, True, False], [False, False, True]] * 2  # a round is 2 episodes
+    label = two.buffer.label[0]
+    seat_one = label[0, :, 1][two.buffer.keep[0, 0, :, 1]]
+    assert seat_one.abs().sum() == 0  # agent 1 is seat 1's: the still teacher's labels, nobody else's
+    assert label[0, :, 0][two.buffer.keep[0, 0, :, 0]].abs().sum() > 0  # agent 0 is the expert's
+    assert label[1, :, 2][two.buffer.keep[0, 1, :, 2]].abs().sum() > 0  # agent 2, episode 1: seat 0, the expert
+    assert two.demos == 6 and two.round == 2 and two.fits == 2
+
+
+@pytest.mark.slow
+def test_the_batched_uncertainty_rule_chooses_as_the_literal_loop(nav, nav_demonstrator):
+    ctx = Context(nav, nav_demonstrator, [0, 1], budget=9, **FAST)
+    schedule = NeedSchedule(ctx, "uncertainty")
+    _, state = _teach(ctx, schedule, 9)
+    batched = state.buffer.keep.any(2)  # [S, episodes, agents]
+    for i, seed in enumerate(ctx.seeds):
+        lit = literal_uncertainty(nav, nav_demonstrator, seed, budget=9, hidden=FAST["hidden"])
+        assert batched[i].float().argmax(-1).tolist() == lit["chosen"], f"seed {seed}"
+        torch.testing.assert_close(state.buffer.obs[i, :3], lit["demos"].obs[0, :3], atol=1e-5, rtol=0)
+        torch.testing.assert_close(state.buffer.obs[i], lit["demos"].obs[0], atol=1e-2, rtol=0)
+    assert len(schedule.log) == 6 and len(set(tuple(e["agent"]) for e in schedule.log)) > 1  # it chose
+
+
+def test_an_unknown_rule_is_named():
+    with pytest.raises(ValueError, match="unknown turn rule 'fairest'.*round-robin, uncertainty, weakest"):
+        check_rule("fairest")
