@@ -1,5 +1,6 @@
 """Covariate shift (r2bc.shift): zero is not what a finite sample gives, so a shift must clear its noise floor."""
 
+import re
 import pytest
 import torch
 
@@ -30,3 +31,18 @@ def test_bad_sets_are_one_clear_error():
         energy_distance(torch.zeros(5, 3), torch.zeros(5, 4))
     with pytest.raises(ValueError, match="at least 4 taught"):
         covariate_shift(torch.zeros(3, 2), torch.zeros(10, 2))
+
+
+def test_a_sweep_folders_shift_is_measured_on_the_states_its_score_came_from(tmp_path):
+    from r2bc.experiment.covariate import measure, shift_lines
+    from r2bc.experiment.run import RunConfig, run_experiment
+
+    config = RunConfig(task="navigation", methods=("r2bc", "jbc", "offline_noop"), budget=3, seeds=2, eval_every=3,
+                       hidden=(16, 16))
+    run_experiment(config, tmp_path / "navigation", progress=False)
+    table = measure(tmp_path, progress=lambda line: None)
+    assert table.return_matches.all()  # the rerun evaluation gives the return the run recorded
+    assert sorted(table.method.unique()) == ["jbc", "offline_noop", "r2bc"] and set(table.agent) == {0, 1, 2}
+    assert (table["shift"] > 0).all() and (table.floor > 0).all()
+    text = "\n".join(shift_lines(table))
+    assert "| navigation | r2bc |" in text and re.search(r"agrees with the loss gap .* on [01] of 1 tasks", text)
