@@ -1,6 +1,7 @@
 """Covariate shift (r2bc.shift): zero is not what a finite sample gives, so a shift must clear its noise floor."""
 
 import re
+
 import pytest
 import torch
 

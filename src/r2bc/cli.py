@@ -7,6 +7,7 @@
     r2bc sweep / report                    the paper's study and its reproduction report
     r2bc export / deploy                   policies to robots, and running them there
     r2bc expert train / eval               synthetic experts (MAPPO)
+    r2bc dataset export DIR --format minari  demonstrations as one Minari dataset per agent
     r2bc study run / simulate / report     a user study of teaching conditions: people, or simulated participants
 
 Each command is an options record of its application (r2bc.options); its parser is made from the record's
@@ -42,11 +43,12 @@ COMMANDS: dict[str, tuple[type, Callable]] = {
     "report": (experiment.ReportOptions, experiment.report),
     "expert train": (experiment.ExpertTrainOptions, experiment.expert_train),
     "expert eval": (experiment.ExpertEvalOptions, experiment.expert_eval),
+    "dataset export": (experiment.DatasetExportOptions, experiment.dataset_export),
     "study run": (study.StudyRunOptions, study.run_study),
     "study simulate": (study.StudySimulateOptions, study.run_simulate),
     "study report": (study.StudyReportOptions, study.run_report),
 }
-SUMMARY = {"expert": "synthetic experts (MAPPO)", "study": "a user study of teaching conditions (the paper's future work)"}
+SUMMARY = {"expert": "synthetic experts (MAPPO)", "dataset": "demonstrations in other formats (Minari)", "study": "a user study of teaching conditions (the paper's future work)"}
 
 
 def _summary(cls) -> str:

@@ -126,6 +126,31 @@ def sweep(options: SweepOptions, argv: tuple = ()) -> None:
 
 
 @dataclass(frozen=True)
+class DatasetExportOptions:
+    """a session's or a run's demonstrations as one Minari dataset per agent"""
+
+    source: str = option(None, "a session folder (r2bc teach) or a run folder (r2bc train)", positional=True)
+    format: str = option("minari", "the dataset format", choices=("minari",))
+    out: str = option(None, "the folder the datasets go to (Minari's datasets path while they are written)",
+                      required=True)
+    method: str = option("r2bc", "a run folder's method whose buffer to export")
+    seed: int = option(0, "a run folder's training seed whose buffer to export")
+
+
+def dataset_export(options: DatasetExportOptions) -> None:
+    from r2bc.datasets import export_minari
+
+    try:
+        import minari  # noqa: F401
+    except ImportError:
+        raise SystemExit("r2bc dataset export --format minari needs Minari: pip install -c constraints.txt "
+                         "-e \".[minari]\"")
+    ids = export_minari(Path(options.source), Path(options.out), options.method, options.seed)
+    print(f"{len(ids)} datasets in {options.out}: load one with MINARI_DATASETS_PATH={options.out} and "
+          f"minari.load_dataset({ids[0]!r})" if ids else "nothing demonstrated: no dataset written")
+
+
+@dataclass(frozen=True)
 class ReportOptions:
     """figures and the reproduction report of a sweep folder"""
 
