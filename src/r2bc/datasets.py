@@ -120,8 +120,8 @@ def export_minari(folder: Path, out: Path, method: str = "r2bc", seed: int = 0,
                 raise FileExistsError(f"{Path(out) / name} exists: give another --out, or remove it")
             observation_space = spaces.Box(-np.inf, np.inf, episodes[0]["observations"].shape[1:], np.float32)
             action_space = spaces.Box(a_low.astype(np.float32), a_high.astype(np.float32), dtype=np.float32)
-            with warnings.catch_warnings():  # "no environment given": stated in the description instead
-                warnings.filterwarnings("ignore", message=".*(eval_env|env_spec).*", category=UserWarning)
+            with warnings.catch_warnings():  # no environment, link or e-mail to give: the description says what the data are
+                warnings.filterwarnings("ignore", message=".*(eval_env|env_spec|code_permalink|author_email).*", category=UserWarning)
                 dataset = minari.create_dataset_from_buffers(
                     name, mine, observation_space=observation_space, action_space=action_space,
                     algorithm_name=f"r2bc {who['source']} ({who.get('method', who.get('mode'))})", author="r2bc",
