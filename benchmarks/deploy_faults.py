@@ -1,4 +1,4 @@
-"""Every fault of tests/deploy_faults.py, measured from the fake rosbridge server's side, as the README's table.
+"""Every fault of r2bc.testing.deploy_faults, measured from the fake rosbridge server's side, as the README's table.
 
     python benchmarks/deploy_faults.py [--out results/deploy-faults] [--repeat 3]
 
@@ -13,14 +13,11 @@ import argparse
 import json
 import math
 import signal
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-
-import deploy_faults as faults  # noqa: E402
+from r2bc.testing import deploy_faults as faults
 
 #: fault -> (what r2bc does, what the time to zero is measured from)
 WHAT = {
@@ -144,7 +141,7 @@ def main() -> None:
         does, since = WHAT.get(fault, ("", ""))
         lines.append(f"| {fault} | {does} | {since} | {when} | {v:.3f} m/s, {w:.2f} rad/s"
                      f"{'' if finite else ', NaN!'} | {'yes' if all(r['log'] for r in rows) else 'NO'} |")
-    lines += ["", f"Measured at the fake rosbridge server (tests/fake_rosbridge.py) on this machine by "
+    lines += ["", f"Measured at the fake rosbridge server (r2bc.testing.fake_rosbridge) on this machine by "
                   f"`python benchmarks/deploy_faults.py --repeat {args.repeat}` in {(time.monotonic() - started) / 60:.1f} min "
                   "(the frozen tracker at least 10 times). A refused start's time is from the command's start to its "
                   "zeros (the wait for poses and the clocks' second included). The profile's limits: 0.15 m/s, "

@@ -17,7 +17,7 @@
       DART), and the learned policies' on the rows they drive.
 (b) one R2BC experiment (navigation, 3 agents, 96 demonstrations, the full profile's 10 training seeds (--seeds),
     evaluated on the 50 evaluation episodes at every 24 demonstrations): the batched schedule of r2bc.methods
-    against tests/literal_r2bc.py (one seed at a time, one episode at a time) with the same settings.
+    against r2bc.testing.literal_r2bc (one seed at a time, one episode at a time) with the same settings.
 Prints ``collection_vs_raw: X`` and ``speedup_vs_literal: Y`` on lines of their own at the end.
 """
 
@@ -25,9 +25,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
 
@@ -43,8 +41,7 @@ from r2bc.timing import ROLLOUT_SECONDS
 
 REPEATS = 5
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from literal_r2bc import literal_r2bc  # noqa: E402  (the tests' reference loop)
+from r2bc.testing.literal_r2bc import literal_r2bc  # the tests' reference loop
 
 
 def raw_steps_per_second(task, batch: int, steps: int) -> float:

@@ -45,10 +45,8 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from test_studio_browser import GAMEPAD, LAUNCH_ARGS  # noqa: E402
-
-from r2bc.storage.files import read_manifest  # noqa: E402
+from r2bc.storage.files import read_manifest
+from r2bc.testing.browser import GAMEPAD, LAUNCH_ARGS
 
 
 SAID: list[str] = []

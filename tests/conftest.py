@@ -3,7 +3,7 @@ import os
 import r2bc  # noqa: F401  (first: it chooses torch's batch-invariant kernels before torch is imported)
 
 import pytest
-from process_table import descendants, orphans, processes, wait_gone
+from r2bc.testing.process_table import descendants, orphans, processes, wait_gone
 
 from r2bc.demonstrators import ExpertDemonstrator
 from r2bc.experts import load_expert

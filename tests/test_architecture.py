@@ -8,17 +8,15 @@ contract in pyproject.toml (``lint-imports``); cycles and file lengths here.
     applications   experiment/, studio/, robot/ — each imports the core, never another application
     cli.py         the command line; nothing imports it
 
-Every import counts, also one inside a function (benchmarks/import_graph.py reads them all).
+Every import counts, also one inside a function (r2bc.testing.import_graph reads them all).
 """
 
-import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-import import_graph  # noqa: E402
+from r2bc.testing import import_graph
 
 GROUND = {"r2bc.randomness", "r2bc.timing", "r2bc.scaling", "r2bc.processes", "r2bc.storage.files"}
 MAX_LINES = 400
@@ -40,7 +38,7 @@ def test_arrows_run_down_the_layers_and_applications_stay_apart():
     one of a higher layer (every import counts, also one inside a function)."""
     import subprocess
 
-    from extras import tool
+    from r2bc.testing.extras import tool
 
     lint = tool("lint-imports", "test")
     done = subprocess.run([lint, "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=300)

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 import torch
-from extras import needs
+from r2bc.testing.extras import needs
 
 from r2bc.methods import MethodState
 from r2bc.storage.files import load_torch

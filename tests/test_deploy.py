@@ -4,7 +4,7 @@ import time
 
 import numpy as np
 import pytest
-from extras import needs
+from r2bc.testing.extras import needs
 
 from r2bc.policies import DECENTRALIZED, Team, save_policy
 from r2bc.robot.deploy import Supervisor, deploy
@@ -18,7 +18,7 @@ from r2bc.tasks import get_task
 from r2bc.tasks.robots.profiles import HERO
 
 needs("websockets")
-from fake_rosbridge import FakeRosbridge  # noqa: E402
+from r2bc.testing.fake_rosbridge import FakeRosbridge  # noqa: E402
 
 NAV = get_task("robot_navigation")
 IDS = ["1", "2", "3"]
@@ -26,7 +26,7 @@ IDS = ["1", "2", "3"]
 
 @pytest.fixture(scope="module")
 def controller(tmp_path_factory):
-    from deploy_faults import hard_driving_export
+    from r2bc.testing.deploy_faults import hard_driving_export
 
     return load(hard_driving_export(tmp_path_factory.mktemp("policy")))
 

@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 import pytest
-from extras import needs
+from r2bc.testing.extras import needs
 
 needs("websockets")
 

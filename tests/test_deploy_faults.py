@@ -7,7 +7,7 @@ import re
 import signal
 
 import pytest
-from extras import needs
+from r2bc.testing.extras import needs
 
 needs("websockets")
 

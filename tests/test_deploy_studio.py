@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from extras import needs
+from r2bc.testing.extras import needs
 import torch
 
 needs("fastapi")

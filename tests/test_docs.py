@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from extras import tool
+from r2bc.testing.extras import tool
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,5 +1,5 @@
 import pytest
-from extras import needs
+from r2bc.testing.extras import needs
 import torch
 
 from r2bc.evaluate import evaluate, random_return

@@ -1,6 +1,6 @@
 import pytest
 import torch
-from literal_r2bc import literal_r2bc
+from r2bc.testing.literal_r2bc import literal_r2bc
 
 from r2bc.buffer import Buffers
 from r2bc.collect import collect

@@ -10,8 +10,8 @@ import sys
 import time
 
 import pytest
-from extras import needs
-from process_table import descendants, processes, wait_gone
+from r2bc.testing.extras import needs
+from r2bc.testing.process_table import descendants, processes, wait_gone
 
 needs("fastapi")
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from r2bc.storage.files import read_manifest
+from r2bc.testing.browser import GAMEPAD, LAUNCH_ARGS
 
 try:
     from playwright.sync_api import sync_playwright
@@ -30,16 +31,7 @@ if CHROMIUM is None:
         raise RuntimeError("CI needs Debian's chromium for the browser test (apt-get install -y chromium)")
     pytest.skip("no chromium on this machine (apt-get install -y chromium)", allow_module_level=True)
 
-GAMEPAD = """
-window.__pad = {id: 'Xbox 360 Controller (stub)', index: 0, connected: true, mapping: 'standard', timestamp: 0,
-  axes: [0, 0, 0, 0], buttons: Array.from({length: 17}, () => ({pressed: false, touched: false, value: 0}))};
-navigator.getGamepads = () => [window.__pad];
-window.__press = (b) => { window.__pad.buttons[b] = {pressed: true, touched: true, value: 1};
-  setTimeout(() => { window.__pad.buttons[b] = {pressed: false, touched: false, value: 0}; }, 150); };
-"""
 pytestmark = pytest.mark.slow
-LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-               "--no-first-run", "--disable-sync", "--disable-quic"]
 
 
 def _serve(*args: str):

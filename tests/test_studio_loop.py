@@ -7,7 +7,7 @@ import json
 
 import pytest
 import torch
-from studio_helpers import Client, FakeClock, InlineWorker, send
+from r2bc.testing.studio_helpers import Client, FakeClock, InlineWorker, send
 
 from r2bc.methods import Context, get_method
 from r2bc.session import Session, SessionConfig

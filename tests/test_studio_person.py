@@ -11,13 +11,13 @@ import threading
 import time
 
 import pytest
-from extras import needs
+from r2bc.testing.extras import needs
 import torch
 
 needs("fastapi")
 websockets = needs("websockets")
 
-from studio_helpers import with_server  # noqa: E402
+from r2bc.testing.studio_helpers import with_server  # noqa: E402
 
 from r2bc.demonstrators import DemonstratorSpec, Imperfections  # noqa: E402
 from r2bc.options import ServerOptions  # noqa: E402

@@ -9,14 +9,14 @@ import sys
 import time
 
 import pytest
-from extras import needs
+from r2bc.testing.extras import needs
 import torch
 
 needs("fastapi")
 httpx = needs("httpx")
 websockets = needs("websockets")
 
-from studio_helpers import with_server  # noqa: E402
+from r2bc.testing.studio_helpers import with_server  # noqa: E402
 
 from r2bc.demonstrators import DemonstratorSpec  # noqa: E402
 from r2bc.options import ServerOptions  # noqa: E402

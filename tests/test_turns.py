@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from literal_turns import literal_uncertainty
+from r2bc.testing.literal_turns import literal_uncertainty
 
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import Demonstrator, ExpertDemonstrator, Imperfections, SimulatedPerson

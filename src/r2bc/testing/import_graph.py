@@ -1,7 +1,7 @@
 """The package's import graph: modules, levels, arrows, cycles, upward arrows and the largest files.
 
-    python benchmarks/import_graph.py            # the summary (what the architecture issue's note reports)
-    python benchmarks/import_graph.py --arrows   # every arrow, and every cycle in full
+    python -m r2bc.testing.import_graph          # the summary (what the architecture issue's note reports)
+    python -m r2bc.testing.import_graph --arrows  # every arrow, and every cycle in full
 
 Every ``import`` and ``from ... import`` of an ``r2bc`` module counts, at module level or inside a function
 (an import inside a function is still a dependency, only a hidden one). A module is a ``.py`` file; a package's
@@ -18,7 +18,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1] / "src"
+ROOT = Path(__file__).resolve().parents[2]  # src/
 
 
 def module_name(path: Path, root: Path = ROOT) -> str:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -21,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fake_rosbridge import FakeRosbridge, all_zero_at, twists_of
+from r2bc.testing.fake_rosbridge import FakeRosbridge, all_zero_at, twists_of
 from r2bc.robot.deploy import deploy
 from r2bc.robot.links import LinkLost, SimLink
 from r2bc.robot.rosbridge import RosbridgeLink
@@ -330,9 +329,7 @@ def server_frozen(controller) -> Measured:
     server reads once it runs again (SIGCONT) says how long r2bc went on sending non-zero Twists."""
     folder = Path(tempfile.mkdtemp())
     port_file, record = folder / "port", folder / "record.jsonl"
-    here = Path(__file__).parent
-    process = subprocess.Popen([sys.executable, str(here / "fake_rosbridge.py"), str(port_file), str(record)],
-                               env={**os.environ, "PYTHONPATH": f"{here}:{os.environ.get('PYTHONPATH', '')}"})
+    process = subprocess.Popen([sys.executable, "-m", "r2bc.testing.fake_rosbridge", str(port_file), str(record)])
     try:
         wait_for(port_file.exists, 60, "the fake server's port")
         url = f"ws://127.0.0.1:{port_file.read_text()}"

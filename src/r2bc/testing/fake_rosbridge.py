@@ -23,7 +23,7 @@ Faults, each set from the test while the server runs:
 - ``drop()``: close every connection, keep listening (a restarted rosbridge);
 - ``stop_listening()``: close every connection and the listening socket (rosbridge gone).
 
-``python tests/fake_rosbridge.py PORT_FILE RECORD_FILE`` runs one in its own process (for faults only another
+``python -m r2bc.testing.fake_rosbridge PORT_FILE RECORD_FILE`` runs one in its own process (for faults only another
 process can suffer: SIGSTOP), writing its port to PORT_FILE and every client message to RECORD_FILE as JSON lines.
 """
 
@@ -214,7 +214,7 @@ def all_zero_at(twists: dict, after: float) -> float:
     return max(times)
 
 
-if __name__ == "__main__":  # its own process: python tests/fake_rosbridge.py PORT_FILE RECORD_FILE
+if __name__ == "__main__":  # its own process: python -m r2bc.testing.fake_rosbridge PORT_FILE RECORD_FILE
     import signal
 
     from r2bc.robot.links import SimLink
