@@ -96,8 +96,10 @@ def main() -> None:
     from r2bc.robot.runtime import load
     from r2bc.storage.stamps import PendingStamp, script_command
 
-    # `r2bc deploy --link rosbridge` subprocesses and the export they drive (rosbridge is imported lazily: named), read now
-    stamp = PendingStamp(script_command(), ("r2bc.robot.commands", "r2bc.robot.rosbridge", "r2bc.robot.export"))
+    # `r2bc deploy --link rosbridge` subprocesses, the export they drive (rosbridge is imported lazily: named) and
+    # the fault scenarios with their fake server, read now
+    stamp = PendingStamp(script_command(), ("r2bc.robot.commands", "r2bc.robot.rosbridge", "r2bc.robot.export",
+                                            "r2bc.testing.deploy_faults"))
 
     exported = faults.hard_driving_export(Path(tempfile.mkdtemp()))
     controller = load(exported)
