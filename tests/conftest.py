@@ -3,12 +3,12 @@ import os
 import r2bc  # noqa: F401  (first: it chooses torch's batch-invariant kernels before torch is imported)
 
 import pytest
-from r2bc.testing.process_table import descendants, orphans, processes, wait_gone
 
 from r2bc.demonstrators import ExpertDemonstrator
 from r2bc.experts import load_expert
 from r2bc.processes import set_threads
 from r2bc.tasks import get_task, make_env, reset_episodes
+from r2bc.testing.process_table import descendants, orphans, processes, wait_gone
 
 set_threads()
 

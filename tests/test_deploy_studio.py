@@ -7,8 +7,9 @@ import time
 
 import numpy as np
 import pytest
-from r2bc.testing.extras import needs
 import torch
+
+from r2bc.testing.extras import needs
 
 needs("fastapi")
 websockets = needs("websockets")

@@ -1,11 +1,11 @@
 import pytest
 import torch
-from r2bc.testing.literal_r2bc import literal_r2bc
 
 from r2bc.buffer import Buffers
 from r2bc.collect import collect
 from r2bc.evaluate import evaluate, reference
 from r2bc.methods import METHODS, Context, get_method
+from r2bc.testing.literal_r2bc import literal_r2bc
 
 FAST = dict(hidden=(32, 32))
 

@@ -5,9 +5,9 @@ import asyncio
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 import torch
-from r2bc.testing.studio_helpers import Client, FakeClock, InlineWorker, send
 
 from r2bc.methods import Context, get_method
 from r2bc.session import Session, SessionConfig
@@ -16,6 +16,8 @@ from r2bc.storage.files import read_manifest
 from r2bc.studio.studio import Studio
 from r2bc.studio.timing import StudioOptions
 from r2bc.tasks import make_env, reset_episodes
+from r2bc.testing.extras import needs
+from r2bc.testing.studio_helpers import Client, FakeClock, InlineWorker, send
 from r2bc.web.protocol import BadMessage, parse
 
 FAST = dict(hidden=(32, 32))
@@ -368,3 +370,21 @@ def test_a_late_tick_says_what_the_loop_was_doing(tmp_path):
     # the sampler needs the interpreter lock the busy loop holds, so on a loaded machine it gets few samples in
     assert sum("a_slow_write" in frame for _, stack in record["samples"] for frame in stack) >= 2
     assert StallTrace().tick(1, 0.0, 10.0) is None  # without a path it does nothing
+
+
+def test_a_session_travels_as_minari_datasets_one_per_robot(six_demos, tmp_path):
+    needs("minari")
+    from r2bc.datasets import export_minari, load_minari, r2bc_metadata
+
+    folder, session, _ = six_demos
+    ids = export_minari(folder, tmp_path, progress=lambda line: None)
+    assert ids == [f"r2bc/navigation-agent{n}-v0" for n in range(3)]
+    buffer = session.buffer()
+    for n, name in enumerate(ids):
+        dataset = load_minari(tmp_path, name)
+        meta = r2bc_metadata(dataset)
+        assert meta["source"] == "session" and meta["mode"] == "round-robin" and meta["episodes"] == [n, n + 3]
+        for episode, index in zip(dataset.iterate_episodes(), meta["episodes"]):
+            kept = buffer.keep[0, index, :, n]
+            assert np.array_equal(episode.observations[:-1], buffer.obs[0, index, :, n][kept].numpy())
+            assert np.array_equal(episode.actions, buffer.label[0, index, :, n][kept].numpy())

@@ -2,12 +2,12 @@
 
 import pytest
 import torch
-from r2bc.testing.literal_turns import literal_uncertainty
 
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import Demonstrator, ExpertDemonstrator, Imperfections, SimulatedPerson
 from r2bc.engine import run_alone
 from r2bc.methods import Context, get_method
+from r2bc.testing.literal_turns import literal_uncertainty
 from r2bc.turns import NeedSchedule, TeacherSchedule, bootstrap, check_rule, most_in_need, seat_drives
 
 FAST = dict(hidden=(32, 32))
