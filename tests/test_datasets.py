@@ -1,12 +1,10 @@
 """Demonstrations that travel (r2bc.datasets): a run's buffers out as Minari datasets, one per agent, and back."""
 
-import json
 import subprocess
 import sys
 
 import numpy as np
 import pytest
-import torch
 from r2bc.testing.extras import needs
 
 from r2bc.methods import MethodState
