@@ -28,6 +28,17 @@ def nav_demonstrator(nav_expert):
     return ExpertDemonstrator(nav_expert)
 
 
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """A sweep-shaped folder holding one small navigation run: R2BC, JBC and offline R2BC, 2 seeds, 6 demos."""
+    from r2bc.experiment.run import RunConfig, run_experiment
+
+    sweep = tmp_path_factory.mktemp("sweep")
+    run_experiment(RunConfig(task="navigation", methods=("r2bc", "jbc", "offline_noop"), budget=6, seeds=2,
+                             eval_every=6, hidden=(16, 16)), sweep / "navigation", progress=False)
+    return sweep
+
+
 def obs_dim(task):
     return reset_episodes(make_env(task, 1), [0])[0].shape[-1]
 

@@ -12,13 +12,8 @@ from r2bc.storage.files import load_torch
 
 
 @pytest.fixture(scope="module")
-def run_folder(tmp_path_factory):
-    from r2bc.experiment.run import RunConfig, run_experiment
-
-    folder = tmp_path_factory.mktemp("run") / "navigation"
-    run_experiment(RunConfig(task="navigation", methods=("r2bc",), budget=6, seeds=2, eval_every=6, hidden=(16, 16)),
-                   folder, progress=False)
-    return folder
+def run_folder(tiny_run):
+    return tiny_run / "navigation"
 
 
 def test_a_runs_buffer_comes_back_from_minari_bitwise(run_folder, tmp_path):
@@ -51,8 +46,8 @@ def test_an_export_names_what_it_cannot_read_and_does_not_overwrite(run_folder, 
     needs("minari")
     from r2bc.datasets import export_minari
 
-    with pytest.raises(ValueError, match="has no 'jbc' buffer; it ran r2bc"):
-        export_minari(run_folder, tmp_path / "d", method="jbc")
+    with pytest.raises(ValueError, match="has no 'dagger' buffer; it ran r2bc, jbc, offline_noop"):
+        export_minari(run_folder, tmp_path / "d", method="dagger")
     with pytest.raises(ValueError, match="trained seeds 0..1, not 5"):
         export_minari(run_folder, tmp_path / "d", seed=5)
     with pytest.raises(ValueError, match="neither a session folder"):

@@ -34,14 +34,10 @@ def test_bad_sets_are_one_clear_error():
         covariate_shift(torch.zeros(3, 2), torch.zeros(10, 2))
 
 
-def test_a_sweep_folders_shift_is_measured_on_the_states_its_score_came_from(tmp_path):
+def test_a_sweep_folders_shift_is_measured_on_the_states_its_score_came_from(tiny_run):
     from r2bc.experiment.covariate import measure, shift_lines
-    from r2bc.experiment.run import RunConfig, run_experiment
 
-    config = RunConfig(task="navigation", methods=("r2bc", "jbc", "offline_noop"), budget=3, seeds=2, eval_every=3,
-                       hidden=(16, 16))
-    run_experiment(config, tmp_path / "navigation", progress=False)
-    table = measure(tmp_path, progress=lambda line: None)
+    table = measure(tiny_run, progress=lambda line: None)
     assert table.return_matches.all()  # the rerun evaluation gives the return the run recorded
     assert sorted(table.method.unique()) == ["jbc", "offline_noop", "r2bc"] and set(table.agent) == {0, 1, 2}
     assert (table["shift"] > 0).all() and (table.floor > 0).all()
