@@ -106,7 +106,8 @@ def shift_lines(table: pd.DataFrame) -> list[str]:
 
 
 def shift_figure(table: pd.DataFrame, path: Path) -> None:
-    """Shift against loss gap, one panel per task, one point per method (mean over seeds and agents)."""
+    """Shift against loss gap, one panel per task, one point per method (mean over seeds and agents); both axes
+    logarithmic (the loss gap's linear near zero)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -120,6 +121,8 @@ def shift_figure(table: pd.DataFrame, path: Path) -> None:
         for method, r in per_method.iterrows():
             ax.annotate(method, (r.loss_gap, r["shift"]), fontsize=7, xytext=(3, 2), textcoords="offset points")
         ax.axhline(float(np.mean(per_method.floor)), color="grey", lw=0.8, ls="--", label="noise floor")
+        ax.set_yscale("log")  # the offline variants sit tens of times further off than the rest
+        ax.set_xscale("symlog", linthresh=1e-3)  # a loss gap can be slightly negative
         ax.set_title(task, fontsize=9)
         ax.set_xlabel("loss gap (test − train MSE)")
         ax.set_ylabel("covariate shift (energy distance)")
