@@ -11,7 +11,7 @@ from r2bc.testing.extras import needs
 
 needs("websockets")
 
-import deploy_faults as faults  # noqa: E402
+from r2bc.testing import deploy_faults as faults  # noqa: E402
 from r2bc.cli import main  # noqa: E402
 from r2bc.policies import DECENTRALIZED, Team, save_policy  # noqa: E402
 from r2bc.robot.deploy import check_deployable  # noqa: E402

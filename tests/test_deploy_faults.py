@@ -11,7 +11,7 @@ from r2bc.testing.extras import needs
 
 needs("websockets")
 
-import deploy_faults as faults  # noqa: E402
+from r2bc.testing import deploy_faults as faults  # noqa: E402
 from r2bc.robot.runtime import load  # noqa: E402
 from r2bc.tasks.robots.profiles import HERO  # noqa: E402
 
