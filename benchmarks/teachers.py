@@ -28,7 +28,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-DELAYS = (0.25, 0.2, 0.3)
 LEVEL = 0.9
 
 
@@ -43,10 +42,12 @@ def budget_of(task) -> tuple[int, int]:
 
 
 def teachers_for(task, expert, k: int) -> list:
-    from r2bc.demonstrators import ExpertDemonstrator, Imperfections, SimulatedPerson
+    """K simulated people, as ``r2bc train --teachers K --reaction-delay 0.25 --stick-noise 0.1`` makes them."""
+    from r2bc.demonstrators import DemonstratorSpec, Imperfections
+    from r2bc.turns import seat_demonstrators
 
-    return [SimulatedPerson(ExpertDemonstrator(expert), task,
-                            Imperfections(reaction_delay=DELAYS[j], stick_noise=0.1, seed=j)) for j in range(k)]
+    return seat_demonstrators(DemonstratorSpec("expert", Imperfections(reaction_delay=0.25, stick_noise=0.1)),
+                              task, expert, k)
 
 
 def run_cell(task_name: str, ks: list[int], seeds: int, path: Path) -> None:

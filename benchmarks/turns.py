@@ -71,18 +71,17 @@ def run_cell(cell: dict, seeds: int, out: Path) -> None:
     ref = cached_reference(task, expert, expert_path(task))
     spec = DemonstratorSpec("expert", Imperfections(**PERSON) if cell["demonstrator"] == "person" else Imperfections())
     points = sorted(set(range(cell["every"], cell["budget"] + 1, cell["every"])) | {cell["budget"]})
-    schedules, curves = [], []
+    curves = []
     for rule in RULES:  # each rule its own demonstrator: a simulated person remembers its episodes
         ctx = Context(task, spec.build(task, expert), list(range(seeds)), budget=cell["budget"],
                       expert=ExpertDemonstrator(expert))
-        schedule = NeedSchedule(ctx, rule)
-        schedules.append(schedule)
-        curves.append(learning_curve(ctx, schedule, points, ref,
+        curves.append(learning_curve(ctx, NeedSchedule(ctx, rule), points, ref,
                                      {"task": task.name, "demonstrator": cell["demonstrator"], "rule": rule}))
     results = run_lockstep(task, curves)
     rows = [row for rows, _, _ in results for row in rows]
     name = cell_name(cell)
-    (out / "cells" / f"{name}.turns.json").write_text(json.dumps({s.rule: s.log for s in schedules}))
+    choices = {rule: (state.turns or {}).get("log", []) for rule, (_, _, state) in zip(RULES, results)}
+    (out / "cells" / f"{name}.turns.json").write_text(json.dumps(choices))
     pd.DataFrame(rows).to_csv(out / "cells" / f"{name}.csv", index=False)  # last: the cell is done
 
 

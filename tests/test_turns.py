@@ -6,9 +6,9 @@ import torch
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import Demonstrator, ExpertDemonstrator, Imperfections, SimulatedPerson
 from r2bc.engine import run_alone
-from r2bc.methods import Context, get_method
+from r2bc.methods import Context, MethodState, get_method
 from r2bc.testing.literal_turns import literal_uncertainty
-from r2bc.turns import NeedSchedule, TeacherSchedule, bootstrap, check_rule, most_in_need, seat_drives
+from r2bc.turns import NeedSchedule, TeacherSchedule, bootstrap, check_rule, most_in_need, schedule_of, seat_drives
 
 FAST = dict(hidden=(32, 32))
 
@@ -94,7 +94,27 @@ def test_the_batched_uncertainty_rule_chooses_as_the_literal_loop(nav, nav_demon
         assert batched[i].float().argmax(-1).tolist() == lit["chosen"], f"seed {seed}"
         torch.testing.assert_close(state.buffer.obs[i, :3], lit["demos"].obs[0, :3], atol=1e-5, rtol=0)
         torch.testing.assert_close(state.buffer.obs[i], lit["demos"].obs[0], atol=1e-2, rtol=0)
-    assert len(schedule.log) == 6 and len(set(tuple(e["agent"]) for e in schedule.log)) > 1  # it chose
+    log = state.turns["log"]
+    assert len(log) == 6 and len(set(tuple(e["agent"]) for e in log)) > 1  # it chose
+
+
+@pytest.mark.slow
+def test_r2bc_under_a_turn_rule_resumes_from_its_checkpoint_as_if_never_stopped(nav, nav_demonstrator):
+    """``r2bc train --turns uncertainty``: the method's own step follows the rule, and the rule's state (the
+    ensemble, its refits, its choices) travels in the checkpoint, so a run killed at a point ends as one that
+    was not."""
+    ctx = Context(nav, nav_demonstrator, [0], budget=9, turns="uncertainty", **FAST)
+    r2bc = schedule_of(ctx)  # what the run loop follows for R2BC (r2bc.experiment.run)
+    _, whole = _teach(ctx, r2bc, 9)
+    _, direct = _teach(ctx, NeedSchedule(ctx, "uncertainty"), 9)
+    assert torch.equal(whole.buffer.obs, direct.buffer.obs)
+    team, state = _teach(ctx, r2bc, 6)
+    saved = {"state": state.to_dict(), "team": team.state_dict()}
+    resumed_team = ctx.new_team("decentralized")
+    resumed_team.load_state_dict(saved["team"])
+    resumed = run_alone(nav, r2bc.steps(ctx, MethodState.from_dict(saved["state"]), resumed_team, 9))
+    assert torch.equal(resumed.buffer.obs, whole.buffer.obs) and torch.equal(resumed.buffer.keep, whole.buffer.keep)
+    assert resumed.turns["log"] == whole.turns["log"] and resumed.turns["ensemble_fits"] == 3
 
 
 def test_an_unknown_rule_is_named():

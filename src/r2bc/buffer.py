@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import torch
 
-from r2bc.collect import Episodes
+from r2bc.data import Episodes
 
 
 @dataclass

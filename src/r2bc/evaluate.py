@@ -222,3 +222,19 @@ def cached_reference(task: Task, expert: Actor, expert_file: Path, heldout: bool
     except OSError:
         pass  # a read-only install: measured every time, as before
     return ref
+
+
+def masked_mse(pred: torch.Tensor, label: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """Per-seed mean squared error over kept agent-steps: [S, K, N, A], keep [S, K, N] -> [S]."""
+    err = ((pred - label) ** 2).mean(-1) * keep
+    return err.sum((1, 2)) / keep.sum((1, 2)).clamp(min=1)
+
+
+def loss_gap(act: Actor, buffer, episodes: Episodes) -> tuple[torch.Tensor, torch.Tensor]:
+    """The paper's loss gap (Fig. 3), per training seed: (train_loss, test_loss) [S]. train_loss: the policies'
+    MSE on their own demonstrations (``buffer``, r2bc.buffer.Buffers: kept labels); test_loss: their MSE
+    against the expert's labels on the states they visited in ``episodes`` (collected with the expert as
+    labeller). loss_gap = test_loss - train_loss: how much worse they imitate where they go than where taught."""
+    train = masked_mse(act(buffer.obs.flatten(1, 2)), buffer.label.flatten(1, 2), buffer.keep.flatten(1, 2))
+    test = masked_mse(episodes.action.flatten(1, 2), episodes.label.flatten(1, 2), episodes.keep.flatten(1, 2))
+    return train, test

@@ -39,6 +39,9 @@ from r2bc.policies import DECENTRALIZED, HIDDEN, JOINT, Team
 from r2bc.randomness import per_seed, seed_streams
 from r2bc.tasks import TRAIN_NAMESPACE, Task, episode_seed, observation_size
 
+ROUND_ROBIN = "round-robin"
+"""Algorithm 1's turn rule: agent e mod N demonstrates episode e."""
+
 
 @dataclass(frozen=True)
 class Schedule:
@@ -103,17 +106,22 @@ class MethodState:
     fits: int = 0
     dart_sigma2: Optional[torch.Tensor] = None
     """DART: each seed's noise variance per action dimension [S, A], re-estimated after every refit."""
+    turns: Optional[dict] = None
+    """An adaptive turn rule's own state (r2bc.turns: its ensemble, its choices), checkpointed with the rest."""
 
     def to_dict(self) -> dict:
         """The checkpoint's form: tensors, numbers and dicts only (``torch.load(weights_only=True)``)."""
         d = {"demos": self.demos, "round": self.round, "fits": self.fits, "buffer": self.buffer.state_dict()}
         if self.dart_sigma2 is not None:
             d["dart_sigma2"] = self.dart_sigma2
+        if self.turns is not None:
+            d["turns"] = self.turns
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "MethodState":
-        return cls(Buffers.from_state_dict(d["buffer"]), d["demos"], d["round"], d["fits"], d.get("dart_sigma2"))
+        return cls(Buffers.from_state_dict(d["buffer"]), d["demos"], d["round"], d["fits"], d.get("dart_sigma2"),
+                   d.get("turns"))
 
 
 @dataclass
@@ -135,6 +143,11 @@ class Context:
     """The synthetic expert that labels the evaluation episodes for the loss gap (default: the demonstrator)."""
     device: str = "cpu"
     """Where VMAS simulates and the fits train (``cuda`` on a GPU); policies act and buffers live on the CPU."""
+    turns: str = ROUND_ROBIN
+    """R2BC's turn rule (r2bc.turns.TURN_RULES): who is demonstrated next (r2bc.turns.schedule_of)."""
+    seats: Optional[list] = None
+    """Several teachers (r2bc.turns.TeacherSchedule): one demonstrator per seat, each driving its own agent in
+    the same episode; None: one teacher, ``demonstrator``."""
 
     def __post_init__(self):
         if self.expert is None:
@@ -185,7 +198,8 @@ class Method:
                              f"{demonstrator.name} cannot")
 
 
-def _refit(ctx: Context, state: MethodState, team: Team) -> Steps:
+def refit(ctx: Context, state: MethodState, team: Team) -> Steps:
+    """Every policy of ``team`` fit on the state's buffers (warm start; the fit index is the refits so far)."""
     yield Fit(team, state.buffer, ctx.fit_settings, state.fits)
     return replace(state, fits=state.fits + 1)
 
@@ -199,7 +213,7 @@ def _round_robin(ctx: Context, episodes: range) -> torch.Tensor:
     return drives.expand(len(ctx.seeds), len(episodes), N)
 
 
-def _advance_r2bc(ctx: Context, state: MethodState, team: Team, target: int) -> Steps:
+def advance_r2bc(ctx: Context, state: MethodState, team: Team, target: int) -> Steps:
     """Algorithm 1 (``Schedule``): round c demonstrates agents 0..N-1 in turn, one episode each, while the other
     agents act with their current policies; after round c every policy is refit if c mod k == 0.
 
@@ -214,7 +228,7 @@ def _advance_r2bc(ctx: Context, state: MethodState, team: Team, target: int) -> 
     roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, episodes), others=team.act_each)
     batch = yield Collect(ctx.train_seeds(episodes), roles)
     state = replace(state, round=c, demos=c * N, buffer=state.buffer.add(batch))
-    return (yield from _refit(ctx, state, team)) if ctx.schedule.refit_after(c - 1) else state
+    return (yield from refit(ctx, state, team)) if ctx.schedule.refit_after(c - 1) else state
 
 
 def _joint_demos(ctx: Context, n_episodes: int) -> Steps:
@@ -235,7 +249,7 @@ def _advance_joint_bc(ctx: Context, state: MethodState, team: Team, target: int)
     """Joint BC (and its decentralized variant): the expert drives every agent and every label is kept; the
     policies are fit on the first ``target`` joint demonstrations, warm-started from the previous fit."""
     buffer = (yield from _joint_demos(ctx, ctx.budget)).first(target)
-    return (yield from _refit(ctx, replace(state, demos=target, round=target, buffer=buffer), team))
+    return (yield from refit(ctx, replace(state, demos=target, round=target, buffer=buffer), team))
 
 
 def _round_episodes(ctx: Context, state: MethodState, target: int) -> tuple[range, int]:
@@ -264,7 +278,7 @@ def _offline(others: str):
         roles = Roles(ctx.demonstrator, drives=_round_robin(ctx, episodes), others=other)
         batch = yield Collect(ctx.train_seeds(episodes), roles)
         state = replace(state, round=c, demos=c * ctx.task.n_agents, buffer=state.buffer.add(batch))
-        return (yield from _refit(ctx, state, team))
+        return (yield from refit(ctx, state, team))
 
     return advance
 
@@ -283,7 +297,7 @@ def _advance_dagger(ctx: Context, state: MethodState, team: Team, target: int) -
                   relabel=True)
     batch = yield Collect(ctx.train_seeds(episodes), roles)
     state = replace(state, round=state.round + 1, demos=episodes.stop, buffer=state.buffer.add(batch))
-    return (yield from _refit(ctx, state, team))
+    return (yield from refit(ctx, state, team))
 
 
 def _advance_dart(ctx: Context, state: MethodState, team: Team, target: int) -> Steps:
@@ -300,7 +314,7 @@ def _advance_dart(ctx: Context, state: MethodState, team: Team, target: int) -> 
     noise = per_seed(streams, lambda g: torch.randn(M, T, N, A, generator=g)) * sigma[:, None, None, None, :]
     batch = yield Collect(ctx.train_seeds(episodes), Roles(ctx.demonstrator, perturb=noise, relabel=True))
     state = replace(state, round=state.round + 1, demos=episodes.stop, buffer=state.buffer.add(batch))
-    state = yield from _refit(ctx, state, team)
+    state = yield from refit(ctx, state, team)
     visited = batch.keep[..., None].float()  # [S, M, T, N, 1]
     error = team.act(batch.obs.flatten(1, 2)).view_as(batch.label) - batch.label
     sigma2 = ((error**2) * visited).sum((1, 2, 3)) / visited.sum((1, 2, 3)).clamp(min=1)
@@ -313,7 +327,7 @@ DAGGER_BETA = 0.5
 METHODS: dict[str, Method] = {
     m.name: m
     for m in [
-        Method("r2bc", DECENTRALIZED, _advance_r2bc,
+        Method("r2bc", DECENTRALIZED, advance_r2bc,
                "Round-Robin BC: one agent demonstrated per episode, the others act with their current policies",
                round_robin=True),
         Method("jbc", JOINT, _advance_joint_bc,
@@ -338,7 +352,7 @@ METHODS: dict[str, Method] = {
                "Offline R2BC: round-robin demonstrations, the other agents stand still, one fit", round_robin=True),
         Method("offline_random", DECENTRALIZED, _offline("random"),
                "Offline R2BC: round-robin demonstrations, the other agents act at random, one fit", round_robin=True),
-        Method("central_r2bc", JOINT, _advance_r2bc,
+        Method("central_r2bc", JOINT, advance_r2bc,
                "Centralized R2BC: one joint network acts for the others, loss masked to the demonstrated agent",
                round_robin=True),
     ]

@@ -145,7 +145,8 @@ def signals_interrupt(signals=(signal.SIGTERM, signal.SIGHUP)):
             return
         raise Interrupted(name)
 
-    previous = {s: signal.signal(s, raise_interrupted) for s in signals}
+    # a signal the parent chose to ignore stays ignored: under ``nohup`` a closed terminal must not stop the run
+    previous = {s: signal.signal(s, raise_interrupted) for s in signals if signal.getsignal(s) is not signal.SIG_IGN}
     try:
         yield
     finally:

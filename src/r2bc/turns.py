@@ -41,11 +41,11 @@ from r2bc.buffer import Buffers
 from r2bc.collect import Roles
 from r2bc.demonstrators import Demonstrator
 from r2bc.engine import Collect, Fit, Steps
-from r2bc.methods import Context, MethodState, _refit, get_method
+from r2bc.methods import ROUND_ROBIN, Context, MethodState, advance_r2bc, refit
 from r2bc.policies import DECENTRALIZED, Team
 from r2bc.randomness import hash_uniform
 
-TURN_RULES = ("round-robin", "uncertainty", "weakest")
+TURN_RULES = (ROUND_ROBIN, "uncertainty", "weakest")
 ENSEMBLE_MEMBERS = 3
 """Bootstrap networks per agent: enough to rank agents by disagreement, cheap beside the policies' own fit."""
 _BOOTSTRAP_SALT = 0xB0075
@@ -117,46 +117,58 @@ def most_in_need(need: torch.Tensor, last: torch.Tensor) -> torch.Tensor:
 
 
 class NeedSchedule:
-    """R2BC with a turn rule: ``steps`` advances like a method's step (r2bc.methods.Method.steps), and keeps
-    what the rule needs between calls (the ensemble, who was taught last, each choice's needs: ``log``)."""
+    """R2BC with a turn rule: ``steps`` advances like a method's step (r2bc.methods.Method.steps). What the rule
+    keeps between calls — the ensemble's weights, its refits, each choice's needs (``log``) — lives in the
+    state (``MethodState.turns``), so a run checkpoints and resumes it with the rest."""
 
     def __init__(self, ctx: Context, rule: str, members: int = ENSEMBLE_MEMBERS):
         self.ctx, self.rule, self.members = ctx, check_rule(rule), members
-        self.ensemble = ensemble_for(ctx, members) if rule == "uncertainty" else None
-        self.ensemble_fits = 0
-        self.log: list[dict] = []
-        """One entry per adaptive choice: {demo, agent [S], need [S, N]}."""
 
     def steps(self, ctx: Context, state: MethodState, team: Team, target: int) -> Steps:
         N = ctx.task.n_agents
-        if self.rule == "round-robin" or state.round == 0:  # Algorithm 1 itself; a need needs a first fit
-            state = yield from get_method("r2bc").steps(ctx, state, team, target)
-            if self.ensemble is not None and state.fits > self.ensemble_fits:
-                yield from self._refit_ensemble(state)
-            return state
+        memory = state.turns or {"ensemble_fits": 0, "log": []}
+        memory = {**memory, "log": list(memory["log"])}
+        ensemble = self._ensemble(memory)
+        if self.rule == ROUND_ROBIN or state.round == 0:  # Algorithm 1 itself; a need needs a first fit
+            state = yield from advance_r2bc(ctx, state, team, target)
+            if ensemble is not None and state.fits > memory["ensemble_fits"]:
+                yield from self._refit_ensemble(ensemble, memory, state)
+            return self._keep(state, ensemble, memory)
         per_refit = ctx.k * N
         while state.demos < target:
-            need = self.need(team, state.buffer)
+            need = self.need(team, ensemble, state.buffer)
             last = self._last_taught(state.buffer)
             agent = most_in_need(need, last)
-            self.log.append({"demo": state.demos, "agent": agent.tolist(), "need": need.tolist()})
+            memory["log"].append({"demo": state.demos, "agent": agent.tolist(), "need": need.tolist()})
             drives = torch.zeros(len(ctx.seeds), 1, N, dtype=torch.bool)
             drives[torch.arange(len(ctx.seeds)), 0, agent] = True
             roles = Roles(ctx.demonstrator, drives=drives, others=team.act_each)
             batch = yield Collect(ctx.train_seeds(range(state.demos, state.demos + 1)), roles)
             state = replace(state, demos=state.demos + 1, buffer=state.buffer.add(batch))
             if state.demos % per_refit == 0:  # k rounds' worth: every policy is refit, as Algorithm 1 does
-                state = yield from _refit(ctx, replace(state, round=state.demos // N), team)
-                if self.ensemble is not None:
-                    yield from self._refit_ensemble(state)
-        return replace(state, round=state.demos // N)
+                state = yield from refit(ctx, replace(state, round=state.demos // N), team)
+                if ensemble is not None:
+                    yield from self._refit_ensemble(ensemble, memory, state)
+        return self._keep(replace(state, round=state.demos // N), ensemble, memory)
 
-    def need(self, team: Team, buffer: Buffers) -> torch.Tensor:
+    def need(self, team: Team, ensemble: Team | None, buffer: Buffers) -> torch.Tensor:
         """[S, N]: every agent's need on the states of the latest N demonstration episodes."""
         latest = self._latest(buffer)
         if self.rule == "uncertainty":
-            return disagreement(self.ensemble, self.members, *latest)
+            return disagreement(ensemble, self.members, *latest)
         return imitation_error(team, self.ctx.expert, *latest)
+
+    def _ensemble(self, memory: dict) -> Team | None:
+        if self.rule != "uncertainty":
+            return None
+        ensemble = ensemble_for(self.ctx, self.members)
+        if "ensemble" in memory:
+            ensemble.load_state_dict(memory["ensemble"])
+        return ensemble
+
+    @staticmethod
+    def _keep(state: MethodState, ensemble: Team | None, memory: dict) -> MethodState:
+        return replace(state, turns={**memory, **({"ensemble": ensemble.state_dict()} if ensemble else {})})
 
     def _latest(self, buffer: Buffers) -> tuple[torch.Tensor, torch.Tensor]:
         """The latest N episodes' observations [S, W, T, N, O] and which steps happened [S, W, T]."""
@@ -169,13 +181,39 @@ class NeedSchedule:
         """[S]: the agent demonstrated in each seed's latest episode."""
         return buffer.keep[:, -1].any(1).float().argmax(-1)
 
-    def _refit_ensemble(self, state: MethodState) -> Steps:
-        data = bootstrap(state.buffer, self.ctx.seeds, self.members, self.ensemble_fits)
-        yield Fit(self.ensemble, data, self.ctx.fit_settings, self.ensemble_fits)
-        self.ensemble_fits += 1
+    def _refit_ensemble(self, ensemble: Team, memory: dict, state: MethodState) -> Steps:
+        fits = memory["ensemble_fits"]
+        yield Fit(ensemble, bootstrap(state.buffer, self.ctx.seeds, self.members, fits), self.ctx.fit_settings, fits)
+        memory["ensemble_fits"] = fits + 1
+
+
+def schedule_of(ctx: Context):
+    """The schedule R2BC follows under ``ctx``'s turn rule or teachers (r2bc.methods.Context)."""
+    if ctx.seats is not None:
+        if ctx.turns != ROUND_ROBIN:
+            raise ValueError("several teachers take their turns round-robin (--teachers with --turns "
+                             f"{ctx.turns} is not a schedule r2bc has)")
+        return TeacherSchedule(ctx.seats)
+    return NeedSchedule(ctx, ctx.turns)
 
 
 # -- several teachers ---------------------------------------------------------------------------------------
+
+
+SEAT_DELAYS = (1.0, 0.8, 1.2)
+"""Seat j's reaction delay is the configured one times SEAT_DELAYS[j mod 3]: people differ (0.25 s: 0.25, 0.2,
+0.3 s)."""
+
+
+def seat_demonstrators(spec, task, expert, teachers: int) -> list[Demonstrator]:
+    """K simulated teachers from one demonstrator spec (r2bc.demonstrators.DemonstratorSpec): seat j sees with
+    its own reaction delay (``SEAT_DELAYS``) and draws its stick noise from its own seed (the spec's + j)."""
+    out = []
+    for j in range(teachers):
+        mine = spec.imperfections
+        mine = replace(mine, seed=mine.seed + j, reaction_delay=mine.reaction_delay * SEAT_DELAYS[j % len(SEAT_DELAYS)])
+        out.append(replace(spec, imperfections=mine).build(task, expert))
+    return out
 
 
 def episodes_per_round(n_agents: int, teachers: int) -> int:
@@ -239,4 +277,4 @@ class TeacherSchedule:
         roles = Roles(Teachers(self.seats, seat_of), drives=seat_of >= 0, others=team.act_each)
         batch = yield Collect(ctx.train_seeds(episodes), roles)
         state = replace(state, round=c, demos=c * N, buffer=state.buffer.add(batch))
-        return (yield from _refit(ctx, state, team)) if ctx.schedule.refit_after(c - 1) else state
+        return (yield from refit(ctx, state, team)) if ctx.schedule.refit_after(c - 1) else state

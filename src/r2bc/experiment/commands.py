@@ -25,9 +25,15 @@ from r2bc.policies import HIDDEN
 from r2bc import __version__
 from r2bc.storage.files import write_json, write_text
 from r2bc.tasks import TASKS, check_device, get_task, observation_size
+from r2bc.turns import TURN_RULES
 
 DEVICE_HELP = ("where VMAS simulates the episodes and the fits train: cpu (default) or cuda[:index]; the policies "
                "act and the buffers live on the CPU")
+TURNS_HELP = ("who R2BC's next demonstration goes to: round-robin (Algorithm 1, default), uncertainty (the robot "
+              "whose bootstrap ensemble disagrees most on the team's latest states) or weakest (the robot furthest "
+              "from the expert: analysis only, a person cannot use it)")
+TEACHERS_HELP = ("simulated teachers demonstrating at once, each driving its own robot in the same episode (each "
+                 "its own reaction delay and noise seed); a round is ceil(N/K) episodes")
 METHOD_HELP = "one or more of: " + "; ".join(f"{m.name} ({m.description})" for m in METHODS.values())
 
 
@@ -52,6 +58,8 @@ class TrainOptions:
     session: Optional[str] = option(None, "a joint studio session: train jbc / dec_jbc on its recorded demonstrations",
                                     flag="--demos", metavar="SESSION")
     demonstrator: DemonstratorOptions = group(DemonstratorOptions)
+    turns: str = option(RunConfig.turns, TURNS_HELP, choices=TURN_RULES)
+    teachers: int = option(RunConfig.teachers, TEACHERS_HELP)
 
 
 def train(options: TrainOptions) -> None:
@@ -69,7 +77,7 @@ def train(options: TrainOptions) -> None:
     config = RunConfig(task=task, methods=options.method, budget=budget or RunConfig.budget, seeds=options.seeds,
                        eval_every=options.eval_every, k=options.k, hidden=tuple(options.hidden), fit=FitSettings(),
                        expert=expert, demonstrator=options.demonstrator.spec(), session=options.session,
-                       device=options.device)
+                       device=options.device, turns=options.turns, teachers=options.teachers)
     out = Path(options.out) if options.out else Path("runs") / config.default_name()
     run_experiment(config, out, progress=not options.quiet, accept_weak_expert=options.demonstrator.accept_weak_expert)
 
@@ -98,6 +106,8 @@ class SweepOptions:
     address: Optional[str] = option(None, "ray: join this cluster (e.g. ray://head:10001 or auto); the --out folder "
                                           "must be on a filesystem every node sees")
     accept_weak_expert: bool = option(False, "score against experts no better than random or standing still")
+    turns: str = option(RunConfig.turns, TURNS_HELP, choices=TURN_RULES)
+    teachers: int = option(RunConfig.teachers, TEACHERS_HELP)
 
 
 #: What a sweep's numbers are computed by: the sweep's module and everything it imports (r2bc.storage.stamps).
@@ -110,14 +120,17 @@ def sweep(options: SweepOptions, argv: tuple = ()) -> None:
 
     command = shlex.join(["r2bc", *argv])
     # the code its numbers come from, read now: an edit made while it runs is not what made them
-    stamp = PendingStamp(command, SWEEP_ROOTS + (("r2bc.experiment.ray_engine",) if options.engine == "ray" else ()),
+    roots = SWEEP_ROOTS + (("r2bc.experiment.ray_engine",) if options.engine == "ray" else ())
+    if options.turns != RunConfig.turns or options.teachers != RunConfig.teachers:
+        roots += ("r2bc.turns",)  # the workers import it to teach R2BC: its code is in the numbers
+    stamp = PendingStamp(command, roots,
                          profile={"name": options.profile, "entry": profile_record(options.profile)})
     tasks = [options.scenario.resolve(t) for t in options.task] if options.task else default_tasks(options.profile)
     out = Path(options.out or f"results/{options.profile}")
     try:
         run_sweep(options.profile, out, tasks=tasks, progress=not options.quiet, engine=options.engine,
                   address=options.address, device=options.device, accept_weak_expert=options.accept_weak_expert,
-                  jobs=options.jobs)
+                  jobs=options.jobs, turns=options.turns, teachers=options.teachers)
     except SweepFailed as exc:
         print(f"r2bc sweep: {exc}", file=sys.stderr)
         raise SystemExit(1) from None

@@ -21,8 +21,7 @@ import math
 import numpy as np
 import pandas as pd
 from r2bc.engine import Collect, Steps
-from r2bc.evaluate import Reference, evaluation
-from r2bc.experiment.run import _mse
+from r2bc.evaluate import Reference, evaluation, loss_gap
 from r2bc.methods import Context
 from r2bc.policies import DECENTRALIZED
 from r2bc.shift import agent_shifts
@@ -40,9 +39,7 @@ def learning_curve(ctx: Context, schedule, points: list[int], ref: Reference, la
         episodes = yield Collect(seeds, roles, phase="evaluation")
         shifts = agent_shifts(state.buffer.obs, state.buffer.keep, episodes.obs, episodes.alive)
         taught = state.buffer.keep.any(2).sum(1)  # [S, N] demonstrations per agent
-        buffer = state.buffer  # the loss gap as a sweep measures it (r2bc.experiment.run)
-        train_loss = _mse(team.act(buffer.obs.flatten(1, 2)), buffer.label.flatten(1, 2), buffer.keep.flatten(1, 2))
-        test_loss = _mse(episodes.action.flatten(1, 2), episodes.label.flatten(1, 2), episodes.keep.flatten(1, 2))
+        train_loss, test_loss = loss_gap(team.act, state.buffer, episodes)  # as a sweep measures it
         for i, seed in enumerate(ctx.seeds):
             ret = episodes.returns[i].mean().item()
             known = [x for x in shifts[i] if x is not None]

@@ -39,14 +39,13 @@ from r2bc import __version__
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec, ExpertDemonstrator
 from r2bc.engine import Collect, run_alone, run_lockstep
-from r2bc.evaluate import Reference, cached_reference, check_reference, evaluation, saturation_note
+from r2bc.evaluate import Reference, cached_reference, check_reference, evaluation, loss_gap, saturation_note
 from r2bc.experiment import heldout
 from r2bc.experiment.table import conclusion, format_table
 from r2bc.experts import expert_path, load_expert
 from r2bc.fit import FitSettings
-from r2bc.methods import Context, MethodState, Schedule, get_method
+from r2bc.methods import ROUND_ROBIN, Context, MethodState, Schedule, get_method
 from r2bc.policies import HIDDEN, save_policy
-from r2bc.session import JOINT, Session, SessionConfig
 from r2bc.storage.files import FolderKind, atomic_write, load_torch, open_versioned, save_torch, write_json
 from r2bc.tasks import check_device, get_task, observation_size, task_slug
 
@@ -85,6 +84,11 @@ class RunConfig:
     device: str = "cpu"
     """Where VMAS simulates and the fits train (``cuda``). A GPU's initial states are other draws than the CPU's
     (its own generator), so a run folder keeps the device it was begun on."""
+    turns: str = ROUND_ROBIN
+    """R2BC's turn rule (r2bc.turns): round-robin (Algorithm 1), uncertainty (the agent whose bootstrap
+    ensemble disagrees most) or weakest (the agent furthest from the expert: analysis only)."""
+    teachers: int = 1
+    """R2BC with K simulated teachers, each driving its own agent in the same episode (r2bc.turns)."""
 
     def __post_init__(self):
         object.__setattr__(self, "methods", tuple(self.methods))
@@ -105,6 +109,7 @@ class RunConfig:
             raise ValueError(f"eval_every must be >= 1, got {self.eval_every}")
         Schedule(task.n_agents, self.k)  # checks k
         check_device(self.device)
+        self._check_turns(task)
         if self.demonstrator.kind == "person":
             raise ValueError("a person demonstrates in the studio (r2bc teach); r2bc train runs the expert, the "
                              "heuristic or a simulated person")
@@ -119,6 +124,20 @@ class RunConfig:
                              f"({task.n_agents} demonstrations on {task.name}, one per agent); use "
                              f"--eval-every {task.n_agents} or more")
 
+    def _check_turns(self, task) -> None:
+        if self.turns == ROUND_ROBIN and self.teachers == 1:
+            return
+        from r2bc.turns import check_rule  # imported only by the runs that use it
+        check_rule(self.turns)
+        if "r2bc" not in self.methods:
+            raise ValueError(f"--turns and --teachers change how R2BC is taught; methods {', '.join(self.methods)} "
+                             "do not include r2bc")
+        if not 1 <= self.teachers <= task.n_agents:
+            raise ValueError(f"teachers must be between 1 and the number of agents ({task.n_agents}), got {self.teachers}")
+        if self.teachers > 1 and self.turns != ROUND_ROBIN:
+            raise ValueError(f"several teachers take their turns round-robin; --teachers {self.teachers} with "
+                             f"--turns {self.turns} is not a schedule r2bc has")
+
     def eval_points(self) -> list[int]:
         return sorted(set(range(self.eval_every, self.budget + 1, self.eval_every)) | {self.budget})
 
@@ -131,7 +150,8 @@ class RunConfig:
         return plan
 
     def default_name(self) -> str:
-        return f"{task_slug(get_task(self.task))}-{'+'.join(self.methods)}-b{self.budget}-s{self.seeds}"
+        turns = (f"-{self.turns}" if self.turns != ROUND_ROBIN else "") + (f"-t{self.teachers}" if self.teachers > 1 else "")
+        return f"{task_slug(get_task(self.task))}-{'+'.join(self.methods)}-b{self.budget}-s{self.seeds}{turns}"
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -183,7 +203,10 @@ def prepare_run(config: RunConfig, folder: Path, accept_weak_expert: bool = Fals
 def _context(config: RunConfig, task, expert, demonstrator) -> Context:
     ctx = Context(task, demonstrator, list(range(config.seeds)), budget=config.budget,
                   k=config.k, hidden=config.hidden, fit_settings=config.fit, expert=ExpertDemonstrator(expert),
-                  device=config.device)
+                  device=config.device, turns=config.turns)
+    if config.teachers > 1:
+        from r2bc.turns import seat_demonstrators
+        ctx.seats = seat_demonstrators(config.demonstrator, task, expert, config.teachers)
     ctx.cache["expert_file"] = Path(config.expert) if config.expert else expert_path(task)  # its references
     if config.session is not None:
         ctx.cache["joint_demos"] = recorded_joint_demos(Path(config.session), task, config.budget, config.seeds)
@@ -244,6 +267,8 @@ def collect_results(config: RunConfig, folder: Path) -> pd.DataFrame:
 
 def recorded_joint_demos(folder: Path, task, budget: int, n_seeds: int) -> Buffers:
     """The first ``budget`` demonstrations of a joint studio session, as every training seed's buffer."""
+    from r2bc.session import JOINT, Session  # only a run on a session loads the studio's sessions
+
     session = Session.open(folder)
     if session.config.task != task.name:
         raise ValueError(f"session {folder} is a {session.config.task} session, not {task.name}")
@@ -260,6 +285,7 @@ def recorded_joint_demos(folder: Path, task, budget: int, n_seeds: int) -> Buffe
 def session_run(folder: Path) -> dict:
     """What ``r2bc train --demos FOLDER`` takes from a session: its task, its expert and how many
     demonstrations it holds (the default budget)."""
+    from r2bc.session import Session, SessionConfig
     config = SessionConfig.of_folder(folder)
     return {"task": config.task, "expert": config.expert, "budget": Session(folder, config).demos}
 
@@ -267,7 +293,10 @@ def session_run(folder: Path) -> dict:
 def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Reference, progress: bool):
     """Run (or resume) one method to its budget, checkpointing after every step: rows, policies, buffers (a
     generator of r2bc.engine: it asks for its episodes and fits; it returns the method's rows)."""
-    method = get_method(name)
+    method, steps = get_method(name), get_method(name).steps
+    if name == "r2bc" and (ctx.turns != ROUND_ROBIN or ctx.seats is not None):  # R2BC under a turn rule
+        from r2bc.turns import schedule_of  # imported only by the runs that use it: its code is not in the others'
+        steps = schedule_of(ctx).steps
     out.mkdir(parents=True, exist_ok=True)
     team = ctx.new_team(method.team_kind)
     saved = load_torch(out / "state.pt")
@@ -283,7 +312,7 @@ def _run_method(ctx: Context, config: RunConfig, name: str, out: Path, ref: Refe
     while state.demos < targets[-1]:
         target = next(p for p in targets if p > state.demos)
         before = state.demos
-        state = yield from method.steps(ctx, state, team, target)
+        state = yield from steps(ctx, state, team, target)
         if state.demos in plan:
             here, returns = yield from _evaluate_rows(ctx, name, team, state, ref)
             if state.demos == targets[-1]:  # the final policies: the held-out episodes too
@@ -343,10 +372,8 @@ def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Refer
     (lower is better: how much worse the policies imitate where they go than where they were taught).
     """
     episodes = yield Collect(*evaluation(ctx.task, team.act, len(ctx.seeds), labeller=ctx.expert), phase="evaluation")
-    buffer = state.buffer
-    labelled = buffer.labelled_steps()
-    train_loss = _mse(team.act(buffer.obs.flatten(1, 2)), buffer.label.flatten(1, 2), buffer.keep.flatten(1, 2))
-    test_loss = _mse(episodes.action.flatten(1, 2), episodes.label.flatten(1, 2), episodes.keep.flatten(1, 2))
+    labelled = state.buffer.labelled_steps()
+    train_loss, test_loss = loss_gap(team.act, state.buffer, episodes)
     rows = []
     for i, seed in enumerate(ctx.seeds):
         ret = episodes.returns[i].mean().item()
@@ -360,12 +387,6 @@ def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Refer
                      "train_loss": train_loss[i].item(), "test_loss": test_loss[i].item(),
                      "loss_gap": (test_loss[i] - train_loss[i]).item()})
     return rows, episodes.returns
-
-
-def _mse(pred: torch.Tensor, label: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-    """Per-seed mean squared error over kept agent-steps: [S, K, N, A], keep [S, K, N] -> [S]."""
-    err = ((pred - label) ** 2).mean(-1) * keep
-    return err.sum((1, 2)) / keep.sum((1, 2)).clamp(min=1)
 
 
 def _agent_buffers(ctx: Context, buffer: Buffers) -> dict:

@@ -64,8 +64,10 @@ DEFAULT_TASKS = PAPER_TASKS
 ENGINES = ("local", "ray")
 
 
-def sweep_configs(profile_name: str, tasks=None, device: str = "cpu") -> dict[str, RunConfig]:
-    """task -> its run's config under ``profile_name`` (simulated and fit on ``device``)."""
+def sweep_configs(profile_name: str, tasks=None, device: str = "cpu", turns: str = "round-robin",
+                  teachers: int = 1) -> dict[str, RunConfig]:
+    """task -> its run's config under ``profile_name`` (simulated and fit on ``device``; R2BC taught under the
+    turn rule ``turns`` or by ``teachers`` simulated teachers: r2bc.turns)."""
     if profile_name not in PROFILES:
         raise ValueError(f"unknown profile {profile_name!r}; expected one of {', '.join(PROFILES)}")
     profile = PROFILES[profile_name]
@@ -80,7 +82,7 @@ def sweep_configs(profile_name: str, tasks=None, device: str = "cpu") -> dict[st
             raise ValueError(f"profile {profile_name!r} has no budget for task {task!r}; it has "
                              f"{', '.join(profile.budgets)} (and vmas:<scenario> tasks)")
         configs[task] = RunConfig(task=task, methods=profile.methods, budget=budget, seeds=profile.seeds,
-                                  eval_every=every, device=device)
+                                  eval_every=every, device=device, turns=turns, teachers=teachers)
     return configs
 
 
@@ -143,12 +145,12 @@ def _run_local(configs: dict, folder: Path, progress: bool, accept_weak_expert: 
 
 def run_sweep(profile_name: str, folder: Path, tasks=None, progress: bool = True, engine: str = "local",
               address: Optional[str] = None, device: str = "cpu", accept_weak_expert: bool = False,
-              jobs: int = 0) -> pd.DataFrame:
-    """``jobs``: the local engine's processes (0: one per core)."""
+              jobs: int = 0, turns: str = "round-robin", teachers: int = 1) -> pd.DataFrame:
+    """``jobs``: the local engine's processes (0: one per core); ``turns``, ``teachers``: sweep_configs."""
     jobs = jobs or os.cpu_count() or 1
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(ENGINES)}")
-    configs = sweep_configs(profile_name, tasks, device)
+    configs = sweep_configs(profile_name, tasks, device, turns, teachers)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()

@@ -34,7 +34,7 @@ import torch
 
 from r2bc import __version__
 from r2bc.buffer import Buffers
-from r2bc.rollout import Episodes
+from r2bc.data import Episodes
 from r2bc.storage.files import atomic_write, write_json
 from r2bc.tasks import Task
 
