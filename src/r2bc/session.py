@@ -15,7 +15,8 @@ demonstrations. Folder layout (every file written atomically, r2bc.storage):
     meta/info.json                   what the episode files hold
     .page-token                      the page's token (mode 0600): the same link across reruns
 
-Schedule: ``r2bc.methods.Schedule``, the one r2bc train's methods follow. Demonstration e of a session with
+Schedule: ``r2bc.methods.Schedule``, the one r2bc train's methods follow (with K teacher seats,
+``r2bc.seats.SeatSchedule``: each seat drives its own robot in the same episode). Demonstration e of a session with
 training seed s starts from the initial state of ``r2bc train``'s episode e of seed s; after every refit due
 the policies are refit on their agents' buffers with the same ``fit`` (warm-started, fit index = refits so
 far). Joint mode (the demonstrator drives every agent): a decentralized team is refit after every k-th episode
@@ -38,7 +39,8 @@ import torch
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec
 from r2bc.fit import FitSettings
-from r2bc.methods import Schedule
+from r2bc.refits import RefitJob, RefitResult
+from r2bc.seats import SeatSchedule
 from r2bc.policies import DECENTRALIZED, HIDDEN, Team, TeamShape, load_policy, save_policy
 from r2bc.storage import deployments, episodes
 from r2bc.storage.files import (
@@ -87,6 +89,8 @@ class SessionConfig:
     """... each lasting at most this long."""
     keep_interventions: bool = False
     """Watch and intervene: the intervened steps join that robot's buffer (flagged as interventions)."""
+    teachers: int = 1
+    """Teacher seats: K people, each at their own page, each driving their own robot in the same episode."""
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(self.hidden))
@@ -96,7 +100,12 @@ class SessionConfig:
         if not self.hidden or any(int(h) != h or h < 1 for h in self.hidden):
             raise ValueError(f"hidden sizes must be whole numbers >= 1, got {list(self.hidden)}")
         self.budget  # checks the takeover budget
-        Schedule(1, self.k)  # checks k
+        self.schedule  # checks k and the seats
+
+    @property
+    def schedule(self) -> SeatSchedule:
+        return SeatSchedule(get_task(self.task).n_agents, self.k, round_robin=self.mode == ROUND_ROBIN,
+                            teachers=self.teachers)
 
     @property
     def budget(self) -> TakeoverBudget:
@@ -106,6 +115,8 @@ class SessionConfig:
         d = asdict(self)
         d["hidden"] = list(self.hidden)
         d["demonstrator"] = self.demonstrator.to_json()
+        if self.teachers == 1:
+            del d["teachers"]  # as a session of one teacher has always been written: those folders open as they were
         return d
 
     @classmethod
@@ -136,38 +147,8 @@ class Plan:
     """The initial-state seed (r2bc.tasks.episode_seed)."""
     policy_version: int
     """The policies this episode must be played with (it waits for that refit)."""
-
-
-@dataclass(frozen=True)
-class RefitJob:
-    """What a refit worker needs: the team to warm-start from and what it is fit on — the files of the
-    demonstrations (in order; the worker keeps the ones it has read, r2bc.studio.jobs.refit) and the takeovers'
-    buffer (small, read here each time; None without any)."""
-
-    version: int
-    fit_index: int
-    demos: int
-    shape: TeamShape
-    seed: int
-    hidden: tuple
-    team: dict
-    demo_files: tuple
-    extra: Optional[dict]
-    fit: FitSettings
-    session: str
-    """the session's folder: the worker's buffers are kept per session"""
-    task: str
-
-
-@dataclass(frozen=True)
-class RefitResult:
-    version: int
-    demos: int
-    team: dict
-    steps: int
-    train_loss: float
-    holdout_loss: float
-    seconds: float
+    seats: tuple = ()
+    """With several teachers: the agent each seat drives (-1: that seat sits this episode out)."""
 
 
 class Session:
@@ -177,7 +158,7 @@ class Session:
         self.folder, self.config = Path(folder), config
         self.task: Task = get_task(config.task)
         self.obs_dim = observation_size(self.task)
-        self.schedule = Schedule(self.task.n_agents, config.k, round_robin=config.mode == ROUND_ROBIN)
+        self.schedule = config.schedule
         if open_versioned(self.folder, SESSION, config.to_json(), may_differ=PER_RUN) is None:
             for sub in ("episodes", "policies"):
                 (self.folder / sub).mkdir(exist_ok=True)
@@ -200,7 +181,7 @@ class Session:
         records = read_manifest(folder / "manifest.jsonl")
         demos = len({r["index"] for r in records if r.get("event") == "episode" and r.get("kind") == "demonstration"
                      and r.get("kept")})
-        due = Schedule(get_task(config.task).n_agents, config.k, round_robin=config.mode == ROUND_ROBIN).refits_due(demos)
+        due = config.schedule.refits_due(demos)
         late = [(r.get("timing") or {}).get("tick_late_max_ms") for r in records if r.get("event") == "episode"]
         return {"demos": demos, "refits_due": due,
                 "scores": {r["version"]: r for r in records if r.get("event") == "score"},
@@ -281,7 +262,8 @@ class Session:
     def demonstration_plan(self, e: int) -> Plan:
         """Demonstration ``e``'s plan: its initial state, its round and who drives are fixed by its index."""
         return Plan("demonstration", e, self.schedule.round_of(e), self.schedule.drives(e),
-                    episode_seed(TRAIN_NAMESPACE, self.config.seed, e), self.schedule.refits_due(e))
+                    episode_seed(TRAIN_NAMESPACE, self.config.seed, e), self.schedule.refits_due(e),
+                    self.schedule.seats(e))
 
     # ---- recording --------------------------------------------------------------------------------------
     def record(self, plan: Plan, recorded, source: torch.Tensor, policy_action: torch.Tensor, started: float,
@@ -297,6 +279,8 @@ class Session:
                   "steps": int(recorded.alive[0, 0].sum()), "return": float(recorded.returns[0, 0]),
                   "success": bool(recorded.success[0, 0]), "interventions": interventions or [],
                   "timing": timing or {}}
+        if plan.seats:
+            record["seats"] = list(plan.seats)  # seat j drove agent seats[j]; its pages: the manifest's driver lines
         if plan.kind == "watch":
             record["budget"] = {"interventions": self.config.interventions,
                                 "seconds": self.config.intervention_seconds}

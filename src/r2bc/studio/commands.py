@@ -72,13 +72,16 @@ class TeachOptions:
                                           "takeovers become demonstrations of the robots taken over, then teach on",
                                       many=True, metavar="LOG")
     demonstrator: PersonOrSimulated = group(PersonOrSimulated)
+    teachers: int = option(SessionConfig.teachers, "teacher seats: K people, each at a page of their own (open the "
+                                                   "link K times), each driving their own robot in the same "
+                                                   "episode; a round is ceil(N/K) episodes")
 
     def session_config(self, task: str) -> SessionConfig:
         d = self.demonstrator
         return SessionConfig(task=task, mode=self.mode, seed=self.seed, k=self.k, hidden=tuple(self.hidden),
                              expert=d.expert, demonstrator=d.spec(), interventions=self.interventions,
                              intervention_seconds=self.intervention_seconds,
-                             keep_interventions=self.keep_interventions)
+                             keep_interventions=self.keep_interventions, teachers=self.teachers)
 
     def studio_options(self) -> StudioOptions:
         speed = 0.0 if self.speed == "max" else float(self.speed)
@@ -108,7 +111,7 @@ async def serve(session: Session, options: StudioOptions, server_options: Server
     server = PageServer(studio, host=server_options.host, port=server_options.port,
                         token=folder_token(session.folder))
     await server.start()
-    driver = None
+    drivers = []
     try:
         await studio.start()
         announce(server_options.host, f"r2bc studio: {session.task.name}, {session.config.mode}, session "
@@ -116,16 +119,18 @@ async def serve(session: Session, options: StudioOptions, server_options: Server
                  "session. Share the link only with the person teaching.", server_options.open)
         if on_ready is not None:
             on_ready(server)
-        spec = session.config.demonstrator
+        spec, K = session.config.demonstrator, session.config.teachers
         if spec.kind != "person":
+            from r2bc.turns import seat_demonstrators
+
             expert = load_expert(session.task, session.config.expert, obs_dim=session.obs_dim)
-            demonstrator = spec.build(session.task, expert)
-            studio.demonstrator_name = demonstrator.name
-            driver = asyncio.create_task(drive(server.ws_url, server.origin, server.token, demonstrator,
-                                               session.task))
+            seats = seat_demonstrators(spec, session.task, expert, K)  # one: the spec's own demonstrator
+            studio.demonstrator_name = seats[0].name if K == 1 else f"{K} teachers: " + ", ".join(d.name for d in seats)
+            drivers = [asyncio.create_task(drive(server.ws_url, server.origin, server.token, d, session.task,
+                                                 seat=j if K > 1 else None)) for j, d in enumerate(seats)]
         await studio.finished()
     finally:
-        if driver is not None:
+        for driver in drivers:
             driver.cancel()
         await server.stop()
         await studio.close()

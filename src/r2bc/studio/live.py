@@ -50,10 +50,10 @@ class LiveEpisode:
         return self.rollout.obs[0]
 
     def tick(self, drives: torch.Tensor, keep: Optional[torch.Tensor] = None, source: int = DEMONSTRATOR,
-             delay: int = 0) -> float:
+             delay=0) -> float:
         """One control period: ``drives`` [N] the agents the demonstrator drives now, ``keep`` [N] whose labels
         are stored (default: the driven ones), ``delay`` how many ticks ago the state was that the demonstrator
-        saw when making the input applied now (r2bc.storage.episodes.aligned_labels). Returns the team reward
+        saw when making the input applied now (one number, or one per agent [N]: several teachers) (r2bc.storage.episodes.aligned_labels). Returns the team reward
         of the step."""
         obs = self.rollout.obs.view(1, 1, self.task.n_agents, -1)
         with torch.no_grad():
@@ -62,7 +62,7 @@ class LiveEpisode:
                       keep=None if keep is None else keep.view(1, 1, -1))
         action, label, kept, driven = roles.act(obs, self.rollout.t)
         self._source.append(torch.where(driven[0, 0], source, POLICY))
-        self._delay.append(torch.where(driven[0, 0], int(delay), 0))
+        self._delay.append(torch.where(driven[0, 0], torch.as_tensor(delay, dtype=torch.long), 0))
         self._policy.append(policy[0, 0])
         self.last_policy_action = policy[0, 0]
         reward = self.rollout.step(action[0], label[0], kept[0], driven[0])

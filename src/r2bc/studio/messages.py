@@ -53,10 +53,33 @@ class StudioMessages:
             title = "You control every robot: " + ", ".join(
                 f"robot {i + 1} ({agent_colour(i)[0]})" for i in plan.drives)
         card = {"type": "card", "phase": self.phase, "title": title, "plan": asdict(plan), "view": self.view,
-                "pause_reason": self.pause_reason, "attempt": self.attempt, **self._progress()}
+                "pause_reason": self.pause_reason, "attempt": self.attempt, "seats": self.seats_status(),
+                **self._progress()}
         if self.episode is None and self.view != "replay" and self.phase != "done":
             card["preview"] = self.preview(plan.seed)  # the next episode's start: your robot and its goal
         return card
+
+    def personal(self, msg: dict, client: int) -> dict:
+        """With several teachers each page is told its own seat's robot: ``plan.drives`` is what it drives (none:
+        it sits this episode out), the card's title says so, and ``seats`` names every seat's robot."""
+        seats = (msg.get("plan") or {}).get("seats")
+        if not seats:
+            return msg
+        seat = self.seat_of(client)
+        mine = [seats[seat]] if seat is not None and seats[seat] >= 0 else []
+        out = {**msg, "plan": {**msg["plan"], "drives": mine}, "seat": seat}
+        if msg["type"] == "card" and self.phase != "done" and msg["plan"]["kind"] == "demonstration":
+            who = (f"You (seat {seat + 1}) control robot {mine[0] + 1} ({agent_colour(mine[0])[0]})" if mine else
+                   f"Seat {seat + 1}: you sit this episode out" if seat is not None else "This page watches")
+            others = [f"seat {j + 1}: robot {a + 1} ({agent_colour(a)[0]})" for j, a in enumerate(seats) if a >= 0 and j != seat]
+            out["title"] = who + (f"; {', '.join(others)}" if others else "")
+        return out
+
+    def seats_status(self) -> list[dict]:
+        """Every seat: the robot it drives this episode (-1: none), whether a page holds it, whether it is ready."""
+        seats = self.plan.seats if self.plan.kind == "demonstration" else ()
+        return [{"seat": j, "agent": a, "page": self.drivers[j] is not None, "ready": j in self.ready}
+                for j, a in enumerate(seats)]
 
     def _episode_start_message(self) -> dict:
         ep = self.episode

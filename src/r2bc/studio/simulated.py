@@ -20,17 +20,24 @@ from r2bc.web.server import COOKIE
 
 
 async def drive(ws_url: str, origin: str, token: str, demonstrator: Demonstrator, task,
-                stop: asyncio.Event | None = None) -> int:
-    """Teach until ``stop`` is set or the studio says it is done; returns the number of inputs sent."""
+                stop: asyncio.Event | None = None, seat: int | None = None) -> int:
+    """Teach until ``stop`` is set or the studio says it is done; returns the number of inputs sent. ``seat``:
+    take that teacher seat (several teachers: each simulated person its own)."""
     seq, attempt, plan = 0, None, None
     async with websockets.connect(ws_url, origin=origin, additional_headers={"Cookie": f"{COOKIE}={token}"},
                                   max_size=2**22) as ws:
+        if seat is not None:
+            await ws.send(json.dumps({"type": "take_control", "seat": seat}))
 
         async def answer(obs: list, tick: int) -> None:
             nonlocal seq
             drives = torch.zeros(1, 1, task.n_agents, dtype=torch.bool)
             drives[0, 0, list(plan["drives"])] = True
+            # asked whether or not its robot moves, as a person watches the screen either way (and as
+            # r2bc.turns.Teachers asks every seat): a simulated person's reaction history stays its own
             actions = demonstrator.act(torch.tensor(obs, dtype=torch.float32)[None, None], drives)[0, 0]
+            if not plan["drives"]:
+                return
             actions = task.to_unit(actions)  # the page sends sticks in the unit box
             seq += 1
             await ws.send(json.dumps({"type": "input", "seq": seq, "tick": tick, "attempt": attempt,
@@ -54,8 +61,7 @@ async def drive(ws_url: str, origin: str, token: str, demonstrator: Demonstrator
             elif kind == "episode_start":
                 attempt, plan = msg["attempt"], msg["plan"]
                 demonstrator.start(torch.tensor([[plan["seed"]]]))
-                if plan["drives"]:
-                    await answer(msg["obs"], msg["tick"])
-            elif kind == "state" and msg["attempt"] == attempt and not msg["finished"] and plan["drives"]:
+                await answer(msg["obs"], msg["tick"])
+            elif kind == "state" and msg["attempt"] == attempt and not msg["finished"]:
                 await answer(msg["obs"], msg["tick"])
     return seq

@@ -47,7 +47,7 @@ HIDDEN = "the page was hidden (another tab or window in front of it)"
 class Studio(StudioMessages, Pages):
     def __init__(self, session: Session, options: StudioOptions = StudioOptions(), refits=None, evaluations=None,
                  clock: Clock | None = None):
-        super().__init__()
+        super().__init__(seats=session.config.teachers)
         self.session, self.options = session, options
         self.task = session.task
         self.clock = clock or Clock()
@@ -65,9 +65,13 @@ class Studio(StudioMessages, Pages):
         self.preview = Preview(self.task)
         self.attempt = 0
         """Counts episode starts; inputs name the attempt they answer, so a late one is not applied."""
-        self.last_input_at = -math.inf
-        self.last_input_tick = -1
-        """The newest tick the applied input's maker had seen (-1: no input this episode yet)."""
+        K = session.config.teachers
+        self.last_input_at = [-math.inf] * K
+        """Per seat: when its page last sent input (its deadman)."""
+        self.last_input_tick = [-1] * K
+        """Per seat: the newest tick the applied input's maker had seen (-1: no input this episode yet)."""
+        self.ready: set[int] = set()
+        """The seats that pressed A for the episode to come (with several teachers it starts when all have)."""
         self.rtts: list[float] = []
         """ms: the link's round trips the page reported during this episode"""
         self.applied_seq = self.last_seq = -1
@@ -108,7 +112,9 @@ class Studio(StudioMessages, Pages):
         return [self.hello(), self.card()] + ([self._episode_start_message()] if self.episode is not None else [])
 
     def on_driver(self, client: int, why: str) -> None:
-        self.session.note("driver", page=client, why=why)
+        self.session.note("driver", page=client, why=why, seat=self.seat_of(client))
+        if len(self.drivers) > 1:  # every page's card says which robot is whose
+            asyncio.ensure_future(self.broadcast(self.card()))
         if why == "took control":  # another person at another page: they get a countdown, not a moving robot
             self._pause("another page took control: press A there to go on")
 
@@ -121,14 +127,18 @@ class Studio(StudioMessages, Pages):
 
     # ---- messages ---------------------------------------------------------------------------------------
     async def handle(self, client: int, msg: protocol.AnyMessage) -> None:
-        kind = msg.type
+        kind, seat = msg.type, self.seat_of(client) or 0
         if kind == "input":
-            self._on_input(msg)
+            self._on_input(msg, seat)
         elif kind == "start":
             if self.view == "replay":
                 await self.refuse(client, "Replay shows recorded episodes: switch to Teach (or Watch) to start one")
             elif self.phase in ("ready", "paused"):
-                self._wake.set()
+                self.ready.add(seat)
+                if self.ready >= set(self._active_seats()):  # every seat that drives this episode is ready
+                    self._wake.set()
+                else:
+                    await self.broadcast(self.card())
         elif kind == "discard":
             if self.phase in ("running", "paused", "countdown") and self.episode is not None:
                 self._discard = True
@@ -149,8 +159,15 @@ class Studio(StudioMessages, Pages):
         elif kind == "mapping":
             await self.broadcast({"type": "controls", "controls": self.controls.remap(msg.mapping)})
 
-    def _on_input(self, msg: protocol.Input) -> None:
-        self.last_input_at = self.clock.now()  # the controller is there, however late this input is
+    def _active_seats(self) -> list[int]:
+        """The seats whose robots the demonstrator drives in the planned episode (seat 0 alone but with seats)."""
+        seats = self.plan.seats if self.plan.kind == "demonstration" else ()
+        return [j for j, a in enumerate(seats) if a >= 0] if seats else [0]
+
+    def _on_input(self, msg: protocol.Input, seat: int = 0) -> None:
+        if seat not in self._active_seats():
+            return  # a seat that sits this episode out (or watch mode's other seats): its sticks drive nothing
+        self.last_input_at[seat] = self.clock.now()  # the controller is there, however late this input is
         if msg.attempt is not None and msg.attempt != self.attempt:
             return  # an answer to an earlier episode's state, arriving late
         self.last_seq, self.last_sent = msg.seq, msg.sent
@@ -158,7 +175,7 @@ class Studio(StudioMessages, Pages):
             seen = 0  # before the episode the page shows its start
         else:  # a client that does not say which state it saw is taken to have seen the newest
             seen = self.episode.t if msg.tick is None else msg.tick
-        self.last_input_tick = max(self.last_input_tick, seen)
+        self.last_input_tick[seat] = max(self.last_input_tick[seat], seen)
         if msg.rtt is not None and self.episode is not None:
             self.rtts.append(msg.rtt)
         if self.plan.kind == "watch":
@@ -166,7 +183,7 @@ class Studio(StudioMessages, Pages):
             if msg.actions:
                 self.person.set_input(robot, self.task.from_unit(torch.tensor(msg.actions[0]), robot))
         else:  # sticks arrive in the unit box; the robots take the task's units
-            for agent, action in zip(self.plan.drives, msg.actions):
+            for agent, action in zip(self.plan.drives if not self.plan.seats else [self.plan.seats[seat]], msg.actions):
                 self.person.set_input(agent, self.task.from_unit(torch.tensor(action, dtype=torch.float32), agent))
         self._input_event.set()
 
@@ -174,6 +191,7 @@ class Studio(StudioMessages, Pages):
         if self.phase in ("running", "countdown"):
             self.phase = "paused"
             self.pause_reason = reason
+            self.ready.clear()  # every seat presses A again to go on
             self.person.release()
             self._wake.clear()
             self._input_event.set()
@@ -196,6 +214,7 @@ class Studio(StudioMessages, Pages):
             while True:
                 self.phase, self.pause_reason = "ready", None
                 self._wake.clear()
+                self.ready.clear()
                 await self.broadcast(self.card())
                 await self._wait_wake()
                 if self._stop_reached():
@@ -250,7 +269,7 @@ class Studio(StudioMessages, Pages):
         """The next episode's number, given out as its countdown starts: the page tags its input with it, so a
         stick held through the countdown drives the first tick."""
         self.attempt += 1
-        self.last_input_tick = -1
+        self.last_input_tick = [-1] * len(self.last_input_tick)
         self.person.release()
 
     async def _countdown(self) -> bool:
@@ -284,7 +303,7 @@ class Studio(StudioMessages, Pages):
         # the first tick comes one period after the initial state is shown, as every later tick does after the
         # state it answers: a person (or a simulated one) has that period to respond
         t_next = self.clock.now() + period
-        self.last_input_at = self.clock.now()
+        self.last_input_at = [self.clock.now()] * len(self.last_input_at)
         late, step_seconds = [], []
         try:
             while not ep.finished and not self._discard:
@@ -297,7 +316,7 @@ class Studio(StudioMessages, Pages):
                     self.phase = "running"
                     await self.broadcast(self.card())
                     t_next = self.clock.now()
-                    self.last_input_at = self.clock.now()  # a fresh start: the deadman counts from here
+                    self.last_input_at = [self.clock.now()] * len(self.last_input_at)  # the deadman counts from here
                 if not lockstep:
                     await self.clock.sleep_until(t_next)
                 # a simulated demonstrator's answer to this tick's state is waited for, at any speed: it never
@@ -311,9 +330,10 @@ class Studio(StudioMessages, Pages):
                 if self.phase != "running" or self._discard:
                     continue
                 taken = self.watch.tick(ep.t) if plan.kind == "watch" else None
-                if (plan.drives or taken is not None) and not (lockstep or self.awaits_answers) and \
-                        self.clock.now() - self.last_input_at > opts.deadman:
-                    self._pause(f"no input for {opts.deadman:.1f} s (controller unplugged or page frozen?)")
+                silent = [j for j in self._active_seats() if self.clock.now() - self.last_input_at[j] > opts.deadman]
+                if (plan.drives or taken is not None) and not (lockstep or self.awaits_answers) and silent:
+                    seat = f" from seat {silent[0] + 1}" if plan.seats else ""
+                    self._pause(f"no input{seat} for {opts.deadman:.1f} s (controller unplugged or page frozen?)")
                     continue
                 tick_start = time.perf_counter()
                 delays.append(self._tick(ep, plan, taken))
@@ -343,7 +363,10 @@ class Studio(StudioMessages, Pages):
         """One control period: the person drives the plan's agents, or the robot taken over (watch). Returns
         how many ticks old the state was that the applied input's maker saw."""
         drives = torch.zeros(self.task.n_agents, dtype=torch.bool)
-        delay = max(0, ep.t - max(self.last_input_tick, 0))
+        delay = torch.full((self.task.n_agents,), max(0, ep.t - max(self.last_input_tick[0], 0)))
+        for seat, agent in enumerate(plan.seats):  # each seat's robot: how old the state its teacher saw was
+            if agent >= 0:
+                delay[agent] = max(0, ep.t - max(self.last_input_tick[seat], 0))
         if plan.kind == "watch":
             if taken is not None:
                 drives[taken] = True
@@ -353,12 +376,13 @@ class Studio(StudioMessages, Pages):
             drives[list(plan.drives)] = True
             ep.tick(drives, source=DEMONSTRATOR, delay=delay)
         self.applied_seq = self.last_seq
-        return delay if drives.any() else 0
+        return int(delay[drives].max()) if drives.any() else 0
 
     async def _await_input(self, tick: int) -> bool:
         """Lockstep: wait for the answer to the state of ``tick``."""
         deadline = time.monotonic() + self.options.lockstep_timeout
-        while self.last_input_tick < tick and self.phase == "running" and not self._discard:
+        while min(self.last_input_tick[j] for j in self._active_seats()) < tick and self.phase == "running" \
+                and not self._discard:
             self._input_event.clear()
             try:
                 await asyncio.wait_for(self._input_event.wait(), timeout=max(0.0, deadline - time.monotonic()))

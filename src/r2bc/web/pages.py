@@ -62,19 +62,32 @@ VIEWER = ("this page watches: another page drives the session (press Take contro
 
 
 class Pages:
-    """Every connected page's send, and which one drives.
+    """Every connected page's send, and which pages drive: one per seat.
 
-    One page drives: the first to connect, or the one that took control last. Any other page is a viewer: it
-    is shown everything, but what it sends that acts (``protocol.DRIVING``: input, start, discard, pause, ...)
-    is refused — a second tab's idle sticks never reach a demonstration. When the driving page closes or hides
-    ``unwatched(why)`` is called: the studio pauses, a deployment stops.
+    A seat's page is the first free-seat page to connect, or the one that took that seat last (one seat, as
+    deploying and most teaching have: the first page drives, a page that takes control takes it over). With K
+    seats (``r2bc teach --teachers K``) each page that connects claims the first free seat; a page holds one
+    seat at most. Any other page is a viewer: it is shown everything, but what it sends that acts
+    (``protocol.DRIVING``: input, start, discard, pause, ...) is refused — a second tab's idle sticks never
+    reach a demonstration. When a seat's page closes or hides ``unwatched(why)`` is called (the studio pauses, a
+    deployment stops); a viewer, if there is one, takes the freed seat.
 
     A host also has ``task`` (the page's shapes), ``greeting()`` (what a page is sent when it connects),
-    ``handle(client, message)`` for the driver's messages, and may log ``on_driver(client, why)``."""
+    ``handle(client, message)`` for a driving page's messages (``seat_of(client)``: its seat), and may log
+    ``on_driver(client, why)``."""
 
-    def __init__(self):
+    def __init__(self, seats: int = 1):
         self.clients: dict[int, Send] = {}
-        self.driver: Optional[int] = None
+        self.drivers: list[Optional[int]] = [None] * seats
+        """The page of each seat (None: empty)."""
+
+    @property
+    def driver(self) -> Optional[int]:
+        """The page of the first seat (the only one, but with several teachers)."""
+        return self.drivers[0]
+
+    def seat_of(self, client: int) -> Optional[int]:
+        return self.drivers.index(client) if client in self.drivers else None
 
     def unwatched(self, why: str) -> None:
         raise NotImplementedError
@@ -83,56 +96,77 @@ class Pages:
         raise NotImplementedError
 
     async def handle(self, client: int, msg) -> None:
-        """A validated message (r2bc.web.protocol) from the driving page."""
+        """A validated message (r2bc.web.protocol) from a driving page."""
         raise NotImplementedError
 
     def on_driver(self, client: int, why: str) -> None:
         """The page ``client`` drives from now on (``why``: first page, took control)."""
 
+    def personal(self, msg: dict, client: int) -> dict:
+        """``msg`` as page ``client`` is sent it (a host with seats tells each page its own robot)."""
+        return msg
+
     async def connect(self, client: int, send: Send) -> None:
         self.clients[client] = send
-        if self.driver is None:
-            self._drive(client, "the first page to connect")
+        if None in self.drivers:
+            seat = self.drivers.index(None)
+            self._drive(client, seat, "the first page to connect" if len(self.drivers) == 1 else
+                        f"claimed seat {seat + 1}")
         for msg in self.greeting():
-            await send(msg)
+            await send(self.personal(msg, client))
         await send(self.role(client))
 
     def role(self, client: int) -> dict:
-        return {"type": "role", "driving": client == self.driver, "pages": len(self.clients)}
+        seat = self.seat_of(client)
+        return {"type": "role", "driving": seat is not None, "seat": seat, "seats": len(self.drivers),
+                "pages": len(self.clients)}
 
-    def _drive(self, client: int, why: str) -> None:
-        self.driver = client
+    def _drive(self, client: int, seat: int, why: str) -> None:
+        held = self.seat_of(client)
+        if held is not None:
+            self.drivers[held] = None
+        self.drivers[seat] = client
         self.on_driver(client, why)
 
     async def receive(self, client: int, msg) -> None:
-        """A validated message from page ``client``: the driver's go to ``handle``; a viewer's that would act
-        are refused (its input, 30 times a second, silently)."""
+        """A validated message from page ``client``: a driving page's go to ``handle``; a viewer's that would
+        act are refused (its input, 30 times a second, silently)."""
         send = self.clients.get(client)
         if msg.type == "ping":
             if send:
                 await send({"type": "pong", "sent": msg.sent})
         elif msg.type == "take_control":
-            if client != self.driver:
-                self._drive(client, "took control")
-                await asyncio.gather(*(self._send(c, self.role(c)) for c in list(self.clients)))
-        elif msg.type in protocol.DRIVING and client != self.driver:
+            await self._take_control(client, msg.seat)
+        elif msg.type in protocol.DRIVING and self.seat_of(client) is None:
             if msg.type not in ("input", "visibility") and send:
                 await send({"type": "error", "message": f"refused: {VIEWER}"})
         else:
             await self.handle(client, msg)
 
+    async def _take_control(self, client: int, seat: Optional[int]) -> None:
+        if seat is None:  # the first free seat, else the first (one seat: take it over)
+            seat = self.drivers.index(None) if None in self.drivers else 0
+        if seat >= len(self.drivers):
+            await self.refuse(client, f"there is no seat {seat + 1}: this session has {len(self.drivers)}")
+            return
+        if self.drivers[seat] != client:
+            self._drive(client, seat, "took control")
+            await asyncio.gather(*(self._send(c, self.role(c)) for c in list(self.clients)))
+
     async def disconnect(self, client: int) -> None:
         self.clients.pop(client, None)
-        if client == self.driver:
-            self.driver = None
-            self.unwatched("closed")
-            if self.clients:  # a page reopened before the old one's socket closed: the oldest left drives
-                successor = next(iter(self.clients))
-                self._drive(successor, "the page that drove closed")
-                await self._send(successor, self.role(successor))
+        seat = self.seat_of(client)
+        if seat is None:
+            return
+        self.drivers[seat] = None
+        self.unwatched("closed")
+        viewers = [c for c in self.clients if self.seat_of(c) is None]
+        if viewers:  # a page reopened before the old one's socket closed: the oldest viewer takes the seat
+            self._drive(viewers[0], seat, "the page that drove closed")
+            await self._send(viewers[0], self.role(viewers[0]))
 
     def visibility(self, client: int, hidden: bool) -> None:
-        if hidden and client == self.driver:  # a viewer's hidden tab changes nothing
+        if hidden and self.seat_of(client) is not None:  # a viewer's hidden tab changes nothing
             self.unwatched("hidden")
 
     async def refuse(self, client: int, reason: str) -> None:
@@ -149,7 +183,7 @@ class Pages:
 
     async def broadcast(self, msg: dict) -> None:
         for client in list(self.clients):
-            await self._send(client, msg)
+            await self._send(client, self.personal(msg, client))
 
 
 async def cancel(task: Optional[asyncio.Task]) -> None:

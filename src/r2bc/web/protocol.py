@@ -76,9 +76,11 @@ class Ping(Message):
 
 
 class TakeControl(Message):
-    """This page asks to drive: the page that drove until now becomes a viewer."""
+    """This page asks to drive (``seat``: that seat, 0-based; default the first free one, else the first): the
+    page that held that seat becomes a viewer."""
 
     type: Literal["take_control"]
+    seat: Optional[int] = Field(None, ge=0)
 
 
 class Visibility(Message):

@@ -187,7 +187,13 @@ function onCard(card) {
   }
   const last = S.lastEnd ? `<br><small>${S.lastEnd}</small>` : "";
   const press = touchUI() ? "Tap <b>A start</b> (under the arena)" : "Press A (or Space)";
-  const start = press + (deploying() ? " to start the robots" : " to start") + last;
+  const seats = seatsLine(card);
+  const start = press + (deploying() ? " to start the robots" : " to start") + seats + last;
+  if (seats && S.driving && card.plan.kind === "demonstration" && !card.plan.drives.length &&
+      ["ready", "countdown"].includes(card.phase)) {  // several teachers: this seat's robot rests this episode
+    showCard(card.title, "Your seat sits this episode out: the other teachers drive, the rest of the team acts." + seats);
+    return;
+  }
   if (S.driving === false && ["ready", "countdown"].includes(card.phase)) {  // a watching tab neither controls nor starts
     const who = card.plan.drives.length ? card.plan.drives.map((i) => `robot ${i + 1}`).join(", ") : "the team";
     showCard(`Another page drives ${who}`, "This page watches. Press <b>Take control</b> above to drive from here.");
@@ -201,6 +207,14 @@ function onCard(card) {
     "Tap <b>A start</b> to go on · <b>B redo</b> to redo this episode" : "Press A (or Space) to go on · B (Backspace) to redo this episode");
   else if (card.phase === "done") showCard(card.title, "The session is complete.");
   else hideCard();
+}
+
+// several teachers (r2bc teach --teachers K): every seat's robot this episode, and who is ready
+function seatsLine(card) {
+  const seats = (card.seats || []).filter((x) => x.agent >= 0);
+  if (!seats.length) return "";
+  return "<br><small>" + seats.map((x) => `seat ${x.seat + 1}${x.seat === card.seat ? " (you)" : ""}: ` +
+    `${agentLabel(x.agent)}, ${!x.page ? "no page yet" : x.ready ? "ready" : "waiting for A"}`).join(" · ") + "</small>";
 }
 
 // a phone or tablet: the on-screen stick and buttons are shown (setupTouch)
