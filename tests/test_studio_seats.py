@@ -98,3 +98,38 @@ def test_an_episode_waits_for_every_seat_and_a_seat_that_goes_silent_pauses_it(t
 
     reason = asyncio.run(asyncio.wait_for(main(), 120))
     assert reason.startswith("no input from seat 2")
+
+
+@pytest.mark.slow
+def test_the_uncertainty_rule_chooses_in_a_session_as_r2bc_train_does(tmp_path, nav, nav_expert):
+    """``r2bc teach --turns uncertainty``: each robot is chosen once its refit is in, as the batched rule
+    chooses (r2bc.turns.NeedSchedule), and the card shows every robot's need with the chosen one."""
+    from r2bc.demonstrators import ExpertDemonstrator
+    from r2bc.turns import NeedSchedule
+
+    session = Session(tmp_path / "s", SessionConfig(turns="uncertainty", demonstrator=DemonstratorSpec("expert"), **FAST))
+    studio = Studio(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=9), refits=InlineWorker(),
+                    evaluations=InlineWorker(), clock=FakeClock())
+
+    async def main():
+        client = Client(studio, ExpertDemonstrator(nav_expert))
+        await studio.start()
+        await studio.connect(1, client.send)
+        await asyncio.wait_for(studio.done.wait(), 300)
+        await studio.close()
+        return client
+
+    client = asyncio.run(main())
+    ctx = Context(nav, ExpertDemonstrator(nav_expert), [0], budget=9, turns="uncertainty", **FAST)
+    team, state = ctx.new_team("decentralized"), ctx.start()
+    while state.demos < 9:
+        state = run_alone(nav, NeedSchedule(ctx, "uncertainty").steps(ctx, state, team, 9))
+    batched = state.buffer.keep.any(2)[0].float().argmax(-1).tolist()
+    assert [ep.record["agents"][0] for ep in session.episodes] == batched
+    for ep, choice in zip(session.episodes[3:], state.turns["log"]):  # the needs it chose by, recorded with each episode
+        torch.testing.assert_close(torch.tensor(ep.record["need"]), torch.tensor(choice["need"][0]), atol=1e-4, rtol=1e-3)
+    cards = [m for m in client.of_type("card") if m["phase"] == "ready" and m["plan"]["index"] >= 3]
+    assert cards and all(len(c["plan"]["need"]) == 3 and "least sure of" in c["title"] for c in cards)
+    resumed = Session.open(tmp_path / "s")  # the ensemble comes back with its policies
+    obs = torch.randn(3, 5, 3, 18)
+    assert resumed.version == session.version and torch.equal(resumed.ensemble.act(obs), session.ensemble.act(obs))

@@ -28,6 +28,8 @@ class RefitJob:
     session: str
     """the session's folder: the worker's buffers are kept per session"""
     task: str
+    ensemble: Optional[dict] = None
+    """The uncertainty turn rule's bootstrap networks, refit beside the team (r2bc.needs); None without it."""
 
 
 @dataclass(frozen=True)
@@ -39,3 +41,4 @@ class RefitResult:
     train_loss: float
     holdout_loss: float
     seconds: float
+    ensemble: Optional[dict] = None

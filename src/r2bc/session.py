@@ -10,14 +10,13 @@ demonstrations. Folder layout (every file written atomically, r2bc.storage):
     watch/watch_00003.parquet        each watch-and-intervene episode, with its takeovers
     deployments/deployment_00000.parquet  deployment logs imported (r2bc teach --import-deployment): their
                                      takeovers are demonstrations, in every refit from the next one on
-    policies/policy_v0004.pt         the policies after each refit (r2bc.policies.save_policy)
-    reference.json                   random and expert returns on the 50 evaluation episodes (the score's 0, 1)
-    meta/info.json                   what the episode files hold
+    policies/policy_v0004.pt         the policies after each refit (r2bc.policies.save_policy); ensemble_v0004.pt:
+                                     the uncertainty rule's networks (r2bc.needs)
+    reference.json, meta/info.json   the score's 0 and 1 (random, expert), what the episode files hold
     .page-token                      the page's token (mode 0600): the same link across reruns
 
-Schedule: ``r2bc.methods.Schedule``, the one r2bc train's methods follow (with K teacher seats,
-``r2bc.seats.SeatSchedule``: each seat drives its own robot in the same episode). Demonstration e of a session with
-training seed s starts from the initial state of ``r2bc train``'s episode e of seed s; after every refit due
+Schedule: ``r2bc.methods.Schedule``, the one r2bc train's methods follow (K teacher seats: r2bc.seats; the
+uncertainty rule: r2bc.needs). Demonstration e of a session with training seed s starts from the initial state of ``r2bc train``'s episode e of seed s; after every refit due
 the policies are refit on their agents' buffers with the same ``fit`` (warm-started, fit index = refits so
 far). Joint mode (the demonstrator drives every agent): a decentralized team is refit after every k-th episode
 to chart progress. A discarded episode is dropped and its plan repeats: same index, same agent, same start.
@@ -39,6 +38,7 @@ import torch
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec
 from r2bc.fit import FitSettings
+from r2bc.needs import SESSION_TURNS, UNCERTAINTY, choose, session_ensemble
 from r2bc.refits import RefitJob, RefitResult
 from r2bc.seats import SeatSchedule
 from r2bc.policies import DECENTRALIZED, HIDDEN, Team, TeamShape, load_policy, save_policy
@@ -48,9 +48,10 @@ from r2bc.storage.files import (
     append_line,
     open_versioned,
     read_manifest,
+    load_torch,
     read_marker,
     repair_manifest,
-    write_bytes,
+    save_torch,
 )
 from r2bc.takeovers import TakeoverBudget
 from r2bc.tasks import TRAIN_NAMESPACE, WATCH_NAMESPACE, Task, episode_seed, get_task, observation_size
@@ -91,6 +92,9 @@ class SessionConfig:
     """Watch and intervene: the intervened steps join that robot's buffer (flagged as interventions)."""
     teachers: int = 1
     """Teacher seats: K people, each at their own page, each driving their own robot in the same episode."""
+    turns: str = ROUND_ROBIN
+    """Who is taught next: round-robin (Algorithm 1) or uncertainty (the robot whose bootstrap ensemble
+    disagrees most on the latest demonstrations: r2bc.needs)."""
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(self.hidden))
@@ -101,6 +105,10 @@ class SessionConfig:
             raise ValueError(f"hidden sizes must be whole numbers >= 1, got {list(self.hidden)}")
         self.budget  # checks the takeover budget
         self.schedule  # checks k and the seats
+        if self.turns not in SESSION_TURNS:  # weakest needs an expert's labels on states nobody demonstrated
+            raise ValueError(f"a session takes turns {' or '.join(SESSION_TURNS)}, not {self.turns!r} (weakest: r2bc train)")
+        if self.turns != ROUND_ROBIN and (self.mode != ROUND_ROBIN or self.teachers != 1):
+            raise ValueError("--turns uncertainty chooses one robot per episode: it needs --mode round-robin, one teacher")
 
     @property
     def schedule(self) -> SeatSchedule:
@@ -115,8 +123,9 @@ class SessionConfig:
         d = asdict(self)
         d["hidden"] = list(self.hidden)
         d["demonstrator"] = self.demonstrator.to_json()
-        if self.teachers == 1:
-            del d["teachers"]  # as a session of one teacher has always been written: those folders open as they were
+        for name, default in (("teachers", 1), ("turns", ROUND_ROBIN)):
+            if d[name] == default:  # as sessions were written before these settings: those folders open as they were
+                del d[name]
         return d
 
     @classmethod
@@ -149,6 +158,9 @@ class Plan:
     """The policies this episode must be played with (it waits for that refit)."""
     seats: tuple = ()
     """With several teachers: the agent each seat drives (-1: that seat sits this episode out)."""
+    need: tuple = ()
+    """With the uncertainty rule: every agent's need when this one was chosen (empty: round-robin's turn, or not
+    chosen yet: ``drives`` is empty until the refit the episode is due is in)."""
 
 
 class Session:
@@ -164,6 +176,7 @@ class Session:
                 (self.folder / sub).mkdir(exist_ok=True)
             episodes.write_info(self.folder, self.task, self.obs_dim, {"session": config.to_json()})
         self.team = self._new_team()
+        self.ensemble = session_ensemble(self.task, config.seed, config.hidden) if config.turns == UNCERTAINTY else None
         self.version = 0
         self.episodes: list[episodes.StoredEpisode] = []  # kept demonstrations, read back, in order
         self.watched = 0
@@ -209,6 +222,9 @@ class Session:
     def policy_path(self, version: int) -> Path:
         return self.folder / "policies" / f"policy_v{version:04d}.pt"
 
+    def ensemble_path(self, version: int) -> Path:
+        return self.folder / "policies" / f"ensemble_v{version:04d}.pt"
+
     def _resume(self) -> None:
         repair_manifest(self.manifest_path)
         records = read_manifest(self.manifest_path)
@@ -233,6 +249,8 @@ class Session:
             team, _ = load_policy(self.policy_path(usable[-1]))
             self.team.load_state_dict(team.state_dict())
             self.version = usable[-1]
+            if self.ensemble is not None:  # written before its policies: a policy file has its ensemble
+                self.ensemble.load_state_dict(load_torch(self.ensemble_path(self.version)))
 
     # ---- the schedule -----------------------------------------------------------------------------------
     @property
@@ -261,9 +279,19 @@ class Session:
 
     def demonstration_plan(self, e: int) -> Plan:
         """Demonstration ``e``'s plan: its initial state, its round and who drives are fixed by its index."""
-        return Plan("demonstration", e, self.schedule.round_of(e), self.schedule.drives(e),
+        drives, need, N = self.schedule.drives(e), (), self.task.n_agents
+        if self.ensemble is not None and e >= N:  # the first round is round-robin: a need needs a fit
+            if e < self.demos:
+                drives = tuple(self.episodes[e].record["agents"])
+            elif self.version < self.schedule.refits_due(e):
+                drives = ()  # chosen once the refit it is due is in
+            else:
+                agent, need = choose(self.ensemble, self.episodes[e - N:e], self.task, self.obs_dim,
+                                     self.episodes[e - 1].record["agents"][0])
+                drives, need = (agent,), tuple(need)
+        return Plan("demonstration", e, self.schedule.round_of(e), drives,
                     episode_seed(TRAIN_NAMESPACE, self.config.seed, e), self.schedule.refits_due(e),
-                    self.schedule.seats(e))
+                    self.schedule.seats(e), need)
 
     # ---- recording --------------------------------------------------------------------------------------
     def record(self, plan: Plan, recorded, source: torch.Tensor, policy_action: torch.Tensor, started: float,
@@ -281,6 +309,8 @@ class Session:
                   "timing": timing or {}}
         if plan.seats:
             record["seats"] = list(plan.seats)  # seat j drove agent seats[j]; its pages: the manifest's driver lines
+        if plan.need:
+            record["need"] = list(plan.need)  # why this robot: every robot's need when it was chosen
         if plan.kind == "watch":
             record["budget"] = {"interventions": self.config.interventions,
                                 "seconds": self.config.intervention_seconds}
@@ -313,26 +343,8 @@ class Session:
 
     def import_deployment(self, log: Path) -> dict:
         """Copy an ``r2bc deploy`` log into the session: the supervisor's takeovers (executed actions in the
-        states the robots were in) become demonstrations of the robots taken over."""
-        log = Path(log)
-        if not log.is_file():
-            raise FileNotFoundError(f"no deployment log {log}")
-        meta = episodes.episode_record(log)
-        if meta.get("format") != deployments.DEPLOYMENT_FORMAT:
-            raise ValueError(f"{log} is not an r2bc deployment log (format {meta.get('format')!r})")
-        if meta.get("task") != self.task.name:
-            raise ValueError(f"{log} is a deployment of {meta.get('task')}, session {self.folder} teaches "
-                             f"{self.task.name}")
-        episode = episodes.read_episode(log, self.task)
-        if episode.obs.shape[-1] != self.obs_dim:
-            raise ValueError(f"{log} holds observations of size {episode.obs.shape[-1]}, the session's are "
-                             f"{self.obs_dim}")
-        path = write_bytes(deployments.next_log(self.folder / "deployments"), log.read_bytes())
-        entry = {"event": "deployment", "file": str(path.relative_to(self.folder)), "source": str(log),
-                 "takeovers": len(meta.get("interventions", [])), "steps": int(episode.kept.shape[0]),
-                 "kept_steps_per_robot": episode.kept.sum(0).tolist(), "time": time.time()}
-        append_line(self.manifest_path, entry)
-        return entry
+        states the robots were in) become demonstrations of the robots taken over (the manifest's line)."""
+        return deployments.import_log(Path(log), self.folder, self.task, self.obs_dim, self.manifest_path)
 
     def _extra_episodes(self) -> list[episodes.StoredEpisode]:
         """What the buffers hold besides the demonstrations, after them: kept takeovers of watch episodes (with
@@ -356,7 +368,8 @@ class Session:
                         hidden=self.config.hidden, team=self.team.state_dict(),
                         demo_files=tuple(str(self.episode_path(ep.record["index"])) for ep in self.episodes[:demos]),
                         extra=episodes.to_demos(extra, self.task, self.obs_dim).state_dict() if extra else None,
-                        fit=self.config.fit, session=str(self.folder), task=self.task.name)
+                        fit=self.config.fit, session=str(self.folder), task=self.task.name,
+                        ensemble=self.ensemble.state_dict() if self.ensemble is not None else None)
 
     def apply_refit(self, result: RefitResult) -> None:
         """Swap in the refitted policies (between episodes) and save them."""
@@ -364,6 +377,9 @@ class Session:
             raise ValueError(f"refit {result.version} arrived while the session is at version {self.version}")
         team = self._new_team()
         team.load_state_dict(result.team)
+        if self.ensemble is not None:
+            save_torch(self.ensemble_path(result.version), result.ensemble)
+            self.ensemble.load_state_dict(result.ensemble)
         save_policy(self.policy_path(result.version), team, self.task,
                     method="r2bc" if self.config.mode == ROUND_ROBIN else "dec_jbc", version=result.version,
                     demos=result.demos, session=str(self.folder))

@@ -133,3 +133,29 @@ def read_log(path: Path, task) -> tuple[list[Reading], dict]:
             r.box_pos, r.box_rot, r.goal = box[t, :2], float(box[t, 2]), box[t, 3:5]
         readings.append(r)
     return readings, meta
+
+
+def import_log(log: Path, folder: Path, task, obs_dim: int, manifest: Path) -> dict:
+    """Copy deployment log ``log`` into session ``folder`` (its deployments/) after checking it is a log of
+    ``task`` with observations of ``obs_dim``; the manifest's line for it, appended."""
+    import time
+
+    from r2bc.storage.episodes import episode_record, read_episode
+    from r2bc.storage.files import append_line, write_bytes
+
+    if not log.is_file():
+        raise FileNotFoundError(f"no deployment log {log}")
+    meta = episode_record(log)
+    if meta.get("format") != DEPLOYMENT_FORMAT:
+        raise ValueError(f"{log} is not an r2bc deployment log (format {meta.get('format')!r})")
+    if meta.get("task") != task.name:
+        raise ValueError(f"{log} is a deployment of {meta.get('task')}, session {folder} teaches {task.name}")
+    episode = read_episode(log, task)
+    if episode.obs.shape[-1] != obs_dim:
+        raise ValueError(f"{log} holds observations of size {episode.obs.shape[-1]}, the session's are {obs_dim}")
+    path = write_bytes(next_log(folder / "deployments"), log.read_bytes())
+    entry = {"event": "deployment", "file": str(path.relative_to(folder)), "source": str(log),
+             "takeovers": len(meta.get("interventions", [])), "steps": int(episode.kept.shape[0]),
+             "kept_steps_per_robot": episode.kept.sum(0).tolist(), "time": time.time()}
+    append_line(manifest, entry)
+    return entry

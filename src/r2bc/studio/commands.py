@@ -14,6 +14,7 @@ from r2bc.experts import load_expert
 from r2bc.options import TASK_HELP, DemonstratorOptions, ScenarioOptions, ServerOptions, group, option
 from r2bc.policies import HIDDEN
 from r2bc.processes import run_as_live_loop, stop_reason
+from r2bc.needs import SESSION_TURNS
 from r2bc.session import ROUND_ROBIN, Session, SessionConfig, demonstrations
 from r2bc.studio.studio import Studio
 from r2bc.studio.timing import StudioOptions
@@ -72,6 +73,10 @@ class TeachOptions:
                                           "takeovers become demonstrations of the robots taken over, then teach on",
                                       many=True, metavar="LOG")
     demonstrator: PersonOrSimulated = group(PersonOrSimulated)
+    turns: str = option(SessionConfig.turns, "who is taught next: round-robin (Algorithm 1) or uncertainty (the "
+                                             "robot whose bootstrap ensemble disagrees most on the latest "
+                                             "demonstrations; the card shows every robot's need)",
+                        choices=SESSION_TURNS)
     teachers: int = option(SessionConfig.teachers, "teacher seats: K people, each at a page of their own (open the "
                                                    "link K times), each driving their own robot in the same "
                                                    "episode; a round is ceil(N/K) episodes")
@@ -81,7 +86,8 @@ class TeachOptions:
         return SessionConfig(task=task, mode=self.mode, seed=self.seed, k=self.k, hidden=tuple(self.hidden),
                              expert=d.expert, demonstrator=d.spec(), interventions=self.interventions,
                              intervention_seconds=self.intervention_seconds,
-                             keep_interventions=self.keep_interventions, teachers=self.teachers)
+                             keep_interventions=self.keep_interventions, teachers=self.teachers,
+                             turns=self.turns)
 
     def studio_options(self) -> StudioOptions:
         speed = 0.0 if self.speed == "max" else float(self.speed)

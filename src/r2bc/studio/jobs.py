@@ -100,11 +100,18 @@ def refit(job: RefitJob) -> RefitResult:
     """Fit a copy of the session's team on its buffer (r2bc.fit.fit, warm start from the session's policies and
     its fit index, as ``r2bc train`` refits: the studio stays bitwise equal to it)."""
     start = time.perf_counter()
-    team = _team(job.shape, job.seed, job.hidden, job.team)
-    report = fit(team, refit_buffer(job), job.fit, fit_index=job.fit_index)
+    team, buffer = _team(job.shape, job.seed, job.hidden, job.team), refit_buffer(job)
+    report = fit(team, buffer, job.fit, fit_index=job.fit_index)
+    ensemble = None
+    if job.ensemble is not None:  # the uncertainty rule's networks, as r2bc train refits them after the policies
+        from r2bc.needs import refit_ensemble, session_ensemble
+
+        networks = session_ensemble(get_task(job.task), job.seed, job.hidden)
+        networks.load_state_dict(job.ensemble)
+        ensemble = refit_ensemble(networks, buffer, job.seed, job.fit, job.fit_index)
     return RefitResult(version=job.version, demos=job.demos, team=team.state_dict(), steps=report.steps,
                        train_loss=report.train_loss.mean().item(), holdout_loss=report.holdout_loss.mean().item(),
-                       seconds=round(time.perf_counter() - start, 3))
+                       seconds=round(time.perf_counter() - start, 3), ensemble=ensemble)
 
 
 def measure_reference(job: ReferenceJob) -> dict:

@@ -17,6 +17,7 @@ class StudioMessages:
     def hello(self) -> dict:
         s = self.session
         return {"type": "hello", "task": self.task.name, "mode": s.config.mode, "n_agents": self.task.n_agents,
+                "turns": s.config.turns, "teachers": s.config.teachers,
                 **action_layout(self.task), "dt": self.task.dt, "horizon": self.task.horizon, "speed": self.options.speed,
                 "agents": agents_on_page(self.task.n_agents), "controls": self.controls.mapping,
                 "interventions": s.config.interventions, "intervention_seconds": s.config.intervention_seconds,
@@ -46,9 +47,12 @@ class StudioMessages:
             title = f"Done: {demonstrations(self.session.demos)} in {self.session.folder}"
         elif plan.kind == "watch":
             title = "Watch the team; hold RB (or Shift) to take over the selected robot"
+        elif not plan.drives:
+            title = "Choosing the next robot: the team is being refit"
         elif len(plan.drives) == 1:
             i = plan.drives[0]
-            title = f"You control robot {i + 1} ({agent_colour(i)[0]})"
+            title = f"You control robot {i + 1} ({agent_colour(i)[0]})" + (
+                ": the one the team is least sure of" if plan.need else "")
         else:
             title = "You control every robot: " + ", ".join(
                 f"robot {i + 1} ({agent_colour(i)[0]})" for i in plan.drives)
@@ -74,6 +78,11 @@ class StudioMessages:
             others = [f"seat {j + 1}: robot {a + 1} ({agent_colour(a)[0]})" for j, a in enumerate(seats) if a >= 0 and j != seat]
             out["title"] = who + (f"; {', '.join(others)}" if others else "")
         return out
+
+    def _active_seats(self) -> list[int]:
+        """The seats whose robots the demonstrator drives in the planned episode (seat 0 alone but with seats)."""
+        seats = self.plan.seats if self.plan.kind == "demonstration" else ()
+        return [j for j, a in enumerate(seats) if a >= 0] if seats else [0]
 
     def seats_status(self) -> list[dict]:
         """Every seat: the robot it drives this episode (-1: none), whether a page holds it, whether it is ready."""

@@ -159,11 +159,6 @@ class Studio(StudioMessages, Pages):
         elif kind == "mapping":
             await self.broadcast({"type": "controls", "controls": self.controls.remap(msg.mapping)})
 
-    def _active_seats(self) -> list[int]:
-        """The seats whose robots the demonstrator drives in the planned episode (seat 0 alone but with seats)."""
-        seats = self.plan.seats if self.plan.kind == "demonstration" else ()
-        return [j for j, a in enumerate(seats) if a >= 0] if seats else [0]
-
     def _on_input(self, msg: protocol.Input, seat: int = 0) -> None:
         if seat not in self._active_seats():
             return  # a seat that sits this episode out (or watch mode's other seats): its sticks drive nothing
@@ -212,6 +207,7 @@ class Studio(StudioMessages, Pages):
     async def _run(self) -> None:
         try:
             while True:
+                await self._choose_robot()
                 self.phase, self.pause_reason = "ready", None
                 self._wake.clear()
                 self.ready.clear()
@@ -240,6 +236,17 @@ class Studio(StudioMessages, Pages):
             log.exception("the studio loop failed")
             await self.broadcast({"type": "error", "message": "the studio loop failed; see the server log"})
             raise
+
+    async def _choose_robot(self) -> None:
+        """The uncertainty rule names the next robot once the refit it is due is in (r2bc.needs): wait for it."""
+        if self.plan.kind != "demonstration" or self.plan.drives or self.plan.seats:
+            return
+        self.phase = "waiting for refit"
+        await self.broadcast(self.card())
+        self.jobs.maybe_refit()
+        while not self.plan.drives:
+            await self._poll_jobs(block=True)
+            self.plan = self.session.next_plan()
 
     def _stop_reached(self) -> bool:
         stop = self.options.stop_after

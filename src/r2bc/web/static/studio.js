@@ -55,7 +55,8 @@ function onMessage(msg) {
   switch (msg.type) {
     case "hello":
       S.hello = msg; S.controls = msg.controls; S.period = 1000 * msg.dt / (msg.speed > 0 ? msg.speed : 1);
-      $("task").textContent = `${msg.task} · ${msg.mode} · ${msg.session}`;
+      $("task").textContent = `${msg.task} · ${msg.mode}${msg.turns && msg.turns !== "round-robin" ? ` · turns: ${msg.turns}` : ""}` +
+        `${msg.teachers > 1 ? ` · ${msg.teachers} teachers` : ""} · ${msg.session}`;
       if (msg.mode === "deploy") deployLayout();
       if (msg.views) document.querySelectorAll("#views button").forEach((b) => { if (!msg.views.includes(b.dataset.view)) b.hidden = true; });
       progress(msg); buildHelp(); break;
@@ -187,7 +188,7 @@ function onCard(card) {
   }
   const last = S.lastEnd ? `<br><small>${S.lastEnd}</small>` : "";
   const press = touchUI() ? "Tap <b>A start</b> (under the arena)" : "Press A (or Space)";
-  const seats = seatsLine(card);
+  const seats = seatsLine(card) + needBars(card);
   const start = press + (deploying() ? " to start the robots" : " to start") + seats + last;
   if (seats && S.driving && card.plan.kind === "demonstration" && !card.plan.drives.length &&
       ["ready", "countdown"].includes(card.phase)) {  // several teachers: this seat's robot rests this episode
@@ -207,6 +208,17 @@ function onCard(card) {
     "Tap <b>A start</b> to go on · <b>B redo</b> to redo this episode" : "Press A (or Space) to go on · B (Backspace) to redo this episode");
   else if (card.phase === "done") showCard(card.title, "The session is complete.");
   else hideCard();
+}
+
+// the uncertainty turn rule (r2bc teach --turns uncertainty): why this robot — every robot's need as a bar
+function needBars(card) {
+  const need = card.plan && card.plan.need;
+  if (!need || !need.length) return "";
+  const top = Math.max(...need) || 1, chosen = card.plan.drives[0];
+  return '<div class="needs"><small>how unsure the team is of each robot (the ensemble\'s disagreement):</small>' +
+    need.map((v, i) => `<div class="need${i === chosen ? " chosen" : ""}"><span>${agentLabel(i)}</span>` +
+      `<i style="width:${Math.round(100 * v / top)}%;background:${S.hello.agents[i].color}"></i>` +
+      `<b>${i === chosen ? "◀ next" : ""}</b></div>`).join("") + "</div>";
 }
 
 // several teachers (r2bc teach --teachers K): every seat's robot this episode, and who is ready
