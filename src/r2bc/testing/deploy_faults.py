@@ -222,33 +222,37 @@ def malformed_messages(controller) -> Measured:
     return m
 
 
-# ---- a refused start: the command itself, in this process ------------------------------------------------
+# ---- a refused start: the command a user runs, in a process of its own -----------------------------------
 
 def refused_start(export: Path, fault_name: str, ids=tuple(IDS), extra=(), later=None, **faults) -> Measured:
-    """``r2bc deploy`` (the command's own code, in this process) against a fake server with ``faults``, the
-    robots ``ids`` configured; ``later(fake)`` runs in a thread 3 s after the server starts (a topic that
-    appears late). Measured at the server: every configured robot's Twists (zeros only, at least one each)."""
-    import contextlib
-    import io
+    """``python -m r2bc.cli deploy`` against a fake server with ``faults``, the robots ``ids`` configured;
+    ``later(fake)`` runs in a thread 3 s after the command subscribed to its first topic (a topic that appears
+    late). Measured at the server, from the command's first message: every configured robot's Twists (zeros
+    only, at least one each)."""
     import threading
 
     import pyarrow.parquet as pq
 
-    from r2bc.cli import run_command
-
     fake, goals = server(**faults)
     log = Path(tempfile.mkdtemp()) / "deploy.parquet"
-    if later is not None:
-        threading.Timer(3.0, later, (fake,)).start()
-    argv = deploy_command(export, fake.url, goals, log, 5, *extra, "--robot-ids", *ids)[3:]  # after python -m r2bc.cli
-    stderr = io.StringIO()
     started = time.monotonic()
+    if later is not None:
+        def after_the_first_subscription():
+            while not fake.subscriptions and time.monotonic() - started < 120:
+                time.sleep(0.02)
+            time.sleep(3.0)
+            later(fake)
+
+        threading.Thread(target=after_the_first_subscription, daemon=True).start()
     try:
-        with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()):
-            _, code = run_command(argv)
+        done = subprocess.run(deploy_command(export, fake.url, goals, log, 5, *extra, "--robot-ids", *ids),
+                              capture_output=True, text=True, timeout=120)
+        code, said = done.returncode, done.stderr
         time.sleep(0.2)
     finally:
         fake.close()
+    if fake.received:  # timed from the command's first message (its interpreter's start is not the deployment's)
+        started = fake.received[0][0]
     topics = [HERO.cmd_vel_topic.format(id=i) for i in dict.fromkeys(ids)]
     twists = twists_of(fake.received, topics)
     v, w, finite = _limits(twists)
@@ -258,7 +262,7 @@ def refused_start(export: Path, fault_name: str, ids=tuple(IDS), extra=(), later
         rows, meta = len(table), json.loads(table.schema.metadata[b"r2bc"])
     every_robot_zero = all(got and all((a, b) == (0.0, 0.0) for _, a, b in got) for got in twists.values())
     zero = max((got[0][0] for got in twists.values() if got), default=math.inf) if every_robot_zero else math.inf
-    message = stderr.getvalue().strip().splitlines()[-1] if stderr.getvalue().strip() else "(nothing on stderr)"
+    message = said.strip().splitlines()[-1] if said.strip() else "(nothing on stderr)"
     return Measured(fault_name, message, started, zero, v, w, finite, log.exists(),
                     {"returncode": code, "rows": rows, "ended": meta.get("ended"), "twists": twists,
                      "every_robot_zero": every_robot_zero, "refused_start": True})
