@@ -4,9 +4,9 @@ the questionnaires, the consent text and the breaks — one JSON or TOML file, c
     {
       "title": "Round-robin against joint teaching",
       "task": "navigation",                     # any r2bc task (and "agents" for another team size)
-      "conditions": [                           # each a studio mode
+      "conditions": [                           # each a studio mode (and, round-robin, a turn rule)
         {"name": "round-robin", "mode": "round-robin"},
-        {"name": "joint", "mode": "joint"}
+        {"name": "joint", "mode": "joint"}      # or {"name": "adaptive", "mode": "round-robin", "turns": "uncertainty"}
       ],
       "minutes_per_condition": 3,               # person-minutes of teaching: the session stops itself
       "practice_episodes": 2,                   # before the first condition, not kept
@@ -28,6 +28,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Optional
 
+from r2bc.needs import SESSION_TURNS
+
 MODES = ("round-robin", "joint")
 ORDERS = ("balanced-latin-square", "as-listed")
 QUESTIONNAIRES = ("tlx", "sus", "comment")
@@ -38,6 +40,8 @@ class Condition:
     name: str
     mode: str
     """A studio mode: round-robin (R2BC) or joint (JBC's demonstrations)."""
+    turns: str = "round-robin"
+    """Who is taught next in a round-robin condition: round-robin or uncertainty (r2bc teach --turns)."""
 
 
 @dataclass(frozen=True)
@@ -105,12 +109,17 @@ def plan_from(raw: dict, where: str = "the plan") -> StudyPlan:
              "condition yet: the studio refits on its demonstrations' schedule, so a condition taught by takeovers "
              "alone would never refit")
         need(c.get("mode") in MODES, f"conditions[{i}] ({c.get('name')}): mode must be one of {', '.join(MODES)}")
-        need(set(c) <= {"name", "mode"}, f"conditions[{i}]: unknown field(s) {', '.join(sorted(set(c) - {'name', 'mode'}))}")
+        need(set(c) <= {"name", "mode", "turns"},
+             f"conditions[{i}]: unknown field(s) {', '.join(sorted(set(c) - {'name', 'mode', 'turns'}))}; a condition takes name, mode, turns")
+        need(c.get("turns", "round-robin") in SESSION_TURNS and (c.get("turns", "round-robin") == "round-robin"
+                                                                  or c.get("mode") == "round-robin"),
+             f"conditions[{i}] ({c.get('name')}): turns must be one of {', '.join(SESSION_TURNS)} (uncertainty: in a "
+             "round-robin condition)")
         need(c["name"].replace("-", "").replace("_", "").isalnum(),
              f"conditions[{i}]: name {c['name']!r} may hold letters, digits, - and _ only (it names a folder)")
         need(c["name"] != "practice", f"conditions[{i}]: practice names the practice session's folder; call it "
                                       "something else")
-        parsed.append(Condition(c["name"], c["mode"]))
+        parsed.append(Condition(c["name"], c["mode"], c.get("turns", "round-robin")))
     need(len({c.name for c in parsed}) == len(parsed), "condition names must differ")
     minutes = raw["minutes_per_condition"]
     need(isinstance(minutes, (int, float)) and 0 < minutes <= 120, "minutes_per_condition must be in (0, 120]")

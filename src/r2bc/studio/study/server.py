@@ -136,7 +136,8 @@ class StudyServer:
         task = Walk(self.study, self.plan, pid).task
         seed = record["index"] + (10_000 if step.kind == PRACTICE else 0)  # every condition: the same initial states
         session = Session(self.study.session_folder(pid, step.condition),
-                          SessionConfig(task=task.name, mode=step.mode, seed=seed, demonstrator=DemonstratorSpec("person")))
+                          SessionConfig(task=task.name, mode=step.mode, seed=seed, demonstrator=DemonstratorSpec("person"),
+                                        turns=Walk(self.study, self.plan, pid).turns_of(step.condition)))
         await serve(session, StudioOptions(countdown=self.countdown, speed=self.speed, stop_after=step.episodes,
                                            views=("teach",), joint_gamepads=self.plan.joint_gamepads),
                     ServerOptions(host=self.options.host, port=0),

@@ -65,14 +65,15 @@ def sus_answers(g: np.random.Generator) -> list[int]:
     return [int(np.clip(round(g.normal(4 if i % 2 == 0 else 2, 0.7)), 1, 5)) for i in range(len(SUS))]
 
 
-async def _teach(folder, plan: StudyPlan, mode: str, seed: int, traits: dict, episodes: int) -> Session:
+async def _teach(folder, plan: StudyPlan, mode: str, seed: int, traits: dict, episodes: int,
+                 turns: str = "round-robin") -> Session:
     from r2bc.studio.commands import serve  # the studio extra (FastAPI, uvicorn, websockets)
 
     imperfections = Imperfections(reaction_delay=traits["reaction_delay"], stick_noise=traits["stick_noise"],
                                   attention=traits["attention"] if mode == "joint" else 0, seed=seed)
     task = plan.task if plan.agents is None else f"{plan.task}[agents={plan.agents}]"
     session = Session(folder, SessionConfig(task=get_task(task).name, mode=mode, seed=seed,
-                                            demonstrator=DemonstratorSpec("expert", imperfections)))
+                                            demonstrator=DemonstratorSpec("expert", imperfections), turns=turns))
     if session.demos < episodes:
         await serve(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=episodes),
                     ServerOptions(host="127.0.0.1", port=0))
@@ -105,7 +106,8 @@ def simulate(folder, plan: StudyPlan, participants: int, seed: int = 0, log=prin
                                                  if step.position else "")
                     + f", {step.episodes} episodes ({step.episodes * task.episode_seconds / 60:.1f} person-minutes)")
                 asyncio.run(_teach(study.session_folder(pid, step.condition), plan, step.mode,
-                                   index if step.kind == "teach" else 10_000 + index, traits, step.episodes))
+                                   index if step.kind == "teach" else 10_000 + index, traits, step.episodes,
+                                   walk.turns_of(step.condition)))
             elif step.kind == "consent":
                 walk.answer("consent", True, simulated=True)
             elif step.kind == "tlx":

@@ -85,6 +85,11 @@ class Walk:
     def mode_of(self, condition: str) -> str:
         return next(c.mode for c in self.plan.conditions if c.name == condition)
 
+    def turns_of(self, condition: str) -> str:
+        """The condition's turn rule (the practice session's: its first condition's)."""
+        order = self.record["order"]
+        return next(c.turns for c in self.plan.conditions if c.name == (order[0] if condition == PRACTICE else condition))
+
     def steps(self) -> list[Step]:
         """Every step of this participant's walk, in order."""
         order, q = self.record["order"], self.plan.questionnaires
