@@ -20,6 +20,7 @@ import argparse
 import atexit
 import dataclasses
 import faulthandler
+import logging
 import os
 import signal
 import sys
@@ -167,7 +168,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     command, code = run_command(sys.argv[1:] if as_program else list(argv), as_program)
     if as_program and command in INTERACTIVE:
         ignore_stop_signals()  # done: a late Ctrl-C changes nothing now
-        atexit._run_exitfuncs()  # what the interpreter would run at exit (logging, multiprocessing), then go
+        _end_children()  # what exiting would do (the workers end with this process; logs flushed), then go: a
+        logging.shutdown()  # server's threads may still hold locks an orderly interpreter exit would wait on
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)
