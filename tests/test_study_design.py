@@ -44,9 +44,9 @@ def test_a_plan_is_read_from_json_or_toml_and_bad_settings_are_one_line(tmp_path
     assert plan.joint_gamepads and "two gamepads" in plan.consent  # the keyboard cannot drive every robot at once
     assert plan.effect_sizes == (0.5, 0.8, 1.2)
     assert plan_from({**PLAN, "effect_sizes": [0.6]}).effect_sizes == (0.6,)
-    for change, message in [({"conditions": PLAN["conditions"][:1]}, "at least two"),
+    for change, message in [({"conditions": PLAN["conditions"][:1]}, "conditions: Tuple should have at least 2 items"),
                             ({"minutes_per_condition": 0}, "minutes_per_condition"),
-                            ({"order": "random"}, "order must be one of"),
+                            ({"order": "random"}, "order: Input should be 'balanced-latin-square' or 'as-listed'"),
                             ({"conditions": [{"name": "a", "mode": "solo"}, {"name": "b", "mode": "joint"}]}, "mode"),
                             ({"conditions": [{"name": "a", "mode": "watch"}, {"name": "b", "mode": "joint"}]},
                              "never refit"),
@@ -54,10 +54,14 @@ def test_a_plan_is_read_from_json_or_toml_and_bad_settings_are_one_line(tmp_path
                              "practice names"),
                             ({"questionnaires": {"tlx": "yes"}}, "questionnaires"),
                             ({"consent": "Teach with the keyboard."}, "taught with gamepads"),
-                            ({"joint_gamepads": "yes"}, "joint_gamepads must be"),
-                            ({"effect_sizes": [0.5, -1]}, "effect_sizes must list"),
-                            ({"effect_sizes": []}, "effect_sizes must list"),
-                            ({"participants": ["Alice"]}, "unknown setting")]:
+                            ({"joint_gamepads": "yes"}, "joint_gamepads: Input should be a valid boolean"),
+                            ({"effect_sizes": [0.5, -1]}, r"effect_sizes\[1\]: Input should be greater than 0"),
+                            ({"effect_sizes": []}, "effect_sizes: Tuple should have at least 1 item"),
+                            ({"participants": ["Alice"]}, r"unknown setting participants \(the plan takes task, conditions, minutes_per_condition, title"),
+                            ({"conditions": [{"name": "a", "mode": "round-robin", "turn": "uncertainty"}, {"name": "b", "mode": "joint"}]},
+                             r"unknown setting conditions\[0\].turn \(a condition takes name, mode, turns\)"),
+                            ({"minutes_per_condition": "5"}, "minutes_per_condition: Input should be a valid number"),
+                            ({"practice_episodes": True}, "practice_episodes: Input should be a valid integer")]:
         (tmp_path / "bad.json").write_text(json.dumps({**PLAN, **change}))
         with pytest.raises(ValueError, match=message):
             read_plan(tmp_path / "bad.json")

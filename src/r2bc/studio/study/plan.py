@@ -24,9 +24,13 @@ from __future__ import annotations
 
 import json
 import tomllib
-from dataclasses import asdict, dataclass, field
+import dataclasses
+from dataclasses import asdict, field
 from pathlib import Path
-from typing import Optional
+from typing import Annotated, Literal, Optional
+
+from pydantic import ConfigDict, Field, StrictBool, StrictStr, TypeAdapter, ValidationError, field_validator, model_validator
+from pydantic.dataclasses import dataclass
 
 from r2bc.needs import SESSION_TURNS
 
@@ -35,37 +39,81 @@ ORDERS = ("balanced-latin-square", "as-listed")
 QUESTIONNAIRES = ("tlx", "sus", "comment")
 
 
-@dataclass(frozen=True)
+CHECKED = ConfigDict(extra="forbid")
+"""A plan's records refuse a setting they do not have (a typo'd key is named, with the ones they take)."""
+Number = Annotated[float, Field(strict=True)]
+"""A number as JSON or TOML writes one: not a string, not true or false."""
+
+
+@dataclass(frozen=True, config=CHECKED)
 class Condition:
-    name: str
-    mode: str
+    name: StrictStr
+    mode: StrictStr
     """A studio mode: round-robin (R2BC) or joint (JBC's demonstrations)."""
-    turns: str = "round-robin"
+    turns: StrictStr = "round-robin"
     """Who is taught next in a round-robin condition: round-robin or uncertainty (r2bc teach --turns)."""
 
+    @field_validator("name")
+    @classmethod
+    def _name(cls, name: str) -> str:
+        if not name.strip():
+            raise ValueError("a condition must have a name")
+        if not name.replace("-", "").replace("_", "").isalnum():
+            raise ValueError(f"name {name!r} may hold letters, digits, - and _ only (it names a folder)")
+        if name == "practice":
+            raise ValueError("practice names the practice session's folder; call it something else")
+        return name
 
-@dataclass(frozen=True)
+    @field_validator("mode")
+    @classmethod
+    def _mode(cls, mode: str) -> str:
+        if mode == "watch":
+            raise ValueError("watch and intervene is not a study condition yet: the studio refits on its "
+                             "demonstrations' schedule, so a condition taught by takeovers alone would never refit")
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, not {mode!r}")
+        return mode
+
+    @model_validator(mode="after")
+    def _turns(self) -> "Condition":
+        if self.turns not in SESSION_TURNS or (self.turns != "round-robin" and self.mode != "round-robin"):
+            raise ValueError(f"turns must be one of {', '.join(SESSION_TURNS)} (uncertainty: in a round-robin "
+                             "condition)")
+        return self
+
+
+@dataclass(frozen=True, config=CHECKED)
 class StudyPlan:
-    task: str
-    conditions: tuple[Condition, ...]
-    minutes_per_condition: float
-    title: str = "A teaching study"
-    agents: Optional[int] = None
-    practice_episodes: int = 2
-    order: str = "balanced-latin-square"
-    questionnaires: dict = field(default_factory=lambda: {"tlx": True, "sus": True, "comment": True})
-    consent: str = ("You will teach a team of simulated robots with a gamepad (or the keyboard), and where you drive "
-                    "every robot at once, with two gamepads. Nothing that names you is recorded: you are a "
-                    "participant id. You may stop at any time.")
-    break_seconds: float = 60.0
-    joint_gamepads: bool = True
+    task: Annotated[StrictStr, Field(min_length=1)]
+    conditions: Annotated[tuple[Condition, ...], Field(min_length=2)]
+    minutes_per_condition: Annotated[Number, Field(gt=0, le=120)]
+    """Person-minutes of teaching per condition."""
+    title: StrictStr = "A teaching study"
+    agents: Optional[Annotated[int, Field(strict=True, ge=1)]] = None
+    practice_episodes: Annotated[int, Field(strict=True, ge=0, le=20)] = 2
+    order: Literal[ORDERS] = "balanced-latin-square"
+    questionnaires: dict[Literal[QUESTIONNAIRES], StrictBool] = field(
+        default_factory=lambda: {"tlx": True, "sus": True, "comment": True})
+    consent: Annotated[StrictStr, Field(min_length=1)] = (
+        "You will teach a team of simulated robots with a gamepad (or the keyboard), and where you drive every robot "
+        "at once, with two gamepads. Nothing that names you is recorded: you are a participant id. You may stop at "
+        "any time.")
+    break_seconds: Annotated[Number, Field(ge=0, le=3600)] = 60.0
+    joint_gamepads: StrictBool = True
     """Joint conditions start only with the gamepads their stick mapping needs (one stick per robot): a person
     at the keyboard would leave robots idle and skew the condition. False lets the keyboard's key clusters
     drive them too."""
-    effect_sizes: tuple[float, ...] = (0.5, 0.8, 1.2)
+    effect_sizes: Annotated[tuple[Annotated[Number, Field(gt=0, le=5)], ...], Field(min_length=1, max_length=3)] = (
+        0.5, 0.8, 1.2)
     """The paired effects the study is designed to detect, as Cohen's d_z (the mean difference between two
     conditions over its standard deviation across participants); the report draws power against participants
     for each, at its own Holm-adjusted α. The first is the one the study is sized for."""
+
+    @model_validator(mode="after")
+    def _names_differ(self) -> "StudyPlan":
+        if len({c.name for c in self.conditions}) != len(self.conditions):
+            raise ValueError("condition names must differ")
+        return self
 
     def to_json(self) -> dict:
         return {**asdict(self), "conditions": [asdict(c) for c in self.conditions]}
@@ -88,68 +136,28 @@ def read_plan(path: Path) -> StudyPlan:
 
 
 def plan_from(raw: dict, where: str = "the plan") -> StudyPlan:
-    def need(ok: bool, what: str) -> None:
-        if not ok:
-            raise ValueError(f"{where}: {what}")
+    """The plan ``raw`` (a JSON or TOML document) checked as a StudyPlan; one line naming the field otherwise."""
+    if not isinstance(raw, dict):
+        raise ValueError(f"{where}: must be an object of settings")
+    try:
+        plan = TypeAdapter(StudyPlan).validate_python(raw)
+    except ValidationError as err:
+        raise ValueError(f"{where}: {_one_line(err.errors()[0])}") from None
+    if plan.joint_gamepads and any(c.mode == "joint" for c in plan.conditions) and "consent" in raw and \
+            "gamepads" not in plan.consent.lower():
+        raise ValueError(f"{where}: consent must tell participants that a joint condition is taught with gamepads "
+                         "(joint_gamepads is true); or set joint_gamepads to false")
+    return dataclasses.replace(plan, questionnaires={k: plan.questionnaires.get(k, False) for k in QUESTIONNAIRES})
 
-    need(isinstance(raw, dict), "must be an object of settings")
-    known = set(StudyPlan.__dataclass_fields__)
-    need(not set(raw) - known, f"unknown setting(s) {', '.join(sorted(set(raw) - known))}; it takes "
-                               f"{', '.join(sorted(known))}")
-    for key in ("task", "conditions", "minutes_per_condition"):
-        need(key in raw, f"{key} is missing")
-    need(isinstance(raw["task"], str) and raw["task"], "task must name an r2bc task")
-    conditions = raw["conditions"]
-    need(isinstance(conditions, list) and len(conditions) >= 2, "conditions must list at least two conditions")
-    parsed = []
-    for i, c in enumerate(conditions):
-        need(isinstance(c, dict) and isinstance(c.get("name"), str) and c["name"].strip(),
-             f"conditions[{i}] must have a name")
-        need(c.get("mode") != "watch", f"conditions[{i}] ({c.get('name')}): watch and intervene is not a study "
-             "condition yet: the studio refits on its demonstrations' schedule, so a condition taught by takeovers "
-             "alone would never refit")
-        need(c.get("mode") in MODES, f"conditions[{i}] ({c.get('name')}): mode must be one of {', '.join(MODES)}")
-        need(set(c) <= {"name", "mode", "turns"},
-             f"conditions[{i}]: unknown field(s) {', '.join(sorted(set(c) - {'name', 'mode', 'turns'}))}; a condition takes name, mode, turns")
-        need(c.get("turns", "round-robin") in SESSION_TURNS and (c.get("turns", "round-robin") == "round-robin"
-                                                                  or c.get("mode") == "round-robin"),
-             f"conditions[{i}] ({c.get('name')}): turns must be one of {', '.join(SESSION_TURNS)} (uncertainty: in a "
-             "round-robin condition)")
-        need(c["name"].replace("-", "").replace("_", "").isalnum(),
-             f"conditions[{i}]: name {c['name']!r} may hold letters, digits, - and _ only (it names a folder)")
-        need(c["name"] != "practice", f"conditions[{i}]: practice names the practice session's folder; call it "
-                                      "something else")
-        parsed.append(Condition(c["name"], c["mode"], c.get("turns", "round-robin")))
-    need(len({c.name for c in parsed}) == len(parsed), "condition names must differ")
-    minutes = raw["minutes_per_condition"]
-    need(isinstance(minutes, (int, float)) and 0 < minutes <= 120, "minutes_per_condition must be in (0, 120]")
-    practice = raw.get("practice_episodes", 2)
-    need(isinstance(practice, int) and 0 <= practice <= 20, "practice_episodes must be a whole number from 0 to 20")
-    order = raw.get("order", "balanced-latin-square")
-    need(order in ORDERS, f"order must be one of {', '.join(ORDERS)}")
-    questionnaires = raw.get("questionnaires", {"tlx": True, "sus": True, "comment": True})
-    need(isinstance(questionnaires, dict) and set(questionnaires) <= set(QUESTIONNAIRES)
-         and all(isinstance(v, bool) for v in questionnaires.values()),
-         f"questionnaires must map {', '.join(QUESTIONNAIRES)} to true or false")
-    agents = raw.get("agents")
-    need(agents is None or (isinstance(agents, int) and agents >= 1), "agents must be a positive whole number")
-    break_seconds = raw.get("break_seconds", 60.0)
-    need(isinstance(break_seconds, (int, float)) and 0 <= break_seconds <= 3600, "break_seconds must be in [0, 3600]")
-    consent = raw.get("consent", StudyPlan.consent)
-    need(isinstance(consent, str) and consent.strip(), "consent must be the text a participant accepts")
-    title = raw.get("title", StudyPlan.title)
-    need(isinstance(title, str), "title must be text")
-    joint_gamepads = raw.get("joint_gamepads", True)
-    need(isinstance(joint_gamepads, bool), "joint_gamepads must be true (joint conditions need gamepads) or false")
-    if joint_gamepads and any(c.mode == "joint" for c in parsed) and "consent" in raw:
-        need("gamepads" in consent.lower(), "consent must tell participants that a joint condition is taught with "
-             "gamepads (joint_gamepads is true); or set joint_gamepads to false")
-    effects = raw.get("effect_sizes", list(StudyPlan.effect_sizes))
-    need(isinstance(effects, list) and 1 <= len(effects) <= 3
-         and all(isinstance(e, (int, float)) and not isinstance(e, bool) and 0 < e <= 5 for e in effects),
-         "effect_sizes must list one to three effects (Cohen's d_z, each in (0, 5]) the study should detect")
-    return StudyPlan(task=raw["task"], conditions=tuple(parsed), minutes_per_condition=float(minutes), title=title,
-                     agents=agents, practice_episodes=practice, order=order,
-                     questionnaires={k: questionnaires.get(k, False) for k in QUESTIONNAIRES}, consent=consent,
-                     break_seconds=float(break_seconds), joint_gamepads=joint_gamepads,
-                     effect_sizes=tuple(float(e) for e in effects))
+
+def _one_line(error: dict) -> str:
+    """pydantic's first error as the plan's one line: where in the plan, and what is wrong there."""
+    loc = "".join(f"[{part}]" if isinstance(part, int) else f".{part}" for part in error["loc"]).lstrip(".")
+    if error["type"] in ("extra_forbidden", "unexpected_keyword_argument"):
+        record = Condition if any(isinstance(part, int) for part in error["loc"]) else StudyPlan
+        takes = ", ".join(f.name for f in dataclasses.fields(record))
+        return f"unknown setting {loc} ({'a condition' if record is Condition else 'the plan'} takes {takes})"
+    if error["type"] == "missing":
+        return f"{loc} is missing"
+    message = error["msg"].removeprefix("Value error, ")
+    return f"{loc}: {message}" if loc else message
