@@ -108,7 +108,7 @@ def test_the_uncertainty_rule_chooses_in_a_session_as_r2bc_train_does(tmp_path, 
     from r2bc.turns import NeedSchedule
 
     session = Session(tmp_path / "s", SessionConfig(turns="uncertainty", demonstrator=DemonstratorSpec("expert"), **FAST))
-    studio = Studio(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=9), refits=InlineWorker(),
+    studio = Studio(session, StudioOptions(countdown=0.0, speed=0.0, stop_after=6), refits=InlineWorker(),
                     evaluations=InlineWorker(), clock=FakeClock())
 
     async def main():
@@ -120,12 +120,12 @@ def test_the_uncertainty_rule_chooses_in_a_session_as_r2bc_train_does(tmp_path, 
         return client
 
     client = asyncio.run(main())
-    ctx = Context(nav, ExpertDemonstrator(nav_expert), [0], budget=9, turns="uncertainty", **FAST)
+    ctx = Context(nav, ExpertDemonstrator(nav_expert), [0], budget=6, turns="uncertainty", **FAST)
     team, state = ctx.new_team("decentralized"), ctx.start()
-    while state.demos < 9:
-        state = run_alone(nav, NeedSchedule(ctx, "uncertainty").steps(ctx, state, team, 9))
+    while state.demos < 6:
+        state = run_alone(nav, NeedSchedule(ctx, "uncertainty").steps(ctx, state, team, 6))
     batched = state.buffer.keep.any(2)[0].float().argmax(-1).tolist()
-    assert [ep.record["agents"][0] for ep in session.episodes] == batched
+    assert [ep.record["agents"][0] for ep in session.episodes] == batched and len(state.turns["log"]) == 3
     for ep, choice in zip(session.episodes[3:], state.turns["log"]):  # the needs it chose by, recorded with each episode
         torch.testing.assert_close(torch.tensor(ep.record["need"]), torch.tensor(choice["need"][0]), atol=1e-4, rtol=1e-3)
     cards = [m for m in client.of_type("card") if m["phase"] == "ready" and m["plan"]["index"] >= 3]
