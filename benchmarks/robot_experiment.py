@@ -389,7 +389,7 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     s = settings_of(out)
-    from r2bc.storage.stamps import IN_PROGRESS, PendingStamp
+    from r2bc.storage.stamps import IN_PROGRESS, STAMP, PendingStamp
 
     # its numbers come from `r2bc train` and `r2bc export` subprocesses and the deployments here: the code of
     # all three, read now (an edit made while it runs is not what made them)
@@ -397,6 +397,9 @@ def main() -> None:
                          ("r2bc.experiment.run", "r2bc.robot.export", "r2bc.robot.deploy", "r2bc.robot.links",
                           "r2bc.robot.runtime", "r2bc.experts", "r2bc.takeovers"))
     started = time.monotonic()
+    (out / STAMP).unlink(missing_ok=True)  # its numbers are unpublished until this run ends
+    (out / IN_PROGRESS).write_text(f"Being made by `{stamp.command}`; rerun it to resume (trained seeds and finished "
+                                   "deployments are kept).\n")
     trained = train_and_export(s, out)
     if args.analyse_only:
         rows = [json.loads(line) for line in (out / "deployments.jsonl").read_text().splitlines()]
