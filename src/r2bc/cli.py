@@ -76,6 +76,8 @@ def add_options(parser: argparse.ArgumentParser, cls, dest: str = "", container=
         if "group" in meta:
             add_options(parser, hints[f.name], f"{dest}{f.name}.", parser.add_argument_group(meta["group"]))
             continue
+        if "help" not in meta:  # a setting of the record that is not an option (r2bc.options.option)
+            continue
         kind, many = _unwrap(hints[f.name])
         help_text = meta.get("help", "")
         kwargs = {"help": help_text, "dest": f"{dest}{f.name}"}
@@ -109,7 +111,7 @@ def to_options(cls, values: dict, dest: str = ""):
     for f in dataclasses.fields(cls):
         if "group" in f.metadata:
             kwargs[f.name] = to_options(hints[f.name], values, f"{dest}{f.name}.")
-        else:
+        elif "help" in f.metadata:
             value = values[f"{dest}{f.name}"]
             kwargs[f.name] = tuple(value) if isinstance(value, list) else value
     return cls(**kwargs)

@@ -197,36 +197,16 @@ class ExpertTrainOptions:
 
     task: str = option(None, TASK_HELP, required=True)
     scenario: ScenarioOptions = group(ScenarioOptions)
-    frames: int = option(MappoSettings.frames, "environment frames to train for")
-    lr: float = option(MappoSettings.lr, "learning rate")
-    entropy_coef: float = option(MappoSettings.entropy_coef, "entropy bonus")
-    n_envs: int = option(MappoSettings.n_envs, "environments collected in parallel")
-    frames_per_iter: int = option(MappoSettings.frames_per_iter, "frames per MAPPO iteration")
-    minibatch_size: int = option(MappoSettings.minibatch_size, "MAPPO minibatch")
-    seed: int = option(MappoSettings.seed, "MAPPO's seed")
+    mappo: MappoSettings = group(MappoSettings)
     out: Optional[str] = option(None, "checkpoint path (default: the packaged one)")
     work_dir: Optional[str] = option(None, "BenchMARL's folder (default expert_runs/<task>)")
     resume: bool = option(False, "continue from the latest BenchMARL checkpoint")
     device: str = option("cpu", "where BenchMARL collects and trains: cpu (default) or cuda")
-    init_from_heuristic: bool = option(False, "start the actor from a clone of VMAS's heuristic (transport)")
-    heuristic_gain: float = option(MappoSettings.heuristic_gain, "scale the heuristic's actions in the clone (with "
-                                                                 "--init-from-heuristic)")
-    init_from: Optional[str] = option(None, "start the actor from this expert checkpoint (.pt)")
-    init_std: float = option(MappoSettings.init_std, "exploration scale when starting from a clone or a checkpoint")
-    start_std: Optional[float] = option(MappoSettings.start_std, "exploration scale at the start of a training from "
-                                        "scratch (default: BenchMARL's 1)")
-
-    def settings(self) -> MappoSettings:
-        return MappoSettings(frames=self.frames, lr=self.lr, seed=self.seed, entropy_coef=self.entropy_coef,
-                             n_envs=self.n_envs, frames_per_iter=self.frames_per_iter,
-                             init_from_heuristic=self.init_from_heuristic, init_from=self.init_from,
-                             init_std=self.init_std, heuristic_gain=self.heuristic_gain,
-                             minibatch_size=self.minibatch_size, start_std=self.start_std)
 
 
 def expert_train(options: ExpertTrainOptions) -> None:
     task = get_task(options.scenario.resolve(options.task))
-    settings, device = options.settings(), check_device(options.device)
+    settings, device = options.mappo, check_device(options.device)
     from r2bc.experts.mappo import train_expert  # the expert extra: BenchMARL
 
     card = train_expert(task, settings, out=options.out, work_dir=options.work_dir, resume=options.resume,
