@@ -112,10 +112,10 @@ def summarize(rows, seeds: int, minutes: float, command: str, out: Path) -> str:
               "p: two-sided paired t-test, Holm over every row:", "",
               "| task | teachers | measure | K's | one teacher's | difference | d_z | p (Holm) | verdict |",
               "|---|---|---|---|---|---|---|---|---|"]
-    for r in table.itertuples():
-        measure = "AUC" if r.measure == "auc" else f"demos to {LEVEL}"
-        lines.append(f"| {r.task} | {r.rule} | {measure} | {r.arm:.3f} | {r.baseline:.3f} | {r.difference:+.3f} | "
-                     f"{r.d_z:+.2f} | {r.p_holm:.3g} | {r.verdict} |")
+    for r in table.itertuples():  # AUC to 3 decimals; demonstrations, a mean over seeds, to one
+        measure, digits = ("AUC", 3) if r.measure == "auc" else (f"demos to {LEVEL}", 1)
+        lines.append(f"| {r.task} | {r.rule} | {measure} | {r.arm:.{digits}f} | {r.baseline:.{digits}f} | "
+                     f"{r.difference:+.{digits}f} | {r.d_z:+.2f} | {r.p_holm:.3g} | {r.verdict} |")
     plot(rows, out / "teachers.png")
     lines += ["", "![score against person-minutes and wall-clock minutes](teachers.png)"]
     return "\n".join(lines) + "\n"
