@@ -247,6 +247,7 @@ class Studio(StudioMessages, Pages):
         while not self.plan.drives:
             await self._poll_jobs(block=True)
             self.plan = self.session.next_plan()
+            await asyncio.sleep(0.05)  # a refit that is not submitted yet is waited for, not spun on
 
     def _stop_reached(self) -> bool:
         stop = self.options.stop_after
