@@ -191,7 +191,8 @@ def write_report(folder, command: str = "", against=None, shift=None) -> Path:
         lines += [f"| {k} | {v.get('wall_seconds', '–')} | {v.get('core_seconds', '–')} | {v.get('collection', 0)} | "
                   f"{v.get('fitting', 0)} | {v.get('evaluation', 0)} |" for k, v in timing.items()]
         if sweep is not None:  # the tasks ran side by side: the sweep's own wall time, not their sum
-            lines.append(f"| the whole sweep ({sweep['engine']}, {sweep['cpus']} CPUs) | {sweep['wall_seconds']} | – | "
+            lines.append(f"| the whole sweep ({sweep['engine']}, {sweep['cpus']} CPU{'s' * (sweep['cpus'] > 1)}) | "
+                         f"{sweep['wall_seconds']} | – | "
                          "– | – | – |")
         lines.append("")
     references = read_references(folder)
