@@ -16,6 +16,7 @@ defeats a check of the Host header alone):
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import json
 import logging
@@ -197,7 +198,10 @@ class PageServer:
         config = uvicorn.Config(self.app, host=host, port=port, log_level="warning", lifespan="off",
                                 ws_max_size=max(MAX_MESSAGE_BYTES * 16, 65536), ws_ping_interval=None)
         self.server = uvicorn.Server(config)
-        self.server.install_signal_handlers = lambda: None  # Ctrl-C and SIGTERM are the command's (r2bc.processes)
+        # Ctrl-C and SIGTERM are the command's (r2bc.processes.signals_interrupt), not each server's: uvicorn would
+        # swap in its own handler while it serves and put back the one it found when it stops, so two servers that
+        # stop out of order (a study's participants) leave a stopped server's handler in place and SIGTERM unheard
+        self.server.capture_signals = contextlib.nullcontext
         self._task: Optional[asyncio.Task] = None
 
     @property
