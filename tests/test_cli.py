@@ -1,13 +1,12 @@
 """The command line is made from the options records and keeps every flag users' scripts give it."""
 
-import argparse
 import re
 import shlex
 from pathlib import Path
 
 import pytest
 
-from r2bc.cli import COMMANDS, build_parser, to_options
+from r2bc.cli import COMMANDS, help_of, parse
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -35,28 +34,19 @@ FLAGS_0_3_0 = {
 }
 
 
-def _parsers() -> dict[str, argparse.ArgumentParser]:
-    found = {}
-
-    def walk(parser, prefix):
-        for action in parser._actions:
-            if isinstance(action, argparse._SubParsersAction):
-                for name, sub in action.choices.items():
-                    found[" ".join(prefix + [name])] = sub
-                    walk(sub, prefix + [name])
-
-    walk(build_parser(), [])
-    return found
+#: The positional arguments' values to give with the flags each command requires.
+REQUIRED = {"export": ["--out", "y"]}
 
 
 @pytest.mark.parametrize("command", sorted(FLAGS_0_3_0))
-def test_every_flag_of_0_3_0_is_still_there(command):
-    parser = _parsers()[command]
-    flags = {o for a in parser._actions for o in a.option_strings if o.startswith("--")} - {"--help"}
-    positional = [a.dest for a in parser._actions if not a.option_strings]
+def test_every_flag_of_0_3_0_is_still_there(command, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "100")  # one column (tyro sets wide help side by side): each flag opens its row
+    flags = set(re.findall(r"^[│ ] {0,2}(?:-h, )?(--[a-z0-9-]+)", help_of(command), flags=re.M)) - {"--help"}
     expected, expected_positional = FLAGS_0_3_0[command]
-    assert set(expected.split()) <= flags
-    assert positional == expected_positional
+    assert set(expected.split()) <= flags, set(expected.split()) - flags
+    if expected_positional:
+        _, options = parse([*command.split(), "x", *REQUIRED.get(command, [])])
+        assert [getattr(options, name) for name in expected_positional] == ["x"]
 
 
 def _readme_commands() -> list[list[str]]:
@@ -75,14 +65,9 @@ def _readme_commands() -> list[list[str]]:
 def test_every_command_line_the_readme_and_the_docs_show_parses_into_its_options_record():
     commands = _readme_commands()
     assert len(commands) >= 20
-    parser = build_parser()
     for argv in commands:
-        args = parser.parse_args(argv)
-        if args.command is None:
-            continue
-        cls, _ = COMMANDS[args.command_name]
-        options = to_options(cls, vars(args))
-        assert isinstance(options, cls)
+        command, options = parse(argv)
+        assert command is None and argv == [] or isinstance(options, COMMANDS[command][0]), argv
 
 
 def test_defaults_come_from_the_records():
@@ -91,9 +76,9 @@ def test_defaults_come_from_the_records():
     from r2bc.policies import HIDDEN
     from r2bc.web.pages import DEFAULT_PORT
 
-    train = to_options(TrainOptions, vars(build_parser().parse_args(["train"])))
+    train = parse(["train"])[1]
     assert train == TrainOptions() and train.method == RunConfig.methods and train.hidden == HIDDEN
-    teach = to_options(COMMANDS["teach"][0], vars(build_parser().parse_args(["teach"])))
+    teach = parse(["teach"])[1]
     assert teach.server.port == DEFAULT_PORT and teach.demonstrator.demonstrator == "person"
-    deploy = to_options(COMMANDS["deploy"][0], vars(build_parser().parse_args(["deploy", "x", "--studio"])))
+    deploy = parse(["deploy", "x", "--studio"])[1]
     assert deploy.budget().count == 2 and deploy.budget().seconds == 3.0

@@ -10,22 +10,26 @@
     r2bc dataset export DIR --format minari  demonstrations as one Minari dataset per agent
     r2bc study run / simulate / report     a user study of teaching conditions: people, or simulated participants
 
-Each command is an options record of its application (r2bc.options); its parser is made from the record's
-fields — defaults, help, groups — and the parsed arguments become the record again.
+Each command is an options record of its application (r2bc.options); tyro makes its command line from the
+record's fields — defaults, help, groups — and gives back the record.
 """
 
 from __future__ import annotations
 
-import argparse
 import atexit
+import contextlib
 import dataclasses
 import faulthandler
+import io
 import logging
 import os
 import signal
 import sys
 import typing
-from typing import Callable, Optional
+from typing import Annotated, Callable, Optional
+
+import tyro
+from tyro.constructors import ConstructorRegistry, StructConstructorSpec, StructFieldSpec
 
 from r2bc.experiment import commands as experiment
 from r2bc.processes import run_as_batch_work, set_threads, signals_interrupt, stop_reason
@@ -56,6 +60,57 @@ def _summary(cls) -> str:
     return (cls.__doc__ or "").strip().splitlines()[0]
 
 
+def _record_fields(info):
+    """tyro's reading of an options record (r2bc.options): each ``option`` field is a flag with its help, name,
+    metavar and kind; a ``group`` field is a group of flags without a prefix; any other field keeps its value."""
+    cls = info.type
+    if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)
+            and any("help" in f.metadata or "group" in f.metadata for f in dataclasses.fields(cls))):
+        return None
+    hints = typing.get_type_hints(cls, include_extras=True)
+    given = info.default if isinstance(info.default, cls) else None
+    fields, one_or_more = [], []
+    for f in dataclasses.fields(cls):
+        meta, hint = f.metadata, hints[f.name]
+        default = getattr(given, f.name) if given is not None else (
+            f.default_factory() if f.default is dataclasses.MISSING else f.default)
+        if "group" in meta:
+            hint = Annotated[hint, tyro.conf.OmitArgPrefixes, tyro.conf.arg(help=meta["group"])]
+        elif "help" not in meta:  # a setting of the record that is not an option: not on the command line
+            hint = Annotated[hint, tyro.conf.Suppress]
+        else:
+            kind, many = _unwrap(hint)
+            if default is None:
+                hint = Optional[hint]  # a record's "not given" (e.g. `plan: str = option(None, ...)`)
+            if meta.get("choices"):
+                kind = typing.Literal[tuple(meta["choices"])]
+                hint = tuple[kind, ...] if many else kind
+            shown_default = default not in (None, (), "") and "default" not in meta["help"]
+            markers = [tyro.conf.Positional] if meta.get("positional") else []
+            if meta.get("repeat"):
+                markers.append(tyro.conf.UseAppendAction)
+            elif many and default:  # nargs="+": a flag given must bring values (one with no default may be empty)
+                one_or_more.append(f.name)
+            hint = Annotated[(hint, *markers, tyro.conf.arg(
+                name=(meta.get("flag") or "").lstrip("-") or None, help=meta["help"],
+                metavar=None if kind is bool or meta.get("choices") else meta.get("metavar") or f.name.upper(),
+                help_behavior_hint=None if (shown_default and kind is not bool) or meta.get("repeat") else ""))]
+            if meta.get("positional") or meta.get("required"):
+                default = tyro.MISSING
+        fields.append(StructFieldSpec(name=f.name, type=hint, default=default))
+
+    def instantiate(**values):
+        empty = [name for name in one_or_more if values.get(name) == ()]
+        if empty:
+            raise RefusedOptions(f"--{empty[0].replace('_', '-')} needs at least one value")
+        try:
+            return cls(**values)
+        except ValueError as exc:  # the record's own check: one line, as every other error of a command
+            raise RefusedOptions(str(exc)) from None
+
+    return StructConstructorSpec(instantiate=instantiate, fields=tuple(fields))
+
+
 def _unwrap(hint) -> tuple[type, bool]:
     """A field's type without Optional: (type, is_a_tuple_of_that_type)."""
     args = [a for a in typing.get_args(hint) if a is not type(None)]
@@ -67,72 +122,58 @@ def _unwrap(hint) -> tuple[type, bool]:
     return hint, False
 
 
-def add_options(parser: argparse.ArgumentParser, cls, dest: str = "", container=None) -> None:
-    """Arguments for every field of the options record ``cls`` (groups for nested records)."""
-    hints = typing.get_type_hints(cls)
-    container = container or parser
-    for f in dataclasses.fields(cls):
-        meta = f.metadata
-        if "group" in meta:
-            add_options(parser, hints[f.name], f"{dest}{f.name}.", parser.add_argument_group(meta["group"]))
-            continue
-        if "help" not in meta:  # a setting of the record that is not an option (r2bc.options.option)
-            continue
-        kind, many = _unwrap(hints[f.name])
-        help_text = meta.get("help", "")
-        kwargs = {"help": help_text, "dest": f"{dest}{f.name}"}
-        if meta.get("choices"):
-            kwargs["choices"] = meta["choices"]
-        if not meta.get("positional") and kind is not bool and not meta.get("choices"):
-            kwargs["metavar"] = meta.get("metavar") or f.name.upper()
-        if kind is bool:
-            kwargs.update(action="store_true", default=f.default)
-        else:
-            kwargs.update(type=kind, default=list(f.default) if isinstance(f.default, tuple) else f.default)
-            if many and meta.get("repeat"):
-                kwargs["action"] = "append"
-            elif many:
-                kwargs["nargs"] = "+"
-            if f.default not in (None, (), "") and "default" not in help_text and not kwargs.get("action"):
-                shown = " ".join(map(str, f.default)) if isinstance(f.default, tuple) else f.default
-                kwargs["help"] = f"{help_text} (default {shown})"
-        if meta.get("positional"):
-            kwargs.pop("dest")
-            container.add_argument(f"{dest}{f.name}", **kwargs)
-        else:
-            flag = meta.get("flag") or "--" + f.name.replace("_", "-")
-            container.add_argument(flag, required=meta.get("required", False), **kwargs)
+class RefusedOptions(Exception):
+    """A record refused the values the command line gave it (not a ValueError: tyro would box it as its own)."""
 
 
-def to_options(cls, values: dict, dest: str = ""):
-    """The parsed arguments (``vars(namespace)``) back as the record ``cls``."""
-    hints = typing.get_type_hints(cls)
-    kwargs = {}
-    for f in dataclasses.fields(cls):
-        if "group" in f.metadata:
-            kwargs[f.name] = to_options(hints[f.name], values, f"{dest}{f.name}.")
-        elif "help" in f.metadata:
-            value = values[f"{dest}{f.name}"]
-            kwargs[f.name] = tuple(value) if isinstance(value, list) else value
-    return cls(**kwargs)
+REGISTRY = ConstructorRegistry()
+REGISTRY.struct_rule(_record_fields)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="r2bc", description="Round-Robin Behavior Cloning on VMAS tasks.")
-    sub = parser.add_subparsers(dest="command")
-    nested: dict[str, argparse._SubParsersAction] = {}
+def command_line():
+    """Every command of ``COMMANDS`` as tyro subcommands (``expert train`` under ``expert``), each made from its
+    record."""
+    from tyro.extras import SubcommandApp
+
+    app, groups = SubcommandApp(), {}
     for name, (cls, _) in COMMANDS.items():
         top, _, rest = name.partition(" ")
-        where = sub
-        if rest:
-            if top not in nested:
-                nested[top] = sub.add_parser(top, help=SUMMARY[top]).add_subparsers(dest=f"{top}_command",
-                                                                                     required=True)
-            where = nested[top]
-        command = where.add_parser(rest or top, help=_summary(cls))
-        command.set_defaults(command_name=name)
-        add_options(command, cls)
-    return parser
+        if rest and top not in groups:
+            groups[top] = SubcommandApp()
+            app.command(groups[top], name=top, help=SUMMARY[top])
+        (groups[top] if rest else app).command(cls, name=rest or top, help=_summary(cls))
+    return app
+
+
+def _default_job() -> str:
+    base, job = experiment.TrainOptions(), experiment.DEFAULT_JOB
+    return " ".join(f"--{f.name.replace('_', '-')} {getattr(job, f.name)}" for f in dataclasses.fields(job)
+                    if getattr(job, f.name) != getattr(base, f.name))
+
+
+DESCRIPTION = ("Round-Robin Behavior Cloning on VMAS tasks. With no command, r2bc runs the default job: "
+               f"r2bc train {_default_job()}.")
+
+
+def parse(argv: list[str]) -> tuple[Optional[str], Optional[object]]:
+    """(the command's name, its options record) for a command line; (None, None) for ``r2bc`` alone, the
+    default job. Bad input exits with status 2 and tyro's message, as ``--help`` exits with 0."""
+    if not argv:
+        return None, None
+    try:
+        record = command_line().cli(args=argv, prog="r2bc", description=DESCRIPTION,
+                                    registry=REGISTRY, config=(tyro.conf.FlagCreatePairsOff,))
+    except RefusedOptions as exc:
+        raise ValueError(str(exc)) from None
+    return next(name for name, (cls, _) in COMMANDS.items() if type(record) is cls), record
+
+
+def help_of(command: str) -> str:
+    """What ``r2bc COMMAND --help`` prints (``COLUMNS`` sets its width)."""
+    shown = io.StringIO()
+    with contextlib.redirect_stdout(shown), contextlib.suppress(SystemExit):
+        parse([*command.split(), "--help"])
+    return "\n".join(line.rstrip() for line in shown.getvalue().splitlines()) + "\n"
 
 
 #: The commands a person works with live (a page, robots): they keep the default priority, every other command
@@ -183,21 +224,23 @@ def run_command(argv: list[str], as_program: bool = False) -> tuple[Optional[str
     set_threads()
     if as_program and hasattr(signal, "SIGUSR1"):  # `kill -USR1 <pid>`: where every thread is, on stderr (a hang)
         faulthandler.register(signal.SIGUSR1, all_threads=True)
-    args = build_parser().parse_args(argv)
-    command = args.command_name if args.command is not None else None
+    try:
+        command, options = parse(argv)
+    except ValueError as exc:  # a record refused its values
+        print(f"r2bc: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return None, 2
     if as_program and command not in INTERACTIVE:
         run_as_batch_work()
-    return command, _run(args, argv)
+    return command, _run(command, options, argv)
 
 
-def _run(args, argv: list[str]) -> int:
+def _run(command: Optional[str], options, argv: list[str]) -> int:
     try:
         with signals_interrupt():  # SIGTERM and SIGHUP stop a command as Ctrl-C does: its finally blocks run
-            if args.command is None:  # the default job: small, meaningful, needs nothing else
+            if command is None:  # the default job: small, meaningful, needs nothing else
                 experiment.train(experiment.DEFAULT_JOB)
                 return 0
-            cls, run = COMMANDS[args.command_name]
-            options = to_options(cls, vars(args))
+            cls, run = COMMANDS[command]
             if cls is experiment.SweepOptions:
                 run(options, tuple(argv))  # the report names the command that made it
             else:
@@ -206,7 +249,6 @@ def _run(args, argv: list[str]) -> int:
         print(f"r2bc: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as stop:
-        command = getattr(args, "command_name", None)
         if command in INTERACTIVE:  # it stops already: a second signal must not cut its goodbye short
             ignore_stop_signals()   # with a traceback
         name = stop_reason(stop)

@@ -3,9 +3,9 @@
 Each application owns the records of its commands (``r2bc.experiment.commands``, ``r2bc.studio.commands``,
 ``r2bc.robot.commands``); the groups several commands share — a task's VMAS settings, the demonstrator, the
 page's server — are here. A field is an ``option(default, help, ...)``; a field whose type is another options
-dataclass is a group of options on the same command line (its flags are not prefixed). ``r2bc.cli`` turns the
-records into argparse parsers and parsed arguments back into records, so a default is written once, in its
-record, and library functions take records, never an argparse Namespace.
+dataclass is a group of options on the same command line (its flags are not prefixed). ``r2bc.cli`` has tyro
+read the records (a constructor rule that turns these fields into tyro's arguments) and hand back the records, so
+a default is written once, in its record, and library functions take records, never parsed arguments.
 """
 
 from __future__ import annotations
