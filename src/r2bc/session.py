@@ -29,7 +29,7 @@ played; missing refits are redone (a refit is a deterministic function of the bu
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
@@ -39,6 +39,7 @@ from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec
 from r2bc.fit import FitSettings
 from r2bc.needs import SESSION_TURNS, UNCERTAINTY, choose, session_ensemble
+from r2bc.records import record_from_json, record_to_json
 from r2bc.refits import RefitJob, RefitResult
 from r2bc.seats import SeatSchedule
 from r2bc.policies import DECENTRALIZED, HIDDEN, Team, TeamShape, load_policy, save_policy
@@ -120,20 +121,12 @@ class SessionConfig:
         return TakeoverBudget(self.interventions, self.intervention_seconds)
 
     def to_json(self) -> dict:
-        d = asdict(self)
-        d["hidden"] = list(self.hidden)
-        d["demonstrator"] = self.demonstrator.to_json()
-        for name, default in (("teachers", 1), ("turns", ROUND_ROBIN)):
-            if d[name] == default:  # as sessions were written before these settings: those folders open as they were
-                del d[name]
-        return d
+        # teachers and turns are left out at their defaults: folders written before them open as they were
+        return record_to_json(self, omit_defaults=("teachers", "turns"))
 
     @classmethod
     def from_json(cls, d: dict) -> "SessionConfig":
-        d = dict(d)
-        d["fit"] = FitSettings(**d["fit"])
-        d["demonstrator"] = DemonstratorSpec.from_json(d.get("demonstrator"))
-        return cls(**d)
+        return record_from_json(cls, d, "session.json")
 
     @classmethod
     def of_folder(cls, folder: Path) -> "SessionConfig":
