@@ -1,4 +1,5 @@
 import os
+import signal
 
 import r2bc  # noqa: F401  (first: it chooses torch's batch-invariant kernels before torch is imported)
 
@@ -45,6 +46,10 @@ def obs_dim(task):
 
 def pytest_sessionstart(session):
     session.config.processes_before = set(processes())
+    # the suite sends SIGHUP to the commands it starts and expects them to stop; a suite started under nohup
+    # would hand them SIGHUP ignored, which r2bc respects (r2bc.processes.signals_interrupt), and they would not
+    if hasattr(signal, "SIGHUP") and signal.getsignal(signal.SIGHUP) == signal.SIG_IGN:
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
 
 
 def pytest_sessionfinish(session, exitstatus):
