@@ -82,3 +82,17 @@ def test_defaults_come_from_the_records():
     assert teach.server.port == DEFAULT_PORT and teach.demonstrator.demonstrator == "person"
     deploy = parse(["deploy", "x", "--studio"])[1]
     assert deploy.budget().count == 2 and deploy.budget().seconds == 3.0
+
+
+def test_bad_values_are_one_line_errors(capsys):
+    from r2bc.cli import main
+
+    for argv, message in ((["train", "--method"], "r2bc: error: --method needs at least one value"),
+                          (["expert", "train", "--task", "navigation", "--init-from-heuristic", "--init-from", "x.pt"],
+                           "r2bc: error: give either init_from_heuristic or init_from, not both")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.strip() == message, err
+    with pytest.raises(SystemExit) as refused:  # a value of the wrong kind: tyro's own message, status 2
+        main(["train", "--seeds", "three"])
+    assert refused.value.code == 2 and "--seeds" in capsys.readouterr().err
