@@ -72,8 +72,12 @@ def test_same_seed_same_results(small_run, tmp_path):
     pd.testing.assert_frame_equal(a, b)
     assert list(a.columns) == ["task", "method", "seed", "eval_point", "demos", "labelled_steps", "return",
                                "normalized_score", "success", "final_distance", "train_loss", "test_loss", "loss_gap",
+                               "shift", "shift_floor", "shift_above_floor", "shift_agents", "taught_per_agent",
                                "heldout_return", "heldout_score"]
     assert (a.test_loss > 0).all() and (a.train_loss > 0).all()
+    # every agent has demonstrations (R2BC's 6 episodes, 2 per agent; JBC's 6 joint ones), so each one's shift is measured
+    assert (a.shift_agents == 3).all() and (a["shift"] > 0).all() and (a.shift_floor > 0).all()
+    assert set(a[a.method == "r2bc"].taught_per_agent) == {"2 2 2"} and set(a[a.method == "jbc"].taught_per_agent) == {"6 6 6"}
     assert sorted(set(a.demos)) == [6] and len(a) == 2 * 2
     # an R2BC episode labels one agent, a JBC episode all three
     r2bc_steps = a[(a.method == "r2bc") & (a.demos == 6)].labelled_steps

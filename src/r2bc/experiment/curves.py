@@ -2,10 +2,8 @@
 statistics that compare two of them (the turns and teachers studies: benchmarks/turns.py, benchmarks/teachers.py).
 
 ``learning_curve`` advances a schedule (r2bc.turns.NeedSchedule, r2bc.turns.TeacherSchedule) to each point and
-scores the policies there on the 50 evaluation episodes, as a sweep does (r2bc.experiment.run): the normalized
-score, the loss gap (the expert relabels the visited states), and the covariate shift of every agent — the
-energy distance between the states it was taught on and the states it visits as its team acts
-(r2bc.shift.agent_shifts, with its noise floor). It is a generator of r2bc.engine, so several curves run in
+scores the policies there on the 50 evaluation episodes with the row a sweep records (r2bc.experiment.scoring:
+the normalized score, the loss gap, and the covariate shift of every agent with its noise floor). It is a generator of r2bc.engine, so several curves run in
 lockstep, their episodes one VMAS batch.
 
 ``compare``: paired by training seed (the same initial states for every rule), the area under the learning
@@ -21,10 +19,10 @@ import math
 import numpy as np
 import pandas as pd
 from r2bc.engine import Collect, Steps
-from r2bc.evaluate import Reference, evaluation, loss_gap
+from r2bc.evaluate import Reference, evaluation
+from r2bc.experiment.scoring import scored_rows
 from r2bc.methods import Context
 from r2bc.policies import DECENTRALIZED
-from r2bc.shift import agent_shifts
 from r2bc.stats import holm
 
 
@@ -37,21 +35,8 @@ def learning_curve(ctx: Context, schedule, points: list[int], ref: Reference, la
             state = yield from schedule.steps(ctx, state, team, point)
         seeds, roles = evaluation(ctx.task, team.act, len(ctx.seeds), labeller=ctx.expert)
         episodes = yield Collect(seeds, roles, phase="evaluation")
-        shifts = agent_shifts(state.buffer.obs, state.buffer.keep, episodes.obs, episodes.alive)
-        taught = state.buffer.keep.any(2).sum(1)  # [S, N] demonstrations per agent
-        train_loss, test_loss = loss_gap(team.act, state.buffer, episodes)  # as a sweep measures it
-        for i, seed in enumerate(ctx.seeds):
-            ret = episodes.returns[i].mean().item()
-            known = [x for x in shifts[i] if x is not None]
-            rows.append({**labels, "seed": seed, "demos": state.demos, "return": ret,
-                         "normalized_score": float(ref.normalize(ret)),
-                         "success": episodes.success[i].float().mean().item() if ctx.task.has_success else math.nan,
-                         "train_loss": train_loss[i].item(), "test_loss": test_loss[i].item(),
-                         "loss_gap": (test_loss[i] - train_loss[i]).item(),
-                         "shift": float(np.mean([x.distance for x in known])) if known else math.nan,
-                         "shift_floor": float(np.mean([x.floor for x in known])) if known else math.nan,
-                         "shift_above_floor": sum(x.above_floor for x in known),
-                         "taught_per_agent": " ".join(str(int(c)) for c in taught[i])})
+        scores = scored_rows(ctx.task, ctx.seeds, team.act, state.buffer, episodes, ref)
+        rows += [{**labels, "seed": seed, "demos": state.demos, **score} for seed, score in zip(ctx.seeds, scores)]
     return rows, team, state
 
 

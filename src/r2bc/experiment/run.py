@@ -39,20 +39,20 @@ from r2bc import __version__
 from r2bc.buffer import Buffers
 from r2bc.demonstrators import DemonstratorSpec, ExpertDemonstrator
 from r2bc.engine import Collect, run_alone, run_lockstep
-from r2bc.evaluate import Reference, cached_reference, check_reference, evaluation, loss_gap, saturation_note
+from r2bc.evaluate import Reference, cached_reference, check_reference, evaluation, saturation_note
 from r2bc.experiment import heldout
+from r2bc.experiment.scoring import SCORE_COLUMNS, scored_rows
 from r2bc.experiment.table import conclusion, format_table
 from r2bc.experts import expert_path, load_expert
 from r2bc.fit import FitSettings
 from r2bc.methods import ROUND_ROBIN, Context, MethodState, Schedule, get_method
 from r2bc.policies import HIDDEN, save_policy
+from r2bc.records import record_from_json, record_to_json
 from r2bc.storage.files import FolderKind, atomic_write, load_torch, open_versioned, save_torch, write_json
 from r2bc.tasks import check_device, get_task, observation_size, task_slug
 
 RUN_FOLDER = FolderKind("run folder", "config.json", "r2bc-run/2", "--out")
-RESULT_COLUMNS = ["task", "method", "seed", "eval_point", "demos", "labelled_steps", "return", "normalized_score",
-                  "success", "final_distance", "train_loss", "test_loss", "loss_gap", "heldout_return",
-                  "heldout_score"]
+RESULT_COLUMNS = ["task", "method", "seed", "eval_point", "demos", *SCORE_COLUMNS, "heldout_return", "heldout_score"]
 #: Methods that train on a fixed set of joint demonstrations, and so can train on a recorded session.
 OFFLINE_METHODS = ("jbc", "dec_jbc")
 
@@ -154,17 +154,11 @@ class RunConfig:
         return f"{task_slug(get_task(self.task))}-{'+'.join(self.methods)}-b{self.budget}-s{self.seeds}{turns}"
 
     def to_json(self) -> dict:
-        d = asdict(self)
-        d["methods"], d["hidden"] = list(self.methods), list(self.hidden)
-        d["demonstrator"] = self.demonstrator.to_json()
-        return d
+        return record_to_json(self)
 
     @classmethod
     def from_json(cls, d: dict) -> "RunConfig":
-        d = dict(d)
-        d["fit"] = FitSettings(**d["fit"])
-        d["demonstrator"] = DemonstratorSpec.from_json(d.get("demonstrator"))
-        return cls(**d)
+        return record_from_json(cls, d, "config.json")
 
 
 def open_run_folder(config: RunConfig, folder: Path, expert_sha256: str = "") -> None:
@@ -364,28 +358,13 @@ def _heldout_ref(ctx: Context, folder: Path) -> Reference:
 
 
 def _evaluate_rows(ctx: Context, name: str, team, state: MethodState, ref: Reference):
-    """Score the policies on the 50 evaluation episodes, with the paper's loss gap (Fig. 3): the rows, and each
-    seed's return on each episode [seeds, 50] (a generator of r2bc.engine: it asks for the episodes).
-
-    train_loss: the policies' MSE on their own demonstrations (kept labels); test_loss: their MSE against the
-    expert's labels on the states they visit in the evaluation episodes; loss_gap = test_loss - train_loss
-    (lower is better: how much worse the policies imitate where they go than where they were taught).
-    """
+    """Score the policies on the 50 evaluation episodes (r2bc.experiment.scoring: the score, the paper's loss gap
+    and the covariate shift): the rows, and each seed's return on each episode [seeds, 50] (a generator of
+    r2bc.engine: it asks for the episodes)."""
     episodes = yield Collect(*evaluation(ctx.task, team.act, len(ctx.seeds), labeller=ctx.expert), phase="evaluation")
-    labelled = state.buffer.labelled_steps()
-    train_loss, test_loss = loss_gap(team.act, state.buffer, episodes)
-    rows = []
-    for i, seed in enumerate(ctx.seeds):
-        ret = episodes.returns[i].mean().item()
-        rows.append({"task": ctx.task.name, "method": name, "seed": seed, "demos": state.demos,
-                     "labelled_steps": int(labelled[i]), "return": ret,
-                     "normalized_score": float(ref.normalize(ret)),
-                     "success": (episodes.success[i].float().mean().item() if ctx.task.has_success
-                                 else float("nan")),  # n/a: the scenario cannot succeed
-                     "final_distance": (episodes.final_distance[i].mean().item()
-                                        if episodes.final_distance is not None else float("nan")),
-                     "train_loss": train_loss[i].item(), "test_loss": test_loss[i].item(),
-                     "loss_gap": (test_loss[i] - train_loss[i]).item()})
+    scores = scored_rows(ctx.task, ctx.seeds, team.act, state.buffer, episodes, ref)
+    rows = [{"task": ctx.task.name, "method": name, "seed": seed, "demos": state.demos, **score}
+            for seed, score in zip(ctx.seeds, scores)]
     return rows, episodes.returns
 
 
