@@ -2,6 +2,8 @@
 
 import re
 
+import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -34,12 +36,38 @@ def test_bad_sets_are_one_clear_error():
         covariate_shift(torch.zeros(3, 2), torch.zeros(10, 2))
 
 
-def test_a_sweep_folders_shift_is_measured_on_the_states_its_score_came_from(tiny_run):
-    from r2bc.experiment.covariate import measure, shift_lines
+def test_every_evaluation_point_records_the_shift_of_the_states_its_score_came_from(tiny_run):
+    """The final budget's recorded shift is measured again from the method's final policies and buffers: the
+    same evaluation episodes, the same states, the same number; and the report's section reads it."""
+    from r2bc.evaluate import evaluate
+    from r2bc.experiment.covariate import has_shift, shift_lines
+    from r2bc.methods import MethodState
+    from r2bc.policies import load_policy
+    from r2bc.shift import agent_shifts
+    from r2bc.storage.files import load_torch
+    from r2bc.tasks import get_task
 
-    table = measure(tiny_run, progress=lambda line: None)
-    assert table.return_matches.all()  # the rerun evaluation gives the return the run recorded
-    assert sorted(table.method.unique()) == ["jbc", "offline_noop", "r2bc"] and set(table.agent) == {0, 1, 2}
-    assert (table["shift"] > 0).all() and (table.floor > 0).all()
-    text = "\n".join(shift_lines(table))
+    run = tiny_run / "navigation"
+    results = pd.read_csv(run / "results.csv")
+    assert has_shift(results) and results["shift"].notna().all() and (results.shift_agents == 3).all()
+    for method in ("r2bc", "jbc", "offline_noop"):
+        team, _ = load_policy(run / method / "policy.pt")
+        state = MethodState.from_dict(load_torch(run / method / "state.pt"))
+        episodes = evaluate(get_task("navigation"), team.act, len(team.seeds))
+        shifts = agent_shifts(state.buffer.obs, state.buffer.keep, episodes.obs, episodes.alive)
+        recorded = results[results.method == method].set_index("seed")
+        for i, seed in enumerate(team.seeds):
+            assert episodes.returns[i].mean().item() == pytest.approx(recorded.loc[seed, "return"], rel=1e-6)
+            assert np.mean([x.distance for x in shifts[i]]) == pytest.approx(recorded.loc[seed, "shift"], rel=1e-9)
+            assert sum(x.above_floor for x in shifts[i]) == recorded.loc[seed, "shift_above_floor"]
+    text = "\n".join(shift_lines(results.assign(task="navigation")))
     assert "| navigation | r2bc |" in text and re.search(r"agrees with the loss gap .* on [01] of 1 tasks", text)
+
+
+def test_a_table_without_the_shift_says_how_to_get_it(tmp_path):
+    from r2bc.experiment.covariate import shift_section
+
+    old = pd.DataFrame({"task": ["navigation"], "method": ["r2bc"], "seed": [0], "eval_point": [6], "demos": [6],
+                        "loss_gap": [0.1], "normalized_score": [0.5]})
+    assert "rerun the sweep" in "\n".join(shift_section(old, tmp_path))
+    assert not (tmp_path / "shift.png").exists()

@@ -170,12 +170,10 @@ class ReportOptions:
     results: str = option(None, "a sweep folder with results.csv", required=True)
     against: Optional[str] = option(None, "another sweep folder: its verdicts beside these, comparison by comparison "
                                           "(e.g. results/full for results/full-long)")
-    shift: Optional[str] = option(None, "a covariate-shift folder measured from this sweep folder "
-                                        "(benchmarks/covariate_shift.py): its table beside the loss gap")
 
 
 def report(options: ReportOptions) -> None:
-    print(f"report: {write_report(Path(options.results), against=options.against, shift=options.shift)}")
+    print(f"report: {write_report(Path(options.results), against=options.against)}")
 
 
 @dataclass(frozen=True)

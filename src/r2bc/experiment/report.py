@@ -12,7 +12,7 @@ import pandas as pd
 
 from r2bc.experiment import heldout
 from r2bc.experiment.claims import ALPHA, MARGIN, MIN_SEEDS, SATURATED, check_claims, headroom, paper_task
-from r2bc.experiment.covariate import shift_figure, shift_lines
+from r2bc.experiment.covariate import shift_section
 from r2bc.experiment.plots import ablation_figure, loss_gap_figure, scores_figure, task_level_figure
 from r2bc.experiment.run import RUN_FOLDER
 from r2bc.stats import (aggregate_probability_of_improvement, compare_to_baselines, final_rows, holm, iqm,
@@ -160,10 +160,10 @@ def agreement_lines(claims, theirs, where: str) -> list[str]:
     return lines
 
 
-def write_report(folder, command: str = "", against=None, shift=None) -> Path:
-    """Figures, tables and the claim-by-claim report for a sweep folder (its results.csv); ``against``: another
-    sweep folder whose verdicts are set beside these, comparison by comparison; ``shift``: a covariate-shift
-    folder measured from this one (r2bc.experiment.covariate), set beside the loss gap."""
+def write_report(folder, command: str = "", against=None) -> Path:
+    """Figures, tables and the claim-by-claim report for a sweep folder (its results.csv), the covariate shift
+    beside the loss gap among them; ``against``: another sweep folder whose verdicts are set beside these,
+    comparison by comparison."""
     folder = Path(folder)
     results = pd.read_csv(folder / "results.csv")
     if not command and (folder / "stamp.json").exists():  # rewritten later: the command its stamp names
@@ -238,13 +238,7 @@ def write_report(folder, command: str = "", against=None, shift=None) -> Path:
                   "paper names the corrections, not the network). Where the two differ, a difference between R2BC "
                   "and the method rides on the architecture, not on online or offline data. Final budget, mean "
                   "over seeds, two-sided Welch, Holm over this table.", "", *architectures]
-    if shift is not None:
-        lines += ["", "## Covariate shift beside the loss gap", "",
-                  f"From `{Path(shift)}` (made by `{_stamp_command(Path(shift))}`): the energy distance between each "
-                  "agent's demonstrated states and the states it visits at evaluation, at the final budget, beside the "
-                  "loss gap (r2bc.experiment.covariate; `figures/shift.png`).", "",
-                  *shift_lines(pd.read_csv(Path(shift) / "shift.csv"))]
-        shift_figure(pd.read_csv(Path(shift) / "shift.csv"), figures / "shift.png")
+    lines += shift_section(results, figures)
     lines += ["", "## Aggregates over the four tasks (rliable)", "",
               "Interquartile mean of the normalized score over every task's training seeds at the final budget; the "
               "interval resamples the seeds within each task (stratified bootstrap, 2000 resamples); P(R2BC > it): "
@@ -272,11 +266,6 @@ def write_report(folder, command: str = "", against=None, shift=None) -> Path:
                   tests.to_markdown(index=False, floatfmt=".3f") if _has_tabulate() else tests.to_string(index=False),
                   ""]
     return write_text(folder / "report.md", "\n".join(lines) + "\n")
-
-
-def _stamp_command(folder: Path) -> str:
-    stamp = folder / "stamp.json"
-    return json.loads(stamp.read_text()).get("command", "?") if stamp.exists() else "?"
 
 
 def _has_tabulate() -> bool:
