@@ -21,10 +21,8 @@ against wall-clock minutes. Finished cells are kept: a rerun resumes.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -158,32 +156,18 @@ def main() -> None:
     import pandas as pd
 
     from r2bc.processes import set_threads
-    from r2bc.storage.stamps import IN_PROGRESS, PendingStamp, script_command
+    from r2bc.storage.stamps import CellFolder
     from r2bc.tasks import get_task, task_slug
 
     set_threads()
     out = Path(args.out)
-    (out / "cells").mkdir(parents=True, exist_ok=True)
-    command = script_command()
-    stamp = PendingStamp(command, ("r2bc.experiment.curves", "r2bc.turns"))
-    (out / IN_PROGRESS).write_text(f"Being made by `{command}`; rerun it to resume (finished cells are kept).\n")
-    (out / "stamp.json").unlink(missing_ok=True)
-    for i, task in enumerate(args.tasks):
-        path = out / "cells" / f"{task_slug(get_task(task))}.csv"
-        if path.exists():
-            continue
-        clock = time.monotonic()
-        print(f"[{i + 1}/{len(args.tasks)}] {task}: K = {args.teachers}", flush=True)
-        run_cell(task, args.teachers, args.seeds, path)
-        path.with_suffix(".json").write_text(json.dumps({"minutes": (time.monotonic() - clock) / 60}))
-        print(f"[{i + 1}/{len(args.tasks)}] {task}: {(time.monotonic() - clock) / 60:.1f} min", flush=True)
-    paths = [out / "cells" / f"{task_slug(get_task(t))}.csv" for t in args.tasks]
-    rows = pd.concat([pd.read_csv(p) for p in paths], ignore_index=True)
-    minutes = sum(json.loads(p.with_suffix(".json").read_text())["minutes"] for p in paths)
-    text = summarize(rows, args.seeds, minutes, command, out)
-    (out / "summary.md").write_text(text)
-    (out / IN_PROGRESS).unlink()
-    stamp.write(out)
+    folder = CellFolder(out, ("r2bc.experiment.curves", "r2bc.turns"))
+    todo = {task_slug(get_task(task)): task for task in args.tasks}
+    minutes = folder.run(list(todo), lambda name, path: run_cell(todo[name], args.teachers, args.seeds, path),
+                         lambda name: f"K = {args.teachers}")
+    rows = pd.concat([pd.read_csv(folder.cell(name)) for name in todo], ignore_index=True)
+    text = summarize(rows, args.seeds, minutes, folder.command, out)
+    folder.finish(text)
     print(text)
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -170,30 +169,16 @@ def main() -> None:
     args = parser.parse_args()
     sys.path.insert(0, str(ROOT / "src"))
     from r2bc.processes import set_threads
-    from r2bc.storage.stamps import IN_PROGRESS, PendingStamp, script_command
+    from r2bc.storage.stamps import CellFolder
 
     set_threads()
-
     out = Path(args.out)
-    (out / "cells").mkdir(parents=True, exist_ok=True)
-    command = script_command()
-    stamp = PendingStamp(command, ("r2bc.experiment.curves", "r2bc.turns"))
-    (out / "IN_PROGRESS.md").write_text(f"Being made by `{command}`; rerun it to resume (finished cells are kept).\n")
-    (out / "stamp.json").unlink(missing_ok=True)
-    todo = cells(args.part, args.demonstrators, args.per_agent)
-    for i, cell in enumerate(todo):
-        if (out / "cells" / f"{cell_name(cell)}.csv").exists():
-            continue
-        clock = time.monotonic()
-        print(f"[{i + 1}/{len(todo)}] {cell_name(cell)}: budget {cell['budget']}, every {cell['every']}", flush=True)
-        run_cell(cell, args.seeds, out)
-        (out / "cells" / f"{cell_name(cell)}.json").write_text(json.dumps({"minutes": (time.monotonic() - clock) / 60}))
-        print(f"[{i + 1}/{len(todo)}] {cell_name(cell)}: {(time.monotonic() - clock) / 60:.1f} min", flush=True)
-    minutes = sum(json.loads((out / "cells" / f"{cell_name(c)}.json").read_text())["minutes"] for c in todo)
-    text = summarize(out, todo, args.seeds, minutes, command)
-    (out / "summary.md").write_text(text)
-    (out / IN_PROGRESS).unlink()
-    stamp.write(out)
+    folder = CellFolder(out, ("r2bc.experiment.curves", "r2bc.turns"))
+    todo = {cell_name(cell): cell for cell in cells(args.part, args.demonstrators, args.per_agent)}
+    minutes = folder.run(list(todo), lambda name, path: run_cell(todo[name], args.seeds, out),
+                         lambda name: f"budget {todo[name]['budget']}, every {todo[name]['every']}")
+    text = summarize(out, list(todo.values()), args.seeds, minutes, folder.command)
+    folder.finish(text)
     print(text)
 
 

@@ -114,6 +114,46 @@ class PendingStamp:
         return write_stamp(folder, self.command, sources={**imported_since, **self.sources}, **self.extra)
 
 
+class CellFolder:
+    """A study made cell by cell into ``out`` (``cells/<name>.csv`` and the cell's minutes in
+    ``cells/<name>.json``), resuming after a kill: ``IN_PROGRESS.md`` while it runs, the summary and the stamp
+    when every cell is done (benchmarks/turns.py, benchmarks/teachers.py)."""
+
+    def __init__(self, out: Path, roots):
+        self.out = Path(out)
+        self.command = script_command()
+        (self.out / "cells").mkdir(parents=True, exist_ok=True)
+        self.stamp = PendingStamp(self.command, roots)
+        (self.out / IN_PROGRESS).write_text(f"Being made by `{self.command}`; rerun it to resume (finished cells "
+                                            "are kept).\n")
+        (self.out / STAMP).unlink(missing_ok=True)
+
+    def cell(self, name: str) -> Path:
+        return self.out / "cells" / f"{name}.csv"
+
+    def run(self, names: list[str], work, describe=lambda name: "") -> float:
+        """``work(name, path)`` for every cell not yet done (it writes the cell's csv at ``path``); the minutes
+        of one core that every cell of ``names`` took, those of earlier runs included."""
+        import time
+
+        for i, name in enumerate(names):
+            if self.cell(name).exists():
+                continue
+            clock = time.monotonic()
+            print(f"[{i + 1}/{len(names)}] {name}: {describe(name)}", flush=True)
+            work(name, self.cell(name))
+            minutes = (time.monotonic() - clock) / 60
+            self.cell(name).with_suffix(".json").write_text(json.dumps({"minutes": minutes}))
+            print(f"[{i + 1}/{len(names)}] {name}: {minutes:.1f} min", flush=True)
+        return sum(json.loads(self.cell(n).with_suffix(".json").read_text())["minutes"] for n in names)
+
+    def finish(self, summary: str) -> None:
+        """Every cell is done: the summary, then the stamp, and the folder is no longer in progress."""
+        (self.out / "summary.md").write_text(summary)
+        (self.out / IN_PROGRESS).unlink()
+        self.stamp.write(self.out)
+
+
 def package_versions() -> dict[str, str]:
     return {p: metadata.version(p) for p in PACKAGES}
 
