@@ -53,3 +53,26 @@ def test_a_stale_folder_is_named_with_what_changed_and_what_to_do(tmp_path, monk
     (folder / IN_PROGRESS).write_text("a run that has not ended\n")
     with pytest.raises(ValueError, match="both stamp.json and IN_PROGRESS.md"):
         in_progress(folder)  # a finished run that kept its marker is refused, not skipped
+
+
+def test_a_cell_by_cell_study_resumes_and_counts_the_minutes_it_computed_not_those_it_waited(tmp_path):
+    import time
+
+    from r2bc.storage.stamps import CellFolder
+
+    made = []
+
+    def work(name, path):
+        time.sleep(0.3)  # waiting (a paused run, a busy core) is not a core's minutes
+        made.append(name)
+        path.write_text("seed,score\n0,1.0\n")
+
+    folder = CellFolder(tmp_path / "study", ("r2bc.randomness",))
+    assert in_progress(tmp_path / "study")
+    folder.run(["a"], work)
+    again = CellFolder(tmp_path / "study", ("r2bc.randomness",))  # killed after cell a, started again
+    minutes = again.run(["a", "b"], work)
+    assert made == ["a", "b"] and minutes < 0.3 / 60
+    again.finish("# done\n")
+    assert not in_progress(tmp_path / "study") and stale(tmp_path / "study") is None
+    assert (tmp_path / "study" / "summary.md").read_text() == "# done\n"

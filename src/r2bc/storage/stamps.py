@@ -133,16 +133,18 @@ class CellFolder:
 
     def run(self, names: list[str], work, describe=lambda name: "") -> float:
         """``work(name, path)`` for every cell not yet done (it writes the cell's csv at ``path``); the minutes
-        of one core that every cell of ``names`` took, those of earlier runs included."""
+        of one core that every cell of ``names`` took, those of earlier runs included. A cell's minutes are this
+        process's CPU time, not the clock's: a run paused (SIGSTOP) or sharing its core with others would
+        otherwise count the time it waited."""
         import time
 
         for i, name in enumerate(names):
             if self.cell(name).exists():
                 continue
-            clock = time.monotonic()
+            clock = time.process_time()
             print(f"[{i + 1}/{len(names)}] {name}: {describe(name)}", flush=True)
             work(name, self.cell(name))
-            minutes = (time.monotonic() - clock) / 60
+            minutes = (time.process_time() - clock) / 60
             self.cell(name).with_suffix(".json").write_text(json.dumps({"minutes": minutes}))
             print(f"[{i + 1}/{len(names)}] {name}: {minutes:.1f} min", flush=True)
         return sum(json.loads(self.cell(n).with_suffix(".json").read_text())["minutes"] for n in names)
