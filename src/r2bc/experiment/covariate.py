@@ -94,6 +94,7 @@ def shift_figure(results: pd.DataFrame, path: Path) -> Path:
 
     tasks = list(dict.fromkeys(results.task))
     points = results.drop_duplicates(["task", "method", "seed", "demos"])
+    final = final_points(results)
     fig, axes = plt.subplots(3, len(tasks), figsize=(4.2 * len(tasks), 10), squeeze=False)
     for column, task in enumerate(tasks):
         mine = points[points.task == task]
@@ -111,7 +112,6 @@ def shift_figure(results: pd.DataFrame, path: Path) -> Path:
             axes[row, column].set_ylabel(ylabel)
             axes[row, column].grid(alpha=0.3)
         ax = axes[2, column]
-        final = final_points(results)
         per_method = final[final.task == task].groupby("method", sort=False)[["shift", "loss_gap"]].mean()
         for method, r in per_method.iterrows():
             ax.scatter(r.loss_gap, r["shift"], s=22, color=_style(method)[1])
