@@ -56,7 +56,8 @@ def test_two_seats_teach_as_r2bc_train_with_two_teachers(two_seats, nav, nav_exp
     # each page was told its own robot; every robot's labels are its own seat's teacher's
     first_cards = [next(m for m in c.of_type("card") if m["phase"] == "ready" and m["plan"]["index"] == 0)
                    for c in clients]
-    assert first_cards[0]["title"].startswith("You (seat 1) control robot 1") and "seat 2: robot 2 (orange)" in first_cards[0]["title"]
+    assert first_cards[0]["title"] == "You (seat 1) control robot 1 (blue)"
+    assert [(x["seat"], x["agent"]) for x in first_cards[0]["seats"]] == [(0, 0), (1, 1)]  # the seat line's robots
     assert first_cards[1]["plan"]["drives"] == [1] and list(first_cards[1]["plan"]["seats"]) == [0, 1]
     second = next(m for m in clients[1].of_type("card") if m["phase"] == "ready" and m["plan"]["index"] == 1)
     assert second["plan"]["drives"] == [] and "sit this episode out" in second["title"]

@@ -65,7 +65,8 @@ class StudioMessages:
 
     def personal(self, msg: dict, client: int) -> dict:
         """With several teachers each page is told its own seat's robot: ``plan.drives`` is what it drives (none:
-        it sits this episode out), the card's title says so, and ``seats`` names every seat's robot."""
+        it sits this episode out), the card's title says so, and ``seats`` (the card's seat line) names every seat's
+        robot."""
         seats = (msg.get("plan") or {}).get("seats")
         if not seats:
             return msg
@@ -73,10 +74,10 @@ class StudioMessages:
         mine = [seats[seat]] if seat is not None and seats[seat] >= 0 else []
         out = {**msg, "plan": {**msg["plan"], "drives": mine}, "seat": seat}
         if msg["type"] == "card" and self.phase != "done" and msg["plan"]["kind"] == "demonstration":
-            who = (f"You (seat {seat + 1}) control robot {mine[0] + 1} ({agent_colour(mine[0])[0]})" if mine else
-                   f"Seat {seat + 1}: you sit this episode out" if seat is not None else "This page watches")
-            others = [f"seat {j + 1}: robot {a + 1} ({agent_colour(a)[0]})" for j, a in enumerate(seats) if a >= 0 and j != seat]
-            out["title"] = who + (f"; {', '.join(others)}" if others else "")
+            # short, so the card leaves the arena in view; the card's seat line names every seat's robot
+            out["title"] = (f"You (seat {seat + 1}) control robot {mine[0] + 1} ({agent_colour(mine[0])[0]})" if mine
+                            else f"Seat {seat + 1}: you sit this episode out" if seat is not None
+                            else "This page watches")
         return out
 
     def _active_seats(self) -> list[int]:
