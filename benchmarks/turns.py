@@ -13,7 +13,8 @@ training seeds' initial states; every point is scored on the 50 evaluation episo
 A cell's rows are written when it ends (``cells/<cell>.csv``, with each adaptive choice and its needs in
 ``cells/<cell>.turns.json``); a rerun skips finished cells, so a killed study resumes at the cell it was in.
 ``summary.md`` (and ``turns.png``): per cell, the area under the learning curve and the demonstrations to 0.9
-of the expert's score, each adaptive rule against round-robin paired by seed, Holm over every comparison.
+of the expert's score, each adaptive rule against round-robin paired by seed, Holm over every comparison; its
+first table has a row per cell with each rule's verdicts, the second every comparison.
 """
 
 from __future__ import annotations
@@ -103,6 +104,7 @@ def summarize(out: Path, all_cells: list[dict], seeds: int, minutes: float, comm
              "(mean over seeds; a seed that never reaches it counts as one point past the budget, and "
              "\"reached\" says how many did). Differences are the rule's minus round-robin's, paired by seed; "
              "p: two-sided paired t-test, Holm over all rows of the table; d_z: mean difference / its sd.", "",
+             *glance(table), "", "Every comparison:", "",
              "| task | demonstrator | rule | measure | rule's | round-robin's | difference | d_z | p (Holm) | "
              "reached | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in table.itertuples():
@@ -124,6 +126,26 @@ def summarize(out: Path, all_cells: list[dict], seeds: int, minutes: float, comm
     plot(rows, out / "turns.png")
     lines += ["", "![learning curves per rule](turns.png)"]
     return "\n".join(lines) + "\n"
+
+
+def glance(table) -> list[str]:
+    """One row per cell: each adaptive rule's verdict against round-robin on both measures, with its difference
+    (a verdict other than "no difference detected" is Holm-adjusted p < 0.05, or a ceiling or level no one
+    reaches)."""
+    rules = [r for r in RULES if r != "round-robin"]
+    measures = (("auc", "AUC"), ("to_level", f"demos to {LEVEL}"))
+    lines = ["Where an adaptive rule helps, hurts or makes no difference (its difference from round-robin):", "",
+             "| task | demonstrator | " + " | ".join(f"{rule}: {name}" for rule in rules for _, name in measures) + " |",
+             "|---|---|" + "---|" * (len(rules) * len(measures))]
+    for (task, dem), g in table.groupby(["task", "demonstrator"], sort=False):
+        verdicts = []
+        for rule in rules:
+            for measure, _ in measures:
+                (r,) = g[(g.rule == rule) & (g.measure == measure)].itertuples()
+                shown = f"{r.difference:+.3f}" if measure == "auc" else f"{r.difference:+.1f}"
+                verdicts.append(r.verdict if r.verdict == "neither reaches it" else f"{r.verdict} ({shown})")
+        lines.append(f"| {task} | {dem} | " + " | ".join(verdicts) + " |")
+    return lines
 
 
 def c_task(cell: dict) -> str:

@@ -120,3 +120,30 @@ def test_r2bc_under_a_turn_rule_resumes_from_its_checkpoint_as_if_never_stopped(
 def test_an_unknown_rule_is_named():
     with pytest.raises(ValueError, match="unknown turn rule 'fairest'.*round-robin, uncertainty, weakest"):
         check_rule("fairest")
+
+
+def test_the_studys_first_table_has_every_comparisons_verdict(tmp_path):
+    """benchmarks/turns.py's summary (the README's table): a row per cell, each rule's verdict on both measures,
+    the same verdicts and differences as its table of every comparison (the archived expert cells)."""
+    import importlib.util
+    import shutil
+    from pathlib import Path
+
+    import pandas as pd
+
+    root = Path(__file__).resolve().parent.parent
+    spec = importlib.util.spec_from_file_location("turns_study", root / "benchmarks" / "turns.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    shutil.copytree(root / "results" / "archive" / "turns-before-flags" / "cells", tmp_path / "cells")
+    text = study.summarize(tmp_path, study.cells(["tasks"], ["expert"], 24), 10, 1.0, "turns")
+    glance = [line.split(" | ") for line in text.splitlines() if line.startswith("| ")][1:5]  # after its header
+    every = pd.read_csv(tmp_path / "comparisons.csv")
+    assert [row[0].lstrip("| ") for row in glance] == ["navigation", "balance", "buzz_wire", "transport"]
+    for row in glance:
+        for shown, rule, measure in zip(row[2:], ["uncertainty"] * 2 + ["weakest"] * 2, ["auc", "to_level"] * 2):
+            (r,) = every[(every.task == row[0].lstrip("| ")) & (every.rule == rule) & (every.measure == measure)
+                         ].itertuples()
+            assert shown.rstrip(" |").startswith(r.verdict)
+            if r.verdict != "neither reaches it":
+                assert f"({r.difference:+.3f})" in shown or f"({r.difference:+.1f})" in shown
