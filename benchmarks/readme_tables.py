@@ -6,7 +6,8 @@
 Three kinds of generated content: the blocks of README.md and docs/**/*.md (below), the reference pages
 (``GENERATED_PAGES``: every command's ``--help``, every file format from its record), and the figures a docs
 page shows as ``figures/<folder>/<name>``, copied from ``results/<folder>/figures/<name>`` or
-``results/<folder>/<name>`` (the site cannot reach outside docs/).
+``results/<folder>/<name>`` (the site cannot reach outside docs/); a copy under docs/figures/ that no page shows
+any more is removed.
 
 A generated block sits between two comments that name its source:
 
@@ -168,7 +169,13 @@ def check_or_write(root: Path = ROOT, write: bool = True) -> list[str]:
             if write:
                 page.parent.mkdir(parents=True, exist_ok=True)
                 page.write_text(text)
-    for copy, source in figures(root).items():
+    wanted = figures(root)
+    for orphan in sorted(set((root / "docs" / "figures").rglob("*.png")) - set(wanted)):
+        # a copy no page shows any more (its folder is being rerun, or gone) must not outlive its source
+        changed.append(f"{orphan.relative_to(root)}: figure no page shows")
+        if write:
+            orphan.unlink()
+    for copy, source in wanted.items():
         if not source.is_file():
             raise TableError(f"{copy.relative_to(root)} is shown by a docs page, but {source.relative_to(root)} "
                              "does not exist")

@@ -70,3 +70,17 @@ def test_a_broken_block_is_one_clear_error(tmp_path, readme, says):
     (tmp_path / "r" / "t.md").write_text("| a |\n|---|\n| 1 |\n")
     with pytest.raises(readme_tables.TableError, match=says):
         readme_tables.regenerate(readme, tmp_path)
+
+
+def test_a_figure_no_page_shows_is_found_and_removed(tmp_path):
+    (tmp_path / "README.md").write_text("front\n")
+    (tmp_path / "docs" / "figures" / "old").mkdir(parents=True)
+    (tmp_path / "docs" / "page.md").write_text("![a](figures/run/a.png)\n")
+    (tmp_path / "results" / "run").mkdir(parents=True)
+    (tmp_path / "results" / "run" / "a.png").write_bytes(b"png a")
+    (tmp_path / "docs" / "figures" / "old" / "b.png").write_bytes(b"png of a folder being rerun")
+    found = [line for line in readme_tables.check_or_write(tmp_path, write=False) if "figure" in line]
+    assert found == ["docs/figures/old/b.png: figure no page shows", "docs/figures/run/a.png: figure"]
+    readme_tables.check_or_write(tmp_path, write=True)
+    assert not (tmp_path / "docs" / "figures" / "old" / "b.png").exists()
+    assert (tmp_path / "docs" / "figures" / "run" / "a.png").read_bytes() == b"png a"
