@@ -80,13 +80,13 @@ def run_cell(task_name: str, ks: list[int], seeds: int, path: Path) -> None:
 
 
 def summarize(rows, seeds: int, minutes: float, command: str, out: Path) -> str:
-    from r2bc.experiment.curves import compare, per_seed
+    from r2bc.experiment.curves import compare, per_seed, shown_p
     from r2bc.tasks import get_task
     from r2bc.turns import episodes_per_round
 
     curves = per_seed(rows.assign(teachers=rows.teachers.astype(str)), LEVEL, ["task", "teachers"])
     info = {name: (get_task(name), *budget_of(get_task(name))) for name in rows.task.unique()}
-    table = compare(curves, "teachers", "1", ["task"], lambda g: info[g["task"]][1] + info[g["task"]][2])
+    table = compare(curves, "teachers", "1", ["task"], lambda g: info[g["task"]][1:])
     table.to_csv(out / "comparisons.csv", index=False)
     lines = ["# Several teachers at once: score per person-minute and per wall-clock minute", "",
              f"Made by `{command}` in {minutes:.0f} min of one core. R2BC, {seeds} training seeds, K simulated "
@@ -107,13 +107,16 @@ def summarize(rows, seeds: int, minutes: float, command: str, out: Path) -> str:
                      f"{budget // t.n_agents * per_round * minute:.0f} | {g.auc.mean():.3f} | {to_person} | "
                      f"{to_wall} | {len(reached)} of {len(g)} |")
     lines += ["", "K teachers against one, paired by seed at the same demonstrations (the same person-minutes); "
-              "p: two-sided paired t-test, Holm over every row:", "",
-              "| task | teachers | measure | K's | one teacher's | difference | d_z | p (Holm) | verdict |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "p: two-sided paired t-test; parity: paired TOST within ±0.05 of AUC or ± one evaluation interval of "
+              "demonstrations; each Holm over every row. Verdict: helps or hurts where p < 0.05, else saturated "
+              "at the ceiling, no difference where parity p < 0.05, inconclusive where neither is shown:", "",
+              "| task | teachers | measure | K's | one teacher's | difference | d_z | p (Holm) | parity p (Holm) | "
+              "verdict |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in table.itertuples():  # AUC to 3 decimals; demonstrations, a mean over seeds, to one
         measure, digits = ("AUC", 3) if r.measure == "auc" else (f"demos to {LEVEL}", 1)
         lines.append(f"| {r.task} | {r.rule} | {measure} | {r.arm:.{digits}f} | {r.baseline:.{digits}f} | "
-                     f"{r.difference:+.{digits}f} | {r.d_z:+.2f} | {r.p_holm:.3g} | {r.verdict} |")
+                     f"{r.difference:+.{digits}f} | {r.d_z:+.2f} | {shown_p(r.p_holm)} | {shown_p(r.p_parity_holm)} | "
+                     f"{r.verdict} |")
     plot(rows, out / "teachers.png")
     lines += ["", "![score against person-minutes and wall-clock minutes](teachers.png)"]
     return "\n".join(lines) + "\n"

@@ -88,14 +88,14 @@ def run_cell(cell: dict, seeds: int, out: Path) -> None:
 def summarize(out: Path, all_cells: list[dict], seeds: int, minutes: float, command: str) -> str:
     import pandas as pd
 
-    from r2bc.experiment.curves import compare, per_seed
+    from r2bc.experiment.curves import compare, per_seed, shown_p
 
     rows = pd.concat([pd.read_csv(out / "cells" / f"{cell_name(c)}.csv") for c in all_cells], ignore_index=True)
     curves = per_seed(rows, LEVEL, ["task", "demonstrator", "rule"])
     budgets = {(c_task(c), c["demonstrator"]): c["budget"] for c in all_cells}
     step = {(c_task(c), c["demonstrator"]): c["every"] for c in all_cells}
     table = compare(curves, "rule", "round-robin", ["task", "demonstrator"],
-                    lambda g: budgets[(g["task"], g["demonstrator"])] + step[(g["task"], g["demonstrator"])])
+                    lambda g: (budgets[(g["task"], g["demonstrator"])], step[(g["task"], g["demonstrator"])]))
     table.to_csv(out / "comparisons.csv", index=False)
     lines = ["# Who to teach next: adaptive turn rules against round-robin", "",
              f"Made by `{command}` in {minutes:.0f} min of one core. R2BC with {seeds} training seeds per cell; the three "
@@ -103,16 +103,21 @@ def summarize(out: Path, all_cells: list[dict], seeds: int, minutes: float, comm
              f"budget points; to {LEVEL}: the first point at which the score reaches {LEVEL} of the expert's "
              "(mean over seeds; a seed that never reaches it counts as one point past the budget, and "
              "\"reached\" says how many did). Differences are the rule's minus round-robin's, paired by seed; "
-             "p: two-sided paired t-test, Holm over all rows of the table; d_z: mean difference / its sd.", "",
+             "p: two-sided paired t-test; parity: paired TOST within ±0.05 of AUC or ± one evaluation interval "
+             "of demonstrations (the finest difference the curve can show); each Holm over all rows of the table; "
+             "d_z: mean difference / its sd. Verdict: helps or hurts where p < 0.05, else saturated where both "
+             "rules are at the ceiling, no difference where parity p < 0.05, and inconclusive where neither is "
+             "shown.", "",
              *glance(table), "", "Every comparison:", "",
              "| task | demonstrator | rule | measure | rule's | round-robin's | difference | d_z | p (Holm) | "
-             "reached | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "parity p (Holm) | reached | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in table.itertuples():
         fmt = (lambda v: f"{v:.3f}") if r.measure == "auc" else (lambda v: f"{v:.1f}")
         measure = "AUC" if r.measure == "auc" else f"demos to {LEVEL}"
         reached = f"{r.reached} / {r.baseline_reached} of {r.seeds}" if r.measure == "to_level" else ""
         lines.append(f"| {r.task} | {r.demonstrator} | {r.rule} | {measure} | {fmt(r.arm)} | {fmt(r.baseline)} | "
-                     f"{r.difference:+.3f} | {r.d_z:+.2f} | {r.p_holm:.3g} | {reached} | {r.verdict} |")
+                     f"{r.difference:+.3f} | {r.d_z:+.2f} | {shown_p(r.p_holm)} | {shown_p(r.p_parity_holm)} | {reached} | "
+                     f"{r.verdict} |")
     verdicts = table[table.rule == "uncertainty"].groupby("verdict").size().to_dict()
     lines += ["", "The uncertainty rule (the one a person can use) against round-robin, over every cell and "
               "measure: " + ", ".join(f"{v} {k}" for k, v in sorted(verdicts.items())) + ".", "",
@@ -130,8 +135,7 @@ def summarize(out: Path, all_cells: list[dict], seeds: int, minutes: float, comm
 
 def glance(table) -> list[str]:
     """One row per cell: each adaptive rule's verdict against round-robin on both measures, with its difference
-    (a verdict other than "no difference detected" is Holm-adjusted p < 0.05, or a ceiling or level no one
-    reaches)."""
+    (r2bc.experiment.curves.compare: helps, hurts, no difference, saturated, inconclusive, neither reaches it)."""
     rules = [r for r in RULES if r != "round-robin"]
     measures = (("auc", "AUC"), ("to_level", f"demos to {LEVEL}"))
     lines = ["Where an adaptive rule helps, hurts or makes no difference (its difference from round-robin):", "",

@@ -147,3 +147,30 @@ def test_the_studys_first_table_has_every_comparisons_verdict(tmp_path):
             assert shown.rstrip(" |").startswith(r.verdict)
             if r.verdict != "neither reaches it":
                 assert f"({r.difference:+.3f})" in shown or f"({r.difference:+.1f})" in shown
+
+
+def test_a_comparison_says_helps_hurts_no_difference_or_inconclusive_as_its_tests_show():
+    """r2bc.experiment.curves.compare, on per-seed curves made to be each case: a difference shown (paired t),
+    parity shown (paired TOST within the margin), neither (inconclusive), and a level no seed reaches (no test,
+    out of both Holm families)."""
+    import math
+
+    import numpy as np
+    import pandas as pd
+
+    from r2bc.experiment.curves import AUC_MARGIN, compare
+
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.4, 0.6, 10)
+    arms = {"better": base + 0.2 + rng.normal(0, 0.01, 10), "same": base + rng.normal(0, 0.005, 10),
+            "noisy": base + rng.normal(0, 0.3, 10)}
+    rows = [{"cell": "c", "rule": rule, "seed": s, "auc": float(auc[s]), "to_level": math.inf, "final": 0.5}
+            for rule, auc in {"round-robin": base, **arms}.items() for s in range(10)]
+    table = compare(pd.DataFrame(rows), "rule", "round-robin", ["cell"], lambda g: (96, 16))
+    verdict = {(r.rule, r.measure): r.verdict for r in table.itertuples()}
+    assert verdict == {("better", "auc"): "helps", ("same", "auc"): "no difference", ("noisy", "auc"): "inconclusive",
+                       **{(rule, "to_level"): "neither reaches it" for rule in arms}}
+    auc = table[table.measure == "auc"]
+    assert table[table.measure == "to_level"].p.isna().all() and auc.margin.eq(AUC_MARGIN).all()
+    raw = auc.sort_values("p").p.to_numpy()  # Holm over the three tested rows only
+    assert auc.sort_values("p").p_holm.to_numpy()[0] == pytest.approx(min(1.0, 3 * raw[0]))
