@@ -121,16 +121,27 @@ def summarize(out: Path, all_cells: list[dict], seeds: int, minutes: float, comm
     verdicts = table[table.rule == "uncertainty"].groupby("verdict").size().to_dict()
     lines += ["", "The uncertainty rule (the one a person can use) against round-robin, over every cell and "
               "measure: " + ", ".join(f"{v} {k}" for k, v in sorted(verdicts.items())) + ".", "",
-              "How each rule spent the demonstrations (final budget, mean over seeds, per agent):", "",
-              "| task | demonstrator | rule | demonstrations per agent |", "|---|---|---|---|"]
-    final = rows[rows.demos == rows.groupby(["task", "demonstrator"]).demos.transform("max")]
+              "How each rule spent the demonstrations, per robot (mean over seeds), at the first evaluation point "
+              "and at the final budget, and how many seeds had left some robot taught at most once by the first "
+              "point:", "",
+              "| task | demonstrator | rule | first point: per robot | seeds with a robot taught at most once | "
+              "final budget: per robot |", "|---|---|---|---|---|---|"]
+    points = rows.groupby(["task", "demonstrator"]).demos
+    first, final = rows[rows.demos == points.transform("min")], rows[rows.demos == points.transform("max")]
     for (task, dem, rule), g in final.groupby(["task", "demonstrator", "rule"], sort=False):
-        counts = [list(map(int, s.split())) for s in g.taught_per_agent]
-        mean = [sum(c[n] for c in counts) / len(counts) for n in range(len(counts[0]))]
-        lines.append(f"| {task} | {dem} | {rule} | {' · '.join(f'{m:.1f}' for m in mean)} |")
+        early = first[(first.task == task) & (first.demonstrator == dem) & (first.rule == rule)]
+        starved = sum(min(map(int, s.split())) <= 1 for s in early.taught_per_agent)
+        lines.append(f"| {task} | {dem} | {rule} | {per_robot(early)} | {starved} of {len(early)} | "
+                     f"{per_robot(g)} |")
     plot(rows, out / "turns.png")
     lines += ["", "![learning curves per rule](turns.png)"]
     return "\n".join(lines) + "\n"
+
+
+def per_robot(rows) -> str:
+    """The demonstrations each robot had, the mean over the rows' seeds."""
+    counts = [list(map(int, s.split())) for s in rows.taught_per_agent]
+    return " · ".join(f"{sum(c[n] for c in counts) / len(counts):.1f}" for n in range(len(counts[0])))
 
 
 def glance(table) -> list[str]:
