@@ -116,8 +116,8 @@ def summarize(out: Path, all_cells: list[dict], seeds: int, minutes: float, comm
         measure = "AUC" if r.measure == "auc" else f"demos to {LEVEL}"
         reached = f"{r.reached} / {r.baseline_reached} of {r.seeds}" if r.measure == "to_level" else ""
         lines.append(f"| {r.task} | {r.demonstrator} | {r.rule} | {measure} | {fmt(r.arm)} | {fmt(r.baseline)} | "
-                     f"{r.difference:+.3f} | {r.d_z:+.2f} | {shown_p(r.p_holm)} | {shown_p(r.p_parity_holm)} | {reached} | "
-                     f"{r.verdict} |")
+                     f"{r.difference:+.3f} | {r.d_z:+.2f} | {shown_p(r.p_holm)} | {shown_p(r.p_parity_holm)} | "
+                     f"{reached} | {r.verdict} |")
     verdicts = table[table.rule == "uncertainty"].groupby("verdict").size().to_dict()
     lines += ["", "The uncertainty rule (the one a person can use) against round-robin, over every cell and "
               "measure: " + ", ".join(f"{v} {k}" for k, v in sorted(verdicts.items())) + ".", "",
@@ -150,7 +150,8 @@ def glance(table) -> list[str]:
     rules = [r for r in RULES if r != "round-robin"]
     measures = (("auc", "AUC"), ("to_level", f"demos to {LEVEL}"))
     lines = ["Where an adaptive rule helps, hurts or makes no difference (its difference from round-robin):", "",
-             "| task | demonstrator | " + " | ".join(f"{rule}: {name}" for rule in rules for _, name in measures) + " |",
+             "| task | demonstrator | " + " | ".join(f"{rule}: {name}" for rule in rules for _, name in measures)
+             + " |",
              "|---|---|" + "---|" * (len(rules) * len(measures))]
     for (task, dem), g in table.groupby(["task", "demonstrator"], sort=False):
         verdicts = []

@@ -3,8 +3,8 @@ statistics that compare two of them (the turns and teachers studies: benchmarks/
 
 ``learning_curve`` advances a schedule (r2bc.turns.NeedSchedule, r2bc.turns.TeacherSchedule) to each point and
 scores the policies there on the 50 evaluation episodes with the row a sweep records (r2bc.experiment.scoring:
-the normalized score, the loss gap, and the covariate shift of every agent with its noise floor). It is a generator of r2bc.engine, so several curves run in
-lockstep, their episodes one VMAS batch.
+the normalized score, the loss gap, and the covariate shift of every agent with its noise floor). It is a
+generator of r2bc.engine, so several curves run in lockstep, their episodes one VMAS batch.
 
 ``compare``: paired by training seed (the same initial states for every rule), the area under the learning
 curve (normalized score averaged over the budget points) and the demonstrations needed to reach a fraction of
@@ -87,7 +87,7 @@ def compare(seeds: pd.DataFrame, arm: str, baseline: str, within: list[str], poi
             for measure in ("auc", "to_level"):
                 a = mine[measure].replace(math.inf, budget + every).to_numpy(float)
                 b = base[measure].replace(math.inf, budget + every).to_numpy(float)
-                d = a - b
+                d, margin = a - b, AUC_MARGIN if measure == "auc" else float(every)
                 p = st.ttest_rel(a, b).pvalue if len(d) > 1 and np.std(d) > 0 else (1.0 if len(d) > 1 else math.nan)
                 untested = measure == "to_level" and not np.isfinite(mine[measure]).any() \
                     and not np.isfinite(base[measure]).any()  # no seed reaches it: both censored alike, no test
@@ -95,8 +95,7 @@ def compare(seeds: pd.DataFrame, arm: str, baseline: str, within: list[str], poi
                              "arm": float(np.mean(a)), "baseline": float(np.mean(b)), "difference": float(d.mean()),
                              "d_z": float(d.mean() / d.std(ddof=1)) if len(d) > 1 and d.std(ddof=1) > 0 else 0.0,
                              "p": math.nan if untested else float(p),
-                             "margin": AUC_MARGIN if measure == "auc" else float(every),
-                             "p_parity": math.nan if untested else _paired_tost(d, AUC_MARGIN if measure == "auc" else every),
+                             "margin": margin, "p_parity": math.nan if untested else _paired_tost(d, margin),
                              "reached": int(np.isfinite(mine[measure]).sum()),
                              "baseline_reached": int(np.isfinite(base[measure]).sum()), "seeds": len(d),
                              "saturated": bool(base.final.mean() >= 0.95 and mine.final.mean() >= 0.95
